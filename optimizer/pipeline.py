@@ -119,6 +119,9 @@ USE_NLP_DEFAULT = False
 MIN_FEED_CAP_MM_S = 1.0
 #: Relative slack of the finite-difference limit check (rounding only).
 LIMIT_RTOL = 1e-9
+#: A sample over an axis limit by ``ratio`` gets its cap lowered to
+#: ``LIMIT_REPAIR_FACTOR * ratio**(-1/p)`` times its feed (p = 1, 2, 3 for v, a, j).
+LIMIT_REPAIR_FACTOR = 0.995
 
 
 # ---------------------------------------------------------------------------
@@ -319,13 +322,98 @@ def _lower_cap(
     return cap
 
 
-def _flag_runs(mask: np.ndarray, value: np.ndarray) -> np.ndarray:
-    """Index of the worst sample of each run of consecutive ``True`` in ``mask``."""
+#: Refinement of the first pass (see :func:`first_pass`): iterations after the first
+#: profile that holds, and how many in a row without a faster profile end it.
+REFINE_ITERATIONS = 20
+REFINE_PATIENCE = 5
+#: Largest raise of the cap per refinement iteration, and the slack needed for one.
+RAISE_MAX = 1.25
+RAISE_BELOW = 0.995
+#: How long after the feed changes the contour error still answers to it, s (servo lags).
+ERROR_MEMORY_S = 0.03
+
+
+def _revert_cap(
+    cap: np.ndarray,
+    held_cap: np.ndarray,
+    frozen: np.ndarray,
+    grid: np.ndarray,
+    s_at: np.ndarray,
+    back_mm: np.ndarray,
+    ahead_mm: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """``cap`` back to ``held_cap`` on ``[s - back, s + ahead]`` around each sample; freeze there."""
+    cap = cap.copy()
+    frozen = frozen.copy()
+    for s0, b, a in zip(s_at, back_mm, ahead_mm, strict=True):
+        lo, hi = np.searchsorted(grid, [s0 - b, s0 + a])
+        hi = max(hi, lo + 1)
+        cap[lo:hi] = np.minimum(cap[lo:hi], held_cap[lo:hi])
+        frozen[lo:hi] = True
+    return cap, frozen
+
+
+def _raise_cap(
+    cap: np.ndarray,
+    ceiling: np.ndarray,
+    frozen: np.ndarray,
+    grid: np.ndarray,
+    s_mm: np.ndarray,
+    abs_contour_mm: np.ndarray,
+    target_mm: float,
+    window_samples: int,
+    period_s: float,
+) -> np.ndarray:
+    """Raise the cap where every error the grid point influences has slack.
+
+    The feed at grid point ``s_g`` shapes the filtered profile over the filter
+    window around the time the profile passes ``s_g``, and the error answers
+    :data:`ERROR_MEMORY_S` later still; the largest |error| over that span,
+    ``e``, sets the raise ``min(RAISE_MAX, sqrt(target / e))`` where ``e <
+    RAISE_BELOW * target``, never above ``ceiling`` (the limit-only cap) and not
+    where ``frozen`` (a raise there broke a limit or the tolerance before).
+    """
+    from scipy.ndimage import maximum_filter1d
+
+    behind = window_samples // 2 + 1
+    ahead = window_samples // 2 + int(round(ERROR_MEMORY_S / period_s)) + 1
+    size = behind + ahead + 1
+    centred = maximum_filter1d(abs_contour_mm, size=size, mode="nearest")
+    shift = (ahead - behind) // 2
+    local = centred[np.clip(np.arange(centred.size) + shift, 0, centred.size - 1)]
+    k = np.clip(np.searchsorted(s_mm, grid), 0, s_mm.size - 1)
+    e = local[k]
+    with np.errstate(divide="ignore"):
+        factor = np.where((e < RAISE_BELOW * target_mm) & ~frozen,
+                          np.minimum(RAISE_MAX, np.sqrt(target_mm / np.maximum(e, 1e-12))), 1.0)
+    return np.minimum(cap * factor, np.maximum(ceiling, cap))
+
+
+#: Along a run of flagged samples, the first pass lowers the cap around one sample per this
+#: many mm of arc length (and around the run's worst sample), each by its own factor.
+FLAG_SPACING_MM = 2.0
+
+
+def _flag_runs(mask: np.ndarray, value: np.ndarray, s_mm: np.ndarray) -> np.ndarray:
+    """Samples at which to lower the cap, for each run of consecutive ``True`` in ``mask``.
+
+    The worst sample of each run, plus one sample every :data:`FLAG_SPACING_MM`
+    along it: a long run (a stretch at the velocity limit, a fast diagonal over
+    the tolerance) is repaired in one iteration instead of one place per
+    iteration, and each place by its own factor.
+    """
     idx = np.flatnonzero(mask)
     if idx.size == 0:
         return idx
     breaks = np.flatnonzero(np.diff(idx) > 1) + 1
-    return np.array([run[np.argmax(value[run])] for run in np.split(idx, breaks)], dtype=int)
+    out = []
+    for run in np.split(idx, breaks):
+        out.append(run[np.argmax(value[run])])
+        if run.size > 1:
+            cells = np.floor((s_mm[run] - s_mm[run[0]]) / FLAG_SPACING_MM)
+            firsts = np.flatnonzero(np.diff(cells, prepend=-1.0) > 0)
+            out.extend(run[firsts].tolist())
+    return np.unique(np.asarray(out, dtype=int))
 
 
 def geometric_jerk_cap_mm_s(curve: Any, s_mm: np.ndarray, limits: MachineLimits) -> np.ndarray:
@@ -379,6 +467,7 @@ def first_pass(
     max_iterations: int = 40,
     deadline: float | None = None,
     initial_cap_mm_s: np.ndarray | None = None,
+    refine_iterations: int = REFINE_ITERATIONS,
 ) -> FirstPass:
     """Lower the toppra feed cap until the filtered profile passes every check.
 
@@ -397,6 +486,13 @@ def first_pass(
         ``time.perf_counter()`` value after which the pass stops.
     initial_cap_mm_s : ndarray, shape (M,), optional
         Start from this cap (e.g. the limit-only pass's final cap).
+    refine_iterations : int
+        With a model and a target: once a profile holds, up to this many more
+        iterations raise the cap where the predicted error has slack
+        (:func:`_raise_cap`); where a raise breaks a limit or the tolerance, the
+        cap goes back to the one that held and stays there
+        (:func:`_revert_cap`). The fastest profile that holds is kept; they
+        stop after :data:`REFINE_PATIENCE` iterations without a faster one.
 
     Each iteration re-solves the time-optimal feed under the new cap with
     :func:`optimizer.baseline.fast_time_optimal` (the toppra recursion,
@@ -421,13 +517,19 @@ def first_pass(
         feed_grid = fast_time_optimal(derivs, limits, cap_mm_s)
         return profile_from_feed_table(grid, feed_grid, sample_period_s=T)
 
+    ceiling = cap.copy()
+    frozen = np.zeros(cap.shape, dtype=bool)
+    refine = model is not None and target_mm is not None and refine_iterations > 0
     base_profile = timed(cap)
     best: tuple[float, TimedProfile | None, PredictedErrors | None] = (math.inf, None, None)
     accepted: tuple[TimedProfile | None, PredictedErrors | None] = (None, None)
+    accepted_cap = cap
     stalled = False
     history: list[float] = []
+    refined = 0
+    no_gain = 0
     it = 0
-    for it in range(1, max_iterations + 1):
+    for it in range(1, max_iterations + refine_iterations + 1):
         prof = smooth_profile(base_profile, m)
         lc = check_limits(curve, prof, limits)
         pred = predict_errors(curve, prof, model) if model is not None else None
@@ -439,15 +541,16 @@ def first_pass(
         backs: list[np.ndarray] = []
         aheads: list[np.ndarray] = []
         if not lc.ok:
-            k = _flag_runs(lc.ratio > 1.0, lc.ratio)
+            k = _flag_runs(lc.ratio > 1.0, lc.ratio, s)
             p = lc.order[k].astype(float)
             flagged_s.append(s[k])
             flagged_f.append(feed[k])
-            factors.append(0.98 * lc.ratio[k] ** (-1.0 / p))
+            factors.append(LIMIT_REPAIR_FACTOR * lc.ratio[k] ** (-1.0 / p))
             span = feed[k] * lag_s + 1.0
             backs.append(span)
             aheads.append(span)
         contour_ok = True
+        ac = None
         if pred is not None and target_mm is not None:
             ac = np.abs(pred.contour_mm)
             if lc.ok:
@@ -459,25 +562,54 @@ def first_pass(
             # Errors of a profile that breaks a limit say little about a legal one:
             # fix the limits first, then the contour error.
             if not contour_ok and lc.ok:
-                k = _flag_runs(bad, ac)
+                k = _flag_runs(bad, ac, s)
                 flagged_s.append(s[k])
                 flagged_f.append(feed[k])
                 factors.append(np.clip(np.sqrt(target_mm / ac[k]), 0.5, 0.95))
                 backs.append(feed[k] * (lag_s + 0.03) + 2.0)
                 aheads.append(feed[k] * lag_s + 1.0)  # the filter averages ahead too
+        if accepted[0] is not None:
+            refined += 1
         if lc.ok and contour_ok:
-            accepted = (prof, pred)
-            logger.debug("first pass converged after %d iterations, T=%.4f s",
-                         it, prof.duration_s)
+            if accepted[0] is None or prof.duration_s < accepted[0].duration_s * (1 - 1e-4):
+                if accepted[0] is None:
+                    logger.debug("first pass holds after %d iterations, T=%.4f s",
+                                 it, prof.duration_s)
+                accepted = (prof, pred)
+                accepted_cap = cap
+                no_gain = 0
+            else:
+                no_gain += 1
+            if not refine:
+                break
+        elif accepted[0] is not None:
+            no_gain += 1
+        if accepted[0] is not None and (refined >= refine_iterations
+                                        or no_gain >= REFINE_PATIENCE):
             break
-        new_cap = _lower_cap(
-            cap, grid, np.concatenate(flagged_s), np.concatenate(flagged_f),
-            np.concatenate(factors), np.concatenate(backs), np.concatenate(aheads),
-        )
+        if accepted[0] is None and it >= max_iterations:
+            break
+        new_cap = cap
+        if accepted[0] is not None and flagged_s:
+            # Refinement: a raise broke something; put the cap back to the one that
+            # held around those places and stop raising there.
+            new_cap, frozen = _revert_cap(
+                cap, accepted_cap, frozen, grid, np.concatenate(flagged_s),
+                2.0 * np.concatenate(backs), 2.0 * np.concatenate(aheads))
+        elif accepted[0] is not None and ac is not None:
+            new_cap = _raise_cap(cap, ceiling, frozen, grid, s, ac, target_mm, m, T)
+        elif flagged_s:
+            new_cap = _lower_cap(
+                new_cap, grid, np.concatenate(flagged_s), np.concatenate(flagged_f),
+                np.concatenate(factors), np.concatenate(backs), np.concatenate(aheads),
+            )
         if np.array_equal(new_cap, cap):
-            stalled = True  # every flagged place is at the smallest cap already
+            # before a profile holds: every flagged place is at the smallest cap already;
+            # after: nothing left to trim
+            stalled = accepted[0] is None
             break
-        if len(history) >= 6 and min(history[-4:]) > 0.98 * min(history[:-4]):
+        if accepted[0] is None and len(history) >= 6 \
+                and min(history[-4:]) > 0.98 * min(history[:-4]):
             # Slowing down no longer lowers the predicted error: friction
             # glitches the feed cannot remove. Stop, report what is achievable.
             stalled = True
@@ -489,7 +621,7 @@ def first_pass(
     return FirstPass(
         profile=accepted[0],
         predicted=accepted[1],
-        feed_cap_mm_s=cap,
+        feed_cap_mm_s=accepted_cap if accepted[0] is not None else cap,
         iterations=it,
         best_max_contour_mm=best[0],
         best_profile=best[1],

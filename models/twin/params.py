@@ -273,9 +273,17 @@ class MachineParams:
         """The paper's stand as this project models it; X and Y differ.
 
         X: symmetric friction, stiffer loops. Y: a slightly inclined unit
-        (bias force and +/- asymmetry), more Coulomb friction, softer velocity
-        loop with more velocity feedforward, so its steady lag matches X
-        closely (equal lags keep circles round) while its dynamics differ.
+        (bias force and +/- asymmetry), more Coulomb friction, a softer
+        position and velocity loop and less velocity feedforward, tuned on its
+        own as two separately autotuned drives are. Their steady lags differ:
+        X lags ``(1 - 0.25) / 1000 s = 0.75 ms`` behind its command, Y
+        ``(1 - 0.15) / 850 s = 1.0 ms``. That lag mismatch is the classic source
+        of contour error on a two-axis machine (Koren): the tool cuts off
+        diagonals and curves by about ``0.25 ms * v * |sin 2 theta| / 2`` (0.3 mm
+        at 2500 mm/s) while staying inside 10 um on a 100 mm circle at 50 mm/s.
+        With matched lags (Y ``velocity_feedforward`` 0.35) full-speed contour
+        errors stay below 0.035 mm on every bundled path, and contour tolerances
+        of 0.05..0.1 mm would never bind.
         """
         x = AxisParams()
         y = AxisParams(
@@ -297,7 +305,7 @@ class MachineParams:
             position_gain_1_s=850.0,
             velocity_loop_bandwidth_hz=260.0,
             velocity_integral_time_s=0.0035,
-            velocity_feedforward=0.35,
+            velocity_feedforward=0.15,
             acceleration_feedforward=0.4,
             velocity_filter_hz=2000.0,
         )

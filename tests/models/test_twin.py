@@ -162,17 +162,28 @@ def _circle(radius_mm: float = 100.0, speed_mm_s: float = 50.0, ramp_s: float = 
 
 
 def test_circle_100_mm_at_50_mm_s_stays_below_10_um_with_quadrant_glitches() -> None:
+    """The ballbar picture: a lag-mismatch ellipse plus friction glitches at reversals."""
     x_ref, y_ref, steady = _circle()
     run = simulate_machine(PARAMS, x_ref, y_ref, seed=3)
     # exact contour error of a circle: | |p - c| - R |
-    err = np.abs(np.hypot(run.x_mm - 600.0, run.y_mm - 600.0) - 100.0)[steady]
-    assert err.max() < 10e-3
+    radial = (np.hypot(run.x_mm - 600.0, run.y_mm - 600.0) - 100.0)[steady]
+    assert np.abs(radial).max() < 10e-3
     theta = np.arctan2(y_ref - 600.0, x_ref - 600.0)[steady]
-    mean = err.mean()
+    # smooth part: harmonics 0..4 of the angle; the ellipse is the sin(2 theta) term,
+    # of amplitude (lag_y - lag_x) v / 2 with lag = (1 - k_vff) / Kv
+    basis = np.column_stack([np.ones_like(theta)] + [f(k * theta) for k in range(1, 5)
+                                                     for f in (np.cos, np.sin)])
+    coef = np.linalg.lstsq(basis, radial, rcond=None)[0]
+    lag = [(1 - a.velocity_feedforward) / a.position_gain_1_s for a in (PARAMS.x, PARAMS.y)]
+    assert abs(coef[4]) == pytest.approx((lag[1] - lag[0]) * 50.0 / 2, rel=0.15)
+    residual = radial - basis @ coef
+    near_any = np.zeros(theta.size, dtype=bool)
     for reversal in (0.0, np.pi / 2, np.pi, -np.pi / 2):   # one axis reverses there
-        near = np.abs(np.angle(np.exp(1j * (theta - reversal)))) < 0.15
+        near = np.abs(np.angle(np.exp(1j * (theta - reversal)))) < 0.05
         assert near.any()
-        assert err[near].max() > 4.0 * mean
+        near_any |= near
+        assert residual[near].max() > 1e-3                  # a glitch of over 1 um
+    assert np.abs(residual[~near_any]).max() < 0.3e-3        # and smooth elsewhere
 
 
 def test_following_error_at_2500_mm_s_is_a_velocity_lag_of_a_few_mm() -> None:
@@ -181,10 +192,14 @@ def test_following_error_at_2500_mm_s_is_a_velocity_lag_of_a_few_mm() -> None:
     ex = following_error(ref, run.x_mm)[k0 + 200:]
     ey = following_error(ref, run.y_mm)[k0 + 200:]
     for e in (ex, ey):
-        assert 0.5 < e.mean() < 3.0
+        assert 0.5 < e.mean() < 3.5
         assert np.ptp(e) < 0.05           # steady: lag, not oscillation
-    # nearly equal steady lags keep circles round
-    assert abs(ex.mean() - ey.mean()) < 0.1
+    # the steady lag is (1 - k_vff) / Kv plus one command period of interpolation delay;
+    # X and Y are tuned apart (0.75 vs 1.0 ms)
+    for e, a in ((ex, PARAMS.x), (ey, PARAMS.y)):
+        lag_s = (1 - a.velocity_feedforward) / a.position_gain_1_s + COMMAND_PERIOD_S
+        assert e.mean() == pytest.approx(lag_s * 2500.0, rel=0.02)
+    assert 0.4 < ey.mean() - ex.mean() < 0.8
 
 
 def test_x_and_y_axes_differ() -> None:
