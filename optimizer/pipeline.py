@@ -342,7 +342,7 @@ def _revert_cap(
     back_mm: np.ndarray,
     ahead_mm: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """``cap`` back to ``held_cap`` on ``[s - back, s + ahead]`` around each sample; freeze there."""
+    """``cap`` back to ``held_cap`` on ``[s - back, s + ahead]`` around each sample, frozen."""
     cap = cap.copy()
     frozen = frozen.copy()
     for s0, b, a in zip(s_at, back_mm, ahead_mm, strict=True):
