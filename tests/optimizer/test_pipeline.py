@@ -246,3 +246,29 @@ def test_time_limit_gives_status_time_limit_and_a_profile_within_the_limits(mode
     ok = optimize_segment(c, 0.02, LIMITS, model, margin_mm=0.001, time_limit_s=600.0,
                           use_nlp=False)
     assert ok.status is ResultStatus.OK
+
+
+def test_long_stretches_at_the_velocity_limit_are_repaired_in_a_few_iterations():
+    """At a 3 % override the velocity limit binds over most of the path; each run of
+    flagged samples is repaired along its whole length, not one place per iteration."""
+    c = random_nurbs(8, seed=11, area_mm=(100.0, 1100.0))
+    lim = LIMITS.scaled(0.03)
+    fp = first_pass(c, lim, kinematic_baseline(c, lim), max_iterations=8)
+    assert fp.profile is not None
+    assert fp.iterations <= 8
+    assert_within_limits(c, fp.profile, lim)
+
+
+def test_refinement_raises_the_cap_where_the_prediction_has_slack(model):
+    c = random_nurbs(8, seed=4, area_mm=(200.0, 1000.0))
+    base = kinematic_baseline(c, LIMITS)
+    target = 0.02
+    plain = first_pass(c, LIMITS, base, model=model, target_mm=target, refine_iterations=0)
+    refined = first_pass(c, LIMITS, base, model=model, target_mm=target)
+    assert plain.profile is not None and refined.profile is not None
+    # the error of a profile the refinement accepted is still within the target ...
+    assert refined.predicted.max_contour_error_mm <= target
+    assert_within_limits(c, refined.profile, LIMITS)
+    # ... and it is faster than the first profile that held
+    assert refined.profile.duration_s < 0.99 * plain.profile.duration_s
+    assert refined.iterations > plain.iterations
