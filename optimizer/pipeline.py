@@ -13,10 +13,17 @@ For each cutting segment, rest to rest:
    finite differences, and the fast NARX free run predicts the contour error.
    Where a limit is exceeded, or the predicted ``|contour| > tolerance -
    margin``, the feed cap is lowered locally (over the arc-length window the
-   error builds up in) and the pass repeats. Contour error is not monotonic
+   error builds up in, around one place every ``FLAG_SPACING_MM`` of each
+   flagged run) and the pass repeats. Contour error is not monotonic
    in speed (friction glitches at axis reversals), so the pass never assumes
    that slower is safer: it only accepts a profile the model has checked, and
    declares the tolerance infeasible when lowering the cap no longer helps.
+   Once a profile holds, a refinement raises the cap wherever the predicted
+   error over the grid point's window of influence has slack, puts it back
+   (and leaves it) wherever a raise broke a limit or the tolerance, and keeps
+   the fastest profile that holds (``REFINE_ITERATIONS``): lowering alone
+   overshoots by its step, and the refinement takes that back (on the
+   butterfly at 0.02 mm: 37.8 s -> 35.4 s).
 3. **NLP polish** (:func:`optimizer.nlp.solve_feedrate`, when that module is
    available): warm-started from the first pass, with the toppra controllable
    set as terminal condition and the contour constraint. Its answer is
