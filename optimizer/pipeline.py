@@ -122,8 +122,18 @@ logger = logging.getLogger(__name__)
 #: sites are ready; flip this when the NLP is.
 USE_NLP_DEFAULT = False
 
-#: Smallest feed cap the first pass goes down to, mm/s.
+#: Smallest feed cap the first pass goes down to, mm/s, at the default limits; under
+#: lower limits it scales with the smallest axis velocity limit (``1e-3 v_max`` when
+#: that is smaller): a path feature that needs 1.4 mm/s at full limits needs less under
+#: a 6 % override.
 MIN_FEED_CAP_MM_S = 1.0
+MIN_FEED_CAP_PER_V_MAX = 1e-3
+
+
+def min_feed_cap_mm_s(limits: MachineLimits) -> float:
+    """The first pass's floor on the feed cap under ``limits``, mm/s."""
+    v = min(ax.v_max_mm_s for ax in limits.axes)
+    return min(MIN_FEED_CAP_MM_S, MIN_FEED_CAP_PER_V_MAX * v)
 #: Relative slack of the finite-difference limit check (rounding only).
 LIMIT_RTOL = 1e-9
 #: A sample over an axis limit by ``ratio`` gets its cap lowered to
@@ -318,13 +328,14 @@ def _lower_cap(
     factor: np.ndarray,
     back_mm: np.ndarray,
     ahead_mm: np.ndarray,
+    floor_mm_s: float = MIN_FEED_CAP_MM_S,
 ) -> np.ndarray:
     """``cap <= factor * feed`` on ``[s - back, s + ahead]`` around each flagged sample."""
     cap = cap.copy()
     for s0, f0, fac, b, a in zip(s_at, feed_at, factor, back_mm, ahead_mm, strict=True):
         lo, hi = np.searchsorted(grid, [s0 - b, s0 + a])
         hi = max(hi, lo + 1)
-        target = max(MIN_FEED_CAP_MM_S, fac * f0)
+        target = max(floor_mm_s, fac * f0)
         cap[lo:hi] = np.minimum(cap[lo:hi], target)
     return cap
 
@@ -509,6 +520,7 @@ def first_pass(
     m = _window_samples(limits, T)
     lag_s = 0.5 * m * T  # the filter shifts s(t) by half its width
     grid = baseline.s_grid_mm
+    floor = min_feed_cap_mm_s(limits)
     cap = (
         np.minimum(baseline.max_velocity_mm_s, 1e9)
         if baseline.feed_cap_mm_s is None
@@ -517,7 +529,7 @@ def first_pass(
     if initial_cap_mm_s is not None:
         cap = np.minimum(cap, initial_cap_mm_s)
     cap = np.maximum(np.minimum(cap, geometric_jerk_cap_mm_s(curve, grid, limits)),
-                     MIN_FEED_CAP_MM_S)
+                     floor)
     derivs = PathDerivatives.of(curve, grid)
 
     def timed(cap_mm_s: np.ndarray) -> TimedProfile:
@@ -609,6 +621,7 @@ def first_pass(
             new_cap = _lower_cap(
                 new_cap, grid, np.concatenate(flagged_s), np.concatenate(flagged_f),
                 np.concatenate(factors), np.concatenate(backs), np.concatenate(aheads),
+                floor,
             )
         if np.array_equal(new_cap, cap):
             # before a profile holds: every flagged place is at the smallest cap already;
