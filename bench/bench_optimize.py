@@ -34,8 +34,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from models.constants import WORK_AREA_MM  # noqa: E402
@@ -43,7 +41,6 @@ from optimizer.baseline import kinematic_baseline  # noqa: E402
 from optimizer.examples import butterfly_curve  # noqa: E402
 from optimizer.formats import load_toolpath  # noqa: E402
 from optimizer.limits import MachineLimits  # noqa: E402
-from optimizer.nurbs import Nurbs  # noqa: E402
 from optimizer.pipeline import (  # noqa: E402
     jerk_limited_profile,
     load_default_model,
@@ -58,17 +55,8 @@ DEFAULT_FILES = ["g6_curva_stella_v1.ngc", "g6_curva_mazatrol_v1-xy.ngc",
 
 
 def scaled_program(program: Program, extent_mm: float = 1000.0) -> Program:
-    pts = np.vstack([s.curve(np.linspace(*s.curve.domain, 2000)) for s in program.segments])
-    lo, hi = pts.min(axis=0), pts.max(axis=0)
-    k = extent_mm / float((hi - lo).max())
-    centre = np.full(2, 0.5 * sum(WORK_AREA_MM))
-    segs = tuple(
-        Segment(Nurbs((s.curve.control_points[:, :2] - 0.5 * (lo + hi)) * k + centre,
-                      s.curve.degree, s.curve.weights, s.curve.knots),
-                kind=s.kind, source_line=s.source_line)
-        for s in program.segments
-    )
-    return Program(segs, source=program.source)
+    centre = 0.5 * sum(WORK_AREA_MM)
+    return program.fitted(extent_mm, (centre, centre))
 
 
 def twin_max(curves, profiles) -> float:

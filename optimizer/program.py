@@ -12,6 +12,7 @@ All lengths are millimetres, whatever the units of the source file.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import KW_ONLY, dataclass
 from typing import TYPE_CHECKING
@@ -173,3 +174,46 @@ class Program:
     def rapids_before(self, index: int) -> tuple[RapidMove, ...]:
         """The non-cutting moves between segment ``index - 1`` and segment ``index``."""
         return tuple(r for r in self.rapids if r.before_segment == index)
+
+    def fitted(self, extent_mm: float, centre_mm: tuple[float, float]) -> Program:
+        """The same program scaled by one factor and moved in X/Y.
+
+        The cutting segments' bounding box (sampled, 2000 points per segment)
+        becomes ``extent_mm`` wide along its longer side, centred on
+        ``centre_mm``; Z, weights, knots and degrees are kept, and rapids move
+        with the segments. How the benchmarks put the 6..130 mm LinuxCNC test
+        pieces into a 1200 mm work area.
+        """
+        import numpy as np
+
+        from optimizer.nurbs import Nurbs
+
+        if not self.segments:
+            raise ToolpathError("the program has no cutting segments to fit", file=self.source)
+        if not (math.isfinite(extent_mm) and extent_mm > 0):
+            raise ToolpathError(f"extent must be > 0 mm, got {extent_mm!r}", field="extent_mm")
+        pts = np.vstack([np.asarray(seg.curve(np.linspace(*seg.curve.domain, 2000)))[:, :2]
+                         for seg in self.segments])
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        size = float((hi - lo).max())
+        if size <= 0:
+            raise ToolpathError("the program's cutting segments have no extent",
+                                file=self.source)
+        k = extent_mm / size
+        mid, centre = 0.5 * (lo + hi), np.asarray(centre_mm, dtype=float)
+
+        def move(xy: np.ndarray) -> np.ndarray:
+            return (xy - mid) * k + centre
+
+        segments = []
+        for seg in self.segments:
+            cp = np.array(seg.curve.control_points, dtype=float)
+            cp[:, :2] = move(cp[:, :2])
+            curve = Nurbs(cp, seg.curve.degree, seg.curve.weights, seg.curve.knots)
+            segments.append(dataclasses.replace(seg, curve=curve))
+        rapids = []
+        for r in self.rapids:
+            ends = [(*move(np.asarray(p[:2])), *p[2:]) for p in (r.start, r.end)]
+            rapids.append(dataclasses.replace(r, start=ends[0], end=ends[1]))
+        return dataclasses.replace(self, segments=tuple(segments), rapids=tuple(rapids))
+

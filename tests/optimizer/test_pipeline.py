@@ -272,3 +272,17 @@ def test_refinement_raises_the_cap_where_the_prediction_has_slack(model):
     # ... and it is faster than the first profile that held
     assert refined.profile.duration_s < 0.99 * plain.profile.duration_s
     assert refined.iterations > plain.iterations
+
+
+def test_a_near_cusp_passes_under_a_low_override():
+    """A spot of g6_curva_delfino (scaled to 1000 mm) needs 1.4 mm/s at full limits and
+    less under a 6 % override: the cap's floor scales with the limits."""
+    from optimizer.formats import load_toolpath
+
+    program = load_toolpath(LINUXCNC_FILES / "g6_curva_delfino_v1.ngc").fitted(1000.0,
+                                                                               (600.0, 600.0))
+    lim = LIMITS.scaled(0.0625)
+    for seg in program.segments:
+        fp = first_pass(seg.curve, lim, kinematic_baseline(seg.curve, lim))
+        assert fp.profile is not None
+        assert_within_limits(seg.curve, fp.profile, lim)
