@@ -168,6 +168,13 @@ class _PathVelocityCap(LinearConstraint):
         return None, None, None, None, None, None, xbound
 
 
+#: Time units toppra is tried with, as multiples of ``L / (sqrt(2) v_max)``. The first
+#: makes the path speed O(1); toppra's feasibility tests have absolute tolerances, and
+#: under low limits (a 6 % override of the defaults) a gear-shaped path with near-cusps
+#: came out "not controllable" at 1 and 3 but solved at 0.3 and 0.1.
+TOPPRA_TIME_SCALES = (1.0, 0.3, 0.1, 0.03)
+
+
 def kinematic_baseline(
     curve: Any,
     limits: MachineLimits = MachineLimits(),  # noqa: B008  (frozen, immutable default)
@@ -214,18 +221,9 @@ def kinematic_baseline(
     v_ax = np.array([limits.x.v_max_mm_s, limits.y.v_max_mm_s])
     a_ax = np.array([limits.x.a_max_mm_s2, limits.y.a_max_mm_s2])
     v_ref = float(v_ax.max()) * math.sqrt(2.0)
-    T0 = L / v_ref  # time unit, s; sigma_dot = s_dot / v_ref
-
     sigma = grid / L
     sigma[0], sigma[-1] = 0.0, 1.0
     path = _NurbsArcLengthPath(curve)
-    constraints: list[Any] = [
-        toppra.constraint.JointVelocityConstraint(v_ax * T0),
-        toppra.constraint.JointAccelerationConstraint(
-            a_ax * T0**2,
-            discretization_scheme=toppra.constraint.DiscretizationType.Interpolation,
-        ),
-    ]
     cap = np.full(grid.size, np.inf)
     if limits.feed_max_mm_s is not None:
         cap = np.minimum(cap, limits.feed_max_mm_s)
@@ -239,20 +237,38 @@ def kinematic_baseline(
         if not np.all(fc > 0):
             raise ProfileError("feed_cap_mm_s must be > 0 everywhere", field="feed_cap_mm_s")
         cap = np.minimum(cap, fc)
-    if np.any(np.isfinite(cap)):
-        # sqrt(2) * v_max bounds the feed anyway (both axes at their limit).
-        constraints.append(_PathVelocityCap(np.minimum(cap, v_ref) / v_ref))
+    # sqrt(2) * v_max bounds the feed anyway (both axes at their limit).
+    cap = np.minimum(cap, v_ref)
 
-    algo = toppra.algorithm.TOPPRA(constraints, path, gridpoints=sigma, solver_wrapper="seidel")
-    _, sd, _, K = algo.compute_parameterization(0.0, 0.0, return_data=True)
+    for time_scale in TOPPRA_TIME_SCALES:
+        # Time unit T0 (s): sigma = s / L, sigma_dot = s_dot * T0 / L, so one unit of
+        # sigma_dot is `speed_unit` mm/s.
+        T0 = time_scale * L / v_ref
+        speed_unit = L / T0
+        constraints: list[Any] = [
+            toppra.constraint.JointVelocityConstraint(v_ax * T0),
+            toppra.constraint.JointAccelerationConstraint(
+                a_ax * T0**2,
+                discretization_scheme=toppra.constraint.DiscretizationType.Interpolation,
+            ),
+        ]
+        if np.any(cap < v_ref):
+            constraints.append(_PathVelocityCap(cap / speed_unit))
+        algo = toppra.algorithm.TOPPRA(constraints, path, gridpoints=sigma,
+                                       solver_wrapper="seidel")
+        _, sd, _, K = algo.compute_parameterization(0.0, 0.0, return_data=True)
+        if sd is not None and np.all(np.isfinite(sd)):
+            break
+        logger.debug("toppra failed with time unit %.3g s (%s), retrying", T0,
+                     algo.problem_data.return_code)
     if sd is None or np.any(~np.isfinite(sd)):
         raise BaselineFailed(f"toppra failed: {algo.problem_data.return_code}")
     X = algo.compute_feasible_sets()
 
-    feed = np.maximum(np.asarray(sd, dtype=float), 0.0) * v_ref
+    feed = np.maximum(np.asarray(sd, dtype=float), 0.0) * speed_unit
     feed[0] = feed[-1] = 0.0
-    mvc = np.sqrt(np.maximum(np.asarray(X, dtype=float)[:, 1], 0.0)) * v_ref
-    ctrl = np.sqrt(np.maximum(np.asarray(K, dtype=float)[:, 1], 0.0)) * v_ref
+    mvc = np.sqrt(np.maximum(np.asarray(X, dtype=float)[:, 1], 0.0)) * speed_unit
+    ctrl = np.sqrt(np.maximum(np.asarray(K, dtype=float)[:, 1], 0.0)) * speed_unit
     # Exact motion time of the constant-acceleration timing between grid points.
     dv = feed[:-1] + feed[1:]
     cycle_time_s = float(np.sum(2.0 * np.diff(grid) / dv))

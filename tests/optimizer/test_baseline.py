@@ -67,3 +67,23 @@ def test_bad_cap_is_refused():
     b = kinematic_baseline(c)
     with pytest.raises(ProfileError, match="feed_cap_mm_s"):
         kinematic_baseline(c, s_grid_mm=b.s_grid_mm, feed_cap_mm_s=np.zeros(3))
+
+
+def test_a_gear_under_a_low_override_solves_and_keeps_the_limits():
+    """g6_ruota_dentata scaled to 1000 mm, limits at 6.2 %: toppra reports the instance
+    "not controllable" with the time unit that makes the path speed O(1); the baseline
+    retries with shorter time units and gets the same kind of profile."""
+    from pathlib import Path
+
+    from optimizer.formats import load_toolpath
+
+    files = Path(__file__).resolve().parents[2].parent / "shared" / "toolpaths" / "linuxcnc"
+    program = load_toolpath(files / "g6_ruota_dentata_v1.ngc").fitted(1000.0, (600.0, 600.0))
+    c = program.segments[0].curve
+    lim = MachineLimits().scaled(0.06159)
+    b = kinematic_baseline(c, lim)
+    full = kinematic_baseline(c, MachineLimits())
+    assert full.cycle_time_s < b.cycle_time_s < full.cycle_time_s / 0.06159
+    lc = check_limits(c, b.profile, lim)
+    assert np.all(np.array(lc.reached["v_max_mm_s"]) <= 2500 * 0.06159 * 1.005)
+    assert np.all(b.feed_mm_s <= b.max_velocity_mm_s * (1 + 1e-6) + 1e-9)
