@@ -162,7 +162,21 @@ def _minimize_on(q, a, b, nseed, brk, coef, span, hom, binom, out):  # pragma: n
         elif sp2 > 0.0:
             step = -g1 / sp2
         else:
-            break
+            # C' = 0 here (a doubled control point) and g concave: no derivative
+            # says where to go. Step into the interior on whichever side g drops.
+            moved = False
+            for direction in (1.0, -1.0):
+                u_try = min(max(u + direction * 1e-3 * width, a), b)
+                if u_try != u:
+                    gt, g1t, g2t, sp2t = _newton_terms(q, brk, coef, span, u_try, hom,
+                                                       binom, out)
+                    if gt < g:
+                        u, g, g1, g2, sp2 = u_try, gt, g1t, g2t, sp2t
+                        moved = True
+                        break
+            if not moved:
+                break
+            continue
         u_new = min(max(u + step, a), b)
         if u_new == u:
             converged = True

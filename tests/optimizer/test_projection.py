@@ -252,3 +252,18 @@ def test_zero_speed_point_and_window_option():
     np.testing.assert_allclose(narrow.distance, pr.distance, atol=TOL_MM)
     # left of the start (which leaves along +x) is the +normal side
     assert curve.project(np.array([-1.0, 1.0])).distance > 0
+
+
+def test_points_just_after_a_zero_speed_start_of_a_closed_curve():
+    """g5_trident starts on a doubled control point (C' = 0) and ends where it starts.
+    Newton seeded at the start had no derivative to follow and the search settled on
+    the end branch, 0.36 mm away instead of 2 um (found through bench_optimize)."""
+    curve = load_toolpath(LINUXCNC_DIR / "g5_trident-xy.ngc").segments[0].curve
+    assert np.allclose(curve(curve.domain[0]), curve(curve.domain[1]))
+    s = np.linspace(1e-4, 0.02, 200) * curve.length
+    u = curve.arc_length.u_of_s(s)
+    g = curve.geometry(u)
+    offsets = np.linspace(-3e-3, 3e-3, s.size)[:, None] * curve.length
+    pts = np.asarray(curve(u))[:, :2] + offsets * np.asarray(g.normal)[:, :2]
+    pr = assert_matches_brute_force(curve, pts, u_ref=u)
+    assert np.all(pr.u < 0.5 * (curve.domain[0] + curve.domain[1]))   # the start branch
