@@ -315,9 +315,19 @@ def slow_motion_probe(
     return out
 
 
-def _window_samples(limits: MachineLimits, period_s: float) -> int:
+#: Widths of the first pass's jerk filter tried, as fractions of ``2 a_max / j_max``
+#: (the width that bounds the jerk of any bang-bang profile). The full width is slow
+#: to follow small feed changes (a change of dv needs only ``2 sqrt(dv / j_max)``);
+#: a narrower filter breaks the jerk limit where the acceleration swings fully and
+#: the pass lowers the cap there. Which is faster depends on the path (jerk-limited
+#: cycle: butterfly 4.03 s at 1, 4.18 s at 0.6; g6_curva_farfalla 6.76 s / 5.60 s);
+#: below 0.5 the repairs stall. Each segment gets the faster.
+JERK_WINDOW_FRACTIONS = (1.0, 0.6)
+
+
+def _window_samples(limits: MachineLimits, period_s: float, fraction: float = 1.0) -> int:
     ratio = max(ax.a_max_mm_s2 / ax.jerk_max_mm_s3 for ax in limits.axes)
-    return max(1, int(math.ceil(2.0 * ratio / period_s)))
+    return max(1, int(math.ceil(fraction * 2.0 * ratio / period_s)))
 
 
 def _lower_cap(
@@ -486,6 +496,7 @@ def first_pass(
     deadline: float | None = None,
     initial_cap_mm_s: np.ndarray | None = None,
     refine_iterations: int = REFINE_ITERATIONS,
+    window_fraction: float = 1.0,
 ) -> FirstPass:
     """Lower the toppra feed cap until the filtered profile passes every check.
 
@@ -511,13 +522,16 @@ def first_pass(
         cap goes back to the one that held and stays there
         (:func:`_revert_cap`). The fastest profile that holds is kept; they
         stop after :data:`REFINE_PATIENCE` iterations without a faster one.
+    window_fraction : float
+        Width of the jerk filter as a fraction of ``2 a_max / j_max``
+        (:data:`JERK_WINDOW_FRACTIONS`).
 
     Each iteration re-solves the time-optimal feed under the new cap with
     :func:`optimizer.baseline.fast_time_optimal` (the toppra recursion,
     compiled), not toppra itself: the pass solves tens of times.
     """
     T = baseline.profile.sample_period_s
-    m = _window_samples(limits, T)
+    m = _window_samples(limits, T, window_fraction)
     lag_s = 0.5 * m * T  # the filter shifts s(t) by half its width
     grid = baseline.s_grid_mm
     floor = min_feed_cap_mm_s(limits)
@@ -661,11 +675,19 @@ class JerkLimitFailed(BaselineFailed):
 
 @dataclass(frozen=True, eq=False)
 class JerkLimited:
-    """The jerk-limited kinematic profile, how it was made, and the first-pass cap."""
+    """The jerk-limited kinematic profile, how it was made, and the first-pass caps.
+
+    ``feed_cap_mm_s`` and ``window_fraction`` are those of ``profile``;
+    ``first_passes`` holds ``(window_fraction, profile, feed_cap_mm_s)`` of every
+    filter width that gave a profile within the limits (the contour pass starts
+    from each).
+    """
 
     profile: TimedProfile
     method: str
     feed_cap_mm_s: np.ndarray
+    window_fraction: float = 1.0
+    first_passes: tuple[tuple[float, TimedProfile, np.ndarray], ...] = ()
 
 
 def jerk_limited_profile(
@@ -680,27 +702,37 @@ def jerk_limited_profile(
 
     The NLP without the model when :mod:`optimizer.nlp` is available and
     ``use_nlp`` (method ``"nlp"``), accepted if it passes :func:`check_limits`
-    and beats the first pass; otherwise the limit-only first pass (method
-    ``"first_pass"``, an upper bound on the jerk-limited optimum).
+    and beats the first pass; otherwise the fastest limit-only first pass over
+    :data:`JERK_WINDOW_FRACTIONS` (method ``"first_pass"``, an upper bound on the
+    jerk-limited optimum).
     """
     if baseline is None:
         baseline = kinematic_baseline(curve, limits)
-    fp = first_pass(curve, limits, baseline)
-    if fp.profile is None:
+    passes = []
+    failed: FirstPass | None = None
+    for fraction in JERK_WINDOW_FRACTIONS:
+        fp = first_pass(curve, limits, baseline, window_fraction=fraction)
+        if fp.profile is None:
+            failed = fp if failed is None else failed
+            continue
+        passes.append((fraction, fp.profile, fp.feed_cap_mm_s))
+    if not passes:
+        assert failed is not None
         err = JerkLimitFailed(
             f"no profile within the axis limits found: the last try exceeds a limit "
-            f"{fp.last_limit_ratio:.3g}x at s = {fp.last_limit_s_mm:.4f} mm "
+            f"{failed.last_limit_ratio:.3g}x at s = {failed.last_limit_s_mm:.4f} mm "
             f"(a path feature finer than the {np.diff(baseline.s_grid_mm).max():.3g} mm grid?)")
-        err.profile = fp.last_profile
+        err.profile = failed.last_profile
         raise err
+    fraction, best, cap = min(passes, key=lambda p: p[1].duration_s)
     nlp = _nlp_module() if use_nlp else None
     if nlp is not None:
-        budget = nlp_budget_s(fp.profile) if time_limit_s is None else time_limit_s
-        sol = _solve_nlp(nlp, curve, limits, fp.profile, baseline, None, None, 0.0, budget)
+        budget = nlp_budget_s(best) if time_limit_s is None else time_limit_s
+        sol = _solve_nlp(nlp, curve, limits, best, baseline, None, None, 0.0, budget)
         if sol is not None and check_limits(curve, sol, limits).ok \
-                and sol.duration_s < fp.profile.duration_s:
-            return JerkLimited(sol, "nlp", fp.feed_cap_mm_s)
-    return JerkLimited(fp.profile, "first_pass", fp.feed_cap_mm_s)
+                and sol.duration_s < best.duration_s:
+            return JerkLimited(sol, "nlp", cap, fraction, tuple(passes))
+    return JerkLimited(best, "first_pass", cap, fraction, tuple(passes))
 
 
 # ---------------------------------------------------------------------------
@@ -899,24 +931,42 @@ def _optimize_span(
     stages["jerk_limited_predicted_max_mm"] = jl_pred.max_contour_error_mm
     jl_holds = jl_pred.max_contour_error_mm <= target and check_limits(
         curve, jl_profile, limits).ok
-    probe = ({} if jl_pred.max_contour_error_mm <= target
-             else slow_motion_probe(curve, jl_profile, model, PROBE_HOPELESS * target))
-    stages["slow_motion_probe_mm"] = probe
-    hopeless = bool(probe) and min(probe.values()) > PROBE_HOPELESS * target
     if jl_holds:
         # The jerk-limited optimum already holds the tolerance: nothing is faster.
         stages["contour_constraint"] = "inactive"
         return _SpanOutcome(jl_profile, status, message, None, base.cycle_time_s,
                             jl_profile.duration_s, stages)
-    fp = first_pass(curve, limits, base, model=model, target_mm=target, deadline=deadline,
-                    initial_cap_mm_s=jl.feed_cap_mm_s,
-                    max_iterations=PROBE_ITERATIONS if hopeless else 40)
+    # One contour pass per filter width, each from its own limit-only cap; a width
+    # whose slow-motion probe stays far above the target gets only a few tries.
+    candidates = jl.first_passes or ((jl.window_fraction, jl_profile, jl.feed_cap_mm_s),)
+    runs: list[tuple[float, FirstPass]] = []
+    probe_values: list[float] = []
+    for fraction, start, cap0 in candidates:
+        if runs and _past(deadline):
+            break
+        start_max = (jl_pred if start is jl_profile
+                     else predict_errors(curve, start, model)).max_contour_error_mm
+        probe = ({} if start_max <= target
+                 else slow_motion_probe(curve, start, model, PROBE_HOPELESS * target))
+        if start is jl_profile:
+            stages["slow_motion_probe_mm"] = probe
+        probe_values.extend(probe.values())
+        hopeless = bool(probe) and min(probe.values()) > PROBE_HOPELESS * target
+        runs.append((fraction, first_pass(
+            curve, limits, base, model=model, target_mm=target, deadline=deadline,
+            initial_cap_mm_s=cap0, window_fraction=fraction,
+            max_iterations=PROBE_ITERATIONS if hopeless else 40)))
+    held = [(f, r) for f, r in runs if r.profile is not None]
+    fraction, fp = (min(held, key=lambda fr: fr[1].profile.duration_s) if held  # type: ignore[union-attr]
+                    else min(runs, key=lambda fr: fr[1].best_max_contour_mm))
     stages["first_pass_iterations"] = fp.iterations
+    stages["jerk_window_fraction"] = fraction
     if fp.profile is None:
         timed_out = deadline is not None and time.perf_counter() > deadline
-        status = ResultStatus.TIME_LIMIT if timed_out and not fp.stalled \
+        stalled = all(r.stalled for _, r in runs)
+        status = ResultStatus.TIME_LIMIT if timed_out and not stalled \
             else ResultStatus.INFEASIBLE
-        min_achievable = min([fp.best_max_contour_mm, *probe.values()])
+        min_achievable = min([*(r.best_max_contour_mm for _, r in runs), *probe_values])
         profile = fp.best_profile if fp.best_profile is not None else jl_profile
         message = (
             f"the model predicts at best {min_achievable:.4g} mm max contour error on "
