@@ -249,6 +249,12 @@ def predict_errors(curve: Any, profile: TimedProfile, model: ErrorModel) -> Pred
     return PredictedErrors(e[:, 0], e[:, 1], contour)
 
 
+#: The exact contour error is the distance to the curve within ``BRANCH_REACH * |e| +
+#: BRANCH_REACH_MM`` of arc length around the reference point (its branch).
+BRANCH_REACH = 3.0
+BRANCH_REACH_MM = 1.0
+
+
 def actual_errors(
     curve: Any, profile: TimedProfile, x_mm: np.ndarray, y_mm: np.ndarray
 ) -> ActualErrors:
@@ -266,9 +272,10 @@ def actual_errors(
     -------
     ActualErrors
         Following errors ``reference - actual`` and the exact signed contour
-        error: the distance from the actual point to its projection onto the
-        whole curve (Newton from the reference parameter), positive on the
-        normal side.
+        error: the distance from the actual point to the curve within
+        ``BRANCH_REACH * |e| + BRANCH_REACH_MM`` of arc length around the
+        reference point (Newton from the reference parameter, certified within
+        that part), positive on the normal side.
     """
     sp = axis_setpoints(curve, profile)
     actual = np.column_stack([np.asarray(x_mm, dtype=float), np.asarray(y_mm, dtype=float)])
@@ -277,5 +284,14 @@ def actual_errors(
             f"x_mm/y_mm have {actual.shape[0]} samples, the profile has {sp.position_mm.shape[0]}"
         )
     e = sp.position_mm - actual
-    proj = curve.project(actual, u_ref=sp.u)
+    # The reference's own branch: where the path crosses itself (the butterfly) a
+    # point 0.3 mm off one branch can be nearer the other, and the distance to the
+    # whole curve would hide its error there. The foot of a point that lags by |e|
+    # lies within about |e| of arc length of the reference.
+    L = float(curve.length)
+    reach = BRANCH_REACH * np.hypot(e[:, 0], e[:, 1]) + BRANCH_REACH_MM
+    s_ref = profile.s_mm
+    lo = curve.arc_length.u_of_s(np.clip(s_ref - reach, 0.0, L))
+    hi = curve.arc_length.u_of_s(np.clip(s_ref + reach, 0.0, L))
+    proj = curve.project(actual, u_ref=sp.u, within_u=(lo, hi))
     return ActualErrors(e[:, 0], e[:, 1], np.asarray(proj.distance, dtype=float))

@@ -223,10 +223,11 @@ def _capsule_lower_bound(q, p0, p1, rad):  # pragma: no cover - compiled
 @njit(cache=True, nogil=True)
 def _project_kernel(points, u_ref, has_ref, window, brk, coef, leaf_lo, leaf_hi,
                     leaf_p0, leaf_p1, leaf_rad, node_center, node_radius, level_offset,
-                    level_size, out_u, out_foot, out_dist):  # pragma: no cover - compiled
+                    level_size, out_u, out_foot, out_dist, bound_lo, bound_hi,
+                    has_bounds):  # pragma: no cover - compiled
     dim = points.shape[1]
-    u0 = brk[0]
-    u1 = brk[brk.shape[0] - 1]
+    d_u0 = brk[0]
+    d_u1 = brk[brk.shape[0] - 1]
     hom = np.empty((4, dim + 1))
     out = np.empty((4, dim))
     binom = _binomials(3)
@@ -237,13 +238,19 @@ def _project_kernel(points, u_ref, has_ref, window, brk, coef, leaf_lo, leaf_hi,
     for i in range(points.shape[0]):
         for c in range(dim):
             q[c] = points[i, c]
+        u0 = d_u0
+        u1 = d_u1
+        if has_bounds:
+            # only the part [bound_lo, bound_hi] of the curve is searched
+            u0 = max(d_u0, bound_lo[i])
+            u1 = min(d_u1, bound_hi[i])
         best_u = u0
         best_d = np.inf
         skip_leaf = -1
-        if has_ref:
-            ur = min(max(u_ref[i], u0), u1)
-            a = max(u0, ur - window)
-            b = min(u1, ur + window)
+        if has_ref or has_bounds:
+            ur = min(max(u_ref[i], u0), u1) if has_ref else 0.5 * (u0 + u1)
+            a = max(u0, ur - window) if has_ref else u0
+            b = min(u1, ur + window) if has_ref else u1
             uu, gg, local_min = _minimize_on(q, a, b, 3, brk, coef, -1, hom, binom, out)
             best_u = uu
             best_d = math.sqrt(gg)
@@ -274,11 +281,13 @@ def _project_kernel(points, u_ref, has_ref, window, brk, coef, leaf_lo, leaf_hi,
             if lev == 0:
                 if idx == skip_leaf:
                     continue
+                if leaf_hi[idx] < u0 or leaf_lo[idx] > u1:
+                    continue  # outside within_u
                 if _capsule_lower_bound(q, leaf_p0[idx], leaf_p1[idx], leaf_rad[idx]) >= best_d:
                     continue
-                lo_i = leaf_lo[idx]
-                hi_i = leaf_hi[idx]
-                span = _find_piece(brk, 0.5 * (lo_i + hi_i))
+                span = _find_piece(brk, 0.5 * (leaf_lo[idx] + leaf_hi[idx]))
+                lo_i = max(leaf_lo[idx], u0)
+                hi_i = min(leaf_hi[idx], u1)
                 uu, gg, _ = _minimize_on(q, lo_i, hi_i, 4, brk, coef, span, hom, binom, out)
                 dd = math.sqrt(gg)
                 if dd < best_d - 1e-12 * (1.0 + best_d) or best_d == np.inf:
@@ -331,7 +340,7 @@ def _project_kernel(points, u_ref, has_ref, window, brk, coef, leaf_lo, leaf_hi,
                 # zero speed: tangent direction from the first non-zero derivative
                 tx = out[2, 0]
                 ty = out[2, 1]
-                if best_u >= u1:
+                if best_u >= d_u1:
                     side = -1.0
                 if tx == 0.0 and ty == 0.0:
                     tx = out[3, 0]
@@ -523,7 +532,8 @@ class Projector:
         self._default_window = (u1 - u0) / max(1, brk.size - 1)
         logger.debug("projector: %d pieces, %d tree levels", self.n_pieces, sizes.size)
 
-    def project(self, points, u_ref=None, *, window_u: float | None = None) -> Projection:
+    def project(self, points, u_ref=None, *, window_u: float | None = None,
+                within_u=None) -> Projection:
         """Signed minimum distance and foot point for each point.
 
         Parameters
@@ -535,6 +545,12 @@ class Projector:
         window_u : float, optional
             Half-width of the local search window, parameter units; default
             the mean knot-span width.
+        within_u : tuple of (array_like, array_like), optional
+            ``(lo, hi)``, shape (N,) each: search only the part of the curve with
+            parameter in ``[lo, hi]`` for each point (the distance to that part,
+            e.g. the branch of the reference point where the curve crosses
+            itself; :func:`optimizer.contour.actual_errors`). The certificate
+            holds within the bounds.
 
         Returns
         -------
@@ -555,13 +571,23 @@ class Projector:
             ref = np.ascontiguousarray(np.broadcast_to(np.asarray(u_ref, dtype=float), (n,)))
             has_ref = True
         window = self._default_window if window_u is None else float(window_u)
+        if within_u is None:
+            lo_b = hi_b = np.zeros(1)
+            has_bounds = False
+        else:
+            lo_b = np.ascontiguousarray(np.broadcast_to(np.asarray(within_u[0], float), (n,)))
+            hi_b = np.ascontiguousarray(np.broadcast_to(np.asarray(within_u[1], float), (n,)))
+            if np.any(hi_b < lo_b):
+                raise ValueError("within_u: every lo must be <= its hi")
+            has_bounds = True
         out_u = np.empty(n)
         out_foot = np.empty((n, dim))
         out_dist = np.empty(n)
         _project_kernel(pts2, ref, has_ref, window, self._brk, self._coef, self._leaf_lo,
                         self._leaf_hi, self._leaf_p0, self._leaf_p1, self._leaf_rad,
                         self._node_center, self._node_radius,
-                        self._level_offset, self._level_size, out_u, out_foot, out_dist)
+                        self._level_offset, self._level_size, out_u, out_foot, out_dist,
+                        lo_b, hi_b, has_bounds)
         if dim != 2:
             out_dist = np.abs(out_dist)
         if single:

@@ -170,6 +170,32 @@ def test_actual_errors_on_the_twin_are_exact():
     assert act.max_contour_error_mm > 0
 
 
+def test_actual_errors_stay_on_the_reference_branch_where_the_butterfly_crosses_itself():
+    """At full limits the butterfly's contour error reaches 0.35 mm; next to its
+    self-crossings the actual point can be nearer the other branch. The exact error is
+    measured on the reference's branch, so it follows the closed-form estimate from the
+    true following errors there instead of jumping sign for a sample."""
+    from models.twin import MachineParams, simulate_machine
+    from optimizer.contour import actual_errors
+    from optimizer.examples import butterfly_curve
+    from optimizer.limits import MachineLimits
+    from optimizer.pipeline import jerk_limited_profile
+    from optimizer.profile import axis_setpoints
+
+    c = butterfly_curve()
+    prof = jerk_limited_profile(c, MachineLimits()).profile
+    sp = axis_setpoints(c, prof)
+    run = simulate_machine(MachineParams.default(), sp.x_mm, sp.y_mm, seed=0)
+    act = actual_errors(c, prof, run.x_mm, run.y_mm)
+    e = np.column_stack([act.ex_mm, act.ey_mm])
+    est = estimate_along(c, sp.u, e)
+    whole = c.project(np.column_stack([run.x_mm, run.y_mm]), u_ref=sp.u).distance
+    assert act.max_contour_error_mm > 0.2
+    jumps = np.abs(np.abs(whole) - np.abs(act.contour_mm))
+    assert jumps.max() > 0.05              # the whole-curve distance does jump
+    assert np.max(np.abs(est - act.contour_mm)) < 0.005
+
+
 def test_zero_speed_cusp_limit():
     e = np.array([[0.3, -0.4], [0.3, -0.4]])
     t = np.array([[1.0, 0.0], [1.0, 0.0]])

@@ -267,3 +267,46 @@ def test_points_just_after_a_zero_speed_start_of_a_closed_curve():
     pts = np.asarray(curve(u))[:, :2] + offsets * np.asarray(g.normal)[:, :2]
     pr = assert_matches_brute_force(curve, pts, u_ref=u)
     assert np.all(pr.u < 0.5 * (curve.domain[0] + curve.domain[1]))   # the start branch
+
+
+def _brute_force_on(curve: Nurbs, q: np.ndarray, lo: float, hi: float) -> float:
+    """Minimum distance from q to C([lo, hi]): dense samples, then golden section."""
+    us = np.linspace(lo, hi, 20_001)
+    d = np.linalg.norm(curve(us) - q, axis=1)
+    k = int(np.argmin(d))
+    a, b = us[max(k - 1, 0)], us[min(k + 1, us.size - 1)]
+    for _ in range(80):
+        c, e = b - _GOLDEN * (b - a), a + _GOLDEN * (b - a)
+        if np.linalg.norm(curve(c) - q) < np.linalg.norm(curve(e) - q):
+            b = e
+        else:
+            a = c
+    return float(min(np.linalg.norm(curve(0.5 * (a + b)) - q), d[0], d[-1]))
+
+
+def test_within_u_keeps_the_reference_branch_at_self_intersections():
+    """Near a crossing of the butterfly a point 0.3 mm off one branch can be nearer the
+    other; within_u measures the distance to the reference's own branch."""
+    curve = butterfly_curve()
+    table = curve.arc_length
+    rng = np.random.default_rng(23)
+    s = np.linspace(0, table.length_mm, int(table.length_mm / 0.5) + 2)
+    xs = curve(table.u_of_s(s))
+    pairs = cKDTree(xs).query_pairs(0.5, output_type="ndarray")
+    pairs = pairs[np.abs(s[pairs[:, 0]] - s[pairs[:, 1]]) > 5.0]
+    pick = pairs[rng.integers(0, pairs.shape[0], 120), 0]
+    s_ref = s[pick]
+    pts = xs[pick] + rng.normal(0, 0.3, (pick.size, 2))
+    lo = table.u_of_s(np.clip(s_ref - 2.0, 0, table.length_mm))
+    hi = table.u_of_s(np.clip(s_ref + 2.0, 0, table.length_mm))
+    u_ref = table.u_of_s(s_ref)
+    branch = curve.project(pts, u_ref=u_ref, within_u=(lo, hi))
+    whole = curve.project(pts, u_ref=u_ref)
+    assert np.all((branch.u >= lo) & (branch.u <= hi))
+    assert np.all(np.abs(branch.distance) >= np.abs(whole.distance) - 1e-12)
+    assert np.sum(np.abs(branch.distance) > np.abs(whole.distance) + 1e-3) >= 10
+    ref = np.array([_brute_force_on(curve, q, a, b) for q, a, b in zip(pts, lo, hi,
+                                                                        strict=True)])
+    np.testing.assert_allclose(np.abs(branch.distance), ref, atol=1e-9)
+    with pytest.raises(ValueError, match="within_u"):
+        curve.project(pts[:2], within_u=(hi[:2], lo[:2]))
