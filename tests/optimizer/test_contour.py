@@ -193,7 +193,7 @@ def test_actual_errors_stay_on_the_reference_branch_where_the_butterfly_crosses_
     assert act.max_contour_error_mm > 0.2
     jumps = np.abs(np.abs(whole) - np.abs(act.contour_mm))
     assert jumps.max() > 0.05              # the whole-curve distance does jump
-    assert np.max(np.abs(est - act.contour_mm)) < 0.005
+    assert np.max(np.abs(est - act.contour_mm)) < 0.001   # measured 0.11 um
 
 
 def test_zero_speed_cusp_limit():
