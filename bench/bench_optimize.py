@@ -12,8 +12,9 @@ Columns, per path and tolerance:
 - ``kin``: toppra under axis velocity/acceleration limits (unbounded jerk);
 - ``jerk``: the jerk-limited kinematic profile (``stages.jerk_limited_method``:
   the NLP without the model, or the first pass without the contour check);
-- ``override``: the jerk-limited profile with all limits scaled by one factor
-  (a feed override), bisection on the factor until the twin's actual max
+- ``override``: the jerk-limited profile (``jerk_limited_segment``: interior
+  corners planned as stops, as the optimizer does) with all limits scaled by
+  one factor (a feed override), bisection on the factor until the twin's actual max
   contour error is within the tolerance (12 steps);
 - ``ours``: :func:`optimizer.pipeline.optimize_program`; predicted max contour
   error, actual (twin, exact projection) max contour error, solve time,
@@ -42,7 +43,7 @@ from optimizer.examples import butterfly_curve  # noqa: E402
 from optimizer.formats import load_toolpath  # noqa: E402
 from optimizer.limits import MachineLimits  # noqa: E402
 from optimizer.pipeline import (  # noqa: E402
-    jerk_limited_profile,
+    jerk_limited_segment,
     load_default_model,
     optimize_program,
 )
@@ -68,7 +69,7 @@ def feed_override(curves, limits: MachineLimits, tol: float, use_nlp: bool, step
     """Largest one-factor override whose jerk-limited profiles hold ``tol`` on the twin."""
     def run(f: float):
         lim = limits.scaled(f)
-        profs = [jerk_limited_profile(c, lim, use_nlp=use_nlp).profile for c in curves]
+        profs = [jerk_limited_segment(c, lim, use_nlp=use_nlp) for c in curves]
         return twin_max(curves, profs), profs
 
     err, profs = run(1.0)

@@ -101,6 +101,7 @@ __all__ = [
     "first_pass",
     "geometric_jerk_cap_mm_s",
     "jerk_limited_profile",
+    "jerk_limited_segment",
     "load_default_model",
     "model_margin_mm",
     "nlp_budget_s",
@@ -1004,6 +1005,30 @@ def _join(pieces: list[tuple[float, TimedProfile]], dwell_samples: int) -> Timed
         if k < len(pieces) - 1:
             parts.append(np.full(dwell_samples, s[-1]))
     return TimedProfile(T, np.concatenate(parts))
+
+
+def jerk_limited_segment(
+    curve: Any, limits: MachineLimits, *, use_nlp: bool = USE_NLP_DEFAULT
+) -> TimedProfile:
+    """The jerk-limited kinematic profile of a whole segment, interior corners as stops.
+
+    What :func:`optimize_segment` reports as the jerk-limited baseline: each
+    rest-to-rest piece between corners (:func:`corner_arc_lengths`) gets
+    :func:`jerk_limited_profile`, joined by a dwell of ``CORNER_DWELL_S``.
+
+    Raises
+    ------
+    JerkLimitFailed
+        A piece has no profile within the limits.
+    """
+    corners = corner_arc_lengths(curve)
+    bounds = np.concatenate([[0.0], corners, [float(curve.length)]])
+    pieces = []
+    for s0, s1 in zip(bounds[:-1], bounds[1:], strict=True):
+        span = curve if len(bounds) == 2 else CurveSpan(curve, s0, s1)
+        pieces.append((float(s0), jerk_limited_profile(span, limits, use_nlp=use_nlp).profile))
+    T = pieces[0][1].sample_period_s
+    return _join(pieces, int(round(CORNER_DWELL_S / T)))
 
 
 def optimize_segment(

@@ -201,6 +201,13 @@ def test_interior_corner_is_a_stop_and_limits_hold(model):
     assert at_corner.sum() >= 80  # at rest at the corner for the 20 ms dwell
     assert np.all(np.isfinite(res.predicted.contour_mm))
     json.dumps(res.to_dict(), allow_nan=False)
+    # the jerk-limited baseline of the whole segment stops at the corner too
+    from optimizer.pipeline import jerk_limited_segment
+
+    jl = jerk_limited_segment(curve, LIMITS, use_nlp=False)
+    assert jl.duration_s == pytest.approx(res.baseline.jerk_limited_cycle_time_s, abs=1e-9)
+    assert_within_limits(curve, jl, LIMITS)
+    assert (np.abs(jl.s_mm - corners[0]) < 1e-9).sum() >= 80
 
 
 def test_a_feature_finer_than_the_grid_is_reported_not_hidden(model):
