@@ -835,6 +835,33 @@ class CurveSpan:
         return getattr(self._curve, name)
 
 
+def _least_speed_u(curve: Any, lo: float, hi: float, iterations: int = 80) -> float:
+    """Parameter of the smallest parametric speed ``|C'(u)|`` on ``[lo, hi]`` (golden section).
+
+    A cusp inside a knot span (``C' = 0``, the tangent reverses) found between two
+    samples 0.05 mm apart is placed where the curve stops, so the pieces planned on
+    either side end exactly there.
+    """
+    golden = (math.sqrt(5.0) - 1.0) / 2.0
+
+    def speed(u: float) -> float:
+        return float(np.linalg.norm(np.asarray(curve(np.array([u]), 1))[0]))
+
+    a, b = float(lo), float(hi)
+    c, d = b - golden * (b - a), a + golden * (b - a)
+    fc, fd = speed(c), speed(d)
+    for _ in range(iterations):
+        if fc < fd:
+            b, d, fd = d, c, fc
+            c = b - golden * (b - a)
+            fc = speed(c)
+        else:
+            a, c, fc = c, d, fd
+            d = a + golden * (b - a)
+            fd = speed(d)
+    return 0.5 * (a + b)
+
+
 def corner_arc_lengths(curve: Any, *, angle_deg: float = 2.0, step_mm: float = 0.05) -> np.ndarray:
     """Arc lengths of the interior corners (tangent discontinuities) of ``curve``, mm.
 
@@ -861,8 +888,9 @@ def corner_arc_lengths(curve: Any, *, angle_deg: float = 2.0, step_mm: float = 0
     t = np.asarray(g.tangent, dtype=float)[:, :2]
     turn = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", t[:-1], t[1:]), -1.0, 1.0)))
     for k in np.flatnonzero(turn > 30.0):
-        pair = [k, k + 1]
-        out.append(float(s[pair[int(np.argmin(np.asarray(g.speed_mm)[pair]))]]))
+        # refine to the parameter of least speed |C'(u)| between the neighbours
+        lo_u, hi_u = curve.arc_length.u_of_s(np.array([s[max(k - 1, 0)], s[min(k + 2, n - 1)]]))
+        out.append(float(curve.arc_length.s_of_u(_least_speed_u(curve, lo_u, hi_u))))
     out = sorted(x for x in out if 0.05 < x < L - 0.05)
     merged: list[float] = []
     for x in out:
