@@ -63,7 +63,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from optimizer.profile import TimedProfile, axis_setpoints
+from optimizer.profile import Setpoints, TimedProfile, axis_setpoints
 
 __all__ = [
     "ActualErrors",
@@ -225,7 +225,9 @@ def predict_axis_errors(model: ErrorModel, velocity_mm_s: np.ndarray) -> np.ndar
     return np.column_stack([ex, ey])
 
 
-def predict_errors(curve: Any, profile: TimedProfile, model: ErrorModel) -> PredictedErrors:
+def predict_errors(
+    curve: Any, profile: TimedProfile, model: ErrorModel, *, setpoints: Setpoints | None = None
+) -> PredictedErrors:
     """Predicted following errors and contour error of ``profile`` on ``curve``.
 
     The axis setpoints of the profile give the velocity demands (backward
@@ -242,8 +244,10 @@ def predict_errors(curve: Any, profile: TimedProfile, model: ErrorModel) -> Pred
     model : models.narx.MachineModel
         ``model.x.simulate(u)`` / ``model.y.simulate(u)``: velocity demand
         in mm/s -> following error in mm.
+    setpoints : Setpoints, optional
+        ``axis_setpoints(curve, profile)`` when the caller has it already.
     """
-    sp = axis_setpoints(curve, profile)
+    sp = axis_setpoints(curve, profile) if setpoints is None else setpoints
     e = predict_axis_errors(model, sp.velocity_mm_s)
     contour = estimate_along(curve, sp.u, e)
     return PredictedErrors(e[:, 0], e[:, 1], contour)

@@ -235,9 +235,14 @@ class LimitCheck:
         return float(self.ratio.max()) if self.ratio.size else 0.0
 
 
-def check_limits(curve: Any, profile: TimedProfile, limits: MachineLimits) -> LimitCheck:
-    """Check every sample's backward-difference v, a, j (both axes) and the feed limit."""
-    sp = axis_setpoints(curve, profile)
+def check_limits(
+    curve: Any, profile: TimedProfile, limits: MachineLimits, *, setpoints: Any = None
+) -> LimitCheck:
+    """Check every sample's backward-difference v, a, j (both axes) and the feed limit.
+
+    ``setpoints``: ``axis_setpoints(curve, profile)`` when the caller has it already.
+    """
+    sp = axis_setpoints(curve, profile) if setpoints is None else setpoints
     lim = np.array([[ax.v_max_mm_s, ax.a_max_mm_s2, ax.jerk_max_mm_s3] for ax in limits.axes])
     r = np.stack(
         [
@@ -355,6 +360,8 @@ def _lower_cap(
 #: profile that holds, and how many in a row without a faster profile end it.
 REFINE_ITERATIONS = 20
 REFINE_PATIENCE = 5
+#: A refinement iteration counts as progress when it shortens the profile by this fraction.
+REFINE_MIN_GAIN = 1e-4
 #: Largest raise of the cap per refinement iteration, and the slack needed for one.
 RAISE_MAX = 1.25
 RAISE_BELOW = 0.995
@@ -565,8 +572,9 @@ def first_pass(
     it = 0
     for it in range(1, max_iterations + refine_iterations + 1):
         prof = smooth_profile(base_profile, m)
-        lc = check_limits(curve, prof, limits)
-        pred = predict_errors(curve, prof, model) if model is not None else None
+        sp = axis_setpoints(curve, prof)
+        lc = check_limits(curve, prof, limits, setpoints=sp)
+        pred = predict_errors(curve, prof, model, setpoints=sp) if model is not None else None
         s = prof.s_mm
         feed = prof.feed_mm_s
         flagged_s: list[np.ndarray] = []
@@ -605,7 +613,9 @@ def first_pass(
         if accepted[0] is not None:
             refined += 1
         if lc.ok and contour_ok:
-            if accepted[0] is None or prof.duration_s < accepted[0].duration_s * (1 - 1e-4):
+            faster = accepted[0] is None \
+                or prof.duration_s < accepted[0].duration_s * (1 - REFINE_MIN_GAIN)
+            if faster:
                 if accepted[0] is None:
                     logger.debug("first pass holds after %d iterations, T=%.4f s",
                                  it, prof.duration_s)

@@ -296,11 +296,14 @@ def axis_setpoints(curve: Any, profile: TimedProfile) -> Setpoints:
     u = curve.arc_length.u_of_s(s)
     pos = np.asarray(curve(u), dtype=float)
     T = profile.sample_period_s
+    # chained: the same values as backward_difference(pos, T, k) for k = 1, 2, 3
+    vel = backward_difference(pos, T, 1)
+    acc = backward_difference(vel, T, 1)
     return Setpoints(
         t_s=profile.t_s,
         position_mm=pos,
-        velocity_mm_s=backward_difference(pos, T, 1),
-        acceleration_mm_s2=backward_difference(pos, T, 2),
-        jerk_mm_s3=backward_difference(pos, T, 3),
+        velocity_mm_s=vel,
+        acceleration_mm_s2=acc,
+        jerk_mm_s3=backward_difference(acc, T, 1),
         u=u,
     )
