@@ -359,9 +359,12 @@ def _lower_cap(
 #: Refinement of the first pass (see :func:`first_pass`): iterations after the first
 #: profile that holds, and how many in a row without a faster profile end it.
 REFINE_ITERATIONS = 20
-REFINE_PATIENCE = 5
-#: A refinement iteration counts as progress when it shortens the profile by this fraction.
-REFINE_MIN_GAIN = 1e-4
+REFINE_PATIENCE = 3
+#: A refinement iteration counts as progress when it shortens the profile by this
+#: fraction (a faster profile is kept either way); REFINE_PATIENCE iterations in a row
+#: without progress end the refinement. On the butterfly at 0.02 mm the last 0.1 % took a
+#: third of the iterations, more of them on longer paths.
+REFINE_MIN_GAIN = 1e-3
 #: Largest raise of the cap per refinement iteration, and the slack needed for one.
 RAISE_MAX = 1.25
 RAISE_BELOW = 0.995
@@ -529,7 +532,8 @@ def first_pass(
         (:func:`_raise_cap`); where a raise breaks a limit or the tolerance, the
         cap goes back to the one that held and stays there
         (:func:`_revert_cap`). The fastest profile that holds is kept; they
-        stop after :data:`REFINE_PATIENCE` iterations without a faster one.
+        stop after :data:`REFINE_PATIENCE` iterations without progress
+        (:data:`REFINE_MIN_GAIN`).
     window_fraction : float
         Width of the jerk filter as a fraction of ``2 a_max / j_max``
         (:data:`JERK_WINDOW_FRACTIONS`).
@@ -613,21 +617,21 @@ def first_pass(
         if accepted[0] is not None:
             refined += 1
         if lc.ok and contour_ok:
-            faster = accepted[0] is None \
-                or prof.duration_s < accepted[0].duration_s * (1 - REFINE_MIN_GAIN)
-            if faster:
+            if accepted[0] is None or prof.duration_s < accepted[0].duration_s:
+                gain = (1.0 if accepted[0] is None
+                        else 1.0 - prof.duration_s / accepted[0].duration_s)
                 if accepted[0] is None:
                     logger.debug("first pass holds after %d iterations, T=%.4f s",
                                  it, prof.duration_s)
                 accepted = (prof, pred)
                 accepted_cap = cap
-                no_gain = 0
+                no_gain = 0 if gain >= REFINE_MIN_GAIN else no_gain + 1
             else:
                 no_gain += 1
             if not refine:
                 break
-        elif accepted[0] is not None:
-            no_gain += 1
+        # (a refinement try that broke a limit or the tolerance is reverted and frozen
+        # there: not progress, but not a sign of convergence either)
         if accepted[0] is not None and (refined >= refine_iterations
                                         or no_gain >= REFINE_PATIENCE):
             break
