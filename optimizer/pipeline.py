@@ -506,7 +506,7 @@ def first_pass(
     max_iterations: int = 40,
     deadline: float | None = None,
     initial_cap_mm_s: np.ndarray | None = None,
-    refine_iterations: int = REFINE_ITERATIONS,
+    refine_iterations: int | None = None,
     window_fraction: float = 1.0,
 ) -> FirstPass:
     """Lower the toppra feed cap until the filtered profile passes every check.
@@ -526,8 +526,9 @@ def first_pass(
         ``time.perf_counter()`` value after which the pass stops.
     initial_cap_mm_s : ndarray, shape (M,), optional
         Start from this cap (e.g. the limit-only pass's final cap).
-    refine_iterations : int
-        With a model and a target: once a profile holds, up to this many more
+    refine_iterations : int, optional
+        Default :data:`REFINE_ITERATIONS`. With a model and a target: once a
+        profile holds, up to this many more
         iterations raise the cap where the predicted error has slack
         (:func:`_raise_cap`); where a raise breaks a limit or the tolerance, the
         cap goes back to the one that held and stays there
@@ -563,6 +564,7 @@ def first_pass(
         return profile_from_feed_table(grid, feed_grid, sample_period_s=T)
 
     ceiling = cap.copy()
+    refine_iterations = REFINE_ITERATIONS if refine_iterations is None else refine_iterations
     frozen = np.zeros(cap.shape, dtype=bool)
     refine = model is not None and target_mm is not None and refine_iterations > 0
     base_profile = timed(cap)
