@@ -257,6 +257,8 @@ def predict_errors(
 #: BRANCH_REACH_MM`` of arc length around the reference point (its branch).
 BRANCH_REACH = 3.0
 BRANCH_REACH_MM = 1.0
+#: ... extended back to the reference of this long ago, s (50x the default twin's lag).
+BRANCH_LAG_S = 0.05
 
 
 def actual_errors(
@@ -278,8 +280,9 @@ def actual_errors(
         Following errors ``reference - actual`` and the exact signed contour
         error: the distance from the actual point to the curve within
         ``BRANCH_REACH * |e| + BRANCH_REACH_MM`` of arc length around the
-        reference point (Newton from the reference parameter, certified within
-        that part), positive on the normal side.
+        reference point, and back to the reference of ``BRANCH_LAG_S`` before
+        (Newton from the reference parameter, certified within that part),
+        positive on the normal side.
     """
     sp = axis_setpoints(curve, profile)
     actual = np.column_stack([np.asarray(x_mm, dtype=float), np.asarray(y_mm, dtype=float)])
@@ -295,7 +298,11 @@ def actual_errors(
     L = float(curve.length)
     reach = BRANCH_REACH * np.hypot(e[:, 0], e[:, 1]) + BRANCH_REACH_MM
     s_ref = profile.s_mm
-    lo = curve.arc_length.u_of_s(np.clip(s_ref - reach, 0.0, L))
+    # ... and back to where the reference was BRANCH_LAG_S ago: along a hairpin the tool
+    # lags further along the path than |e|
+    k_lag = max(1, int(round(BRANCH_LAG_S / profile.sample_period_s)))
+    s_past = s_ref[np.maximum(np.arange(s_ref.size) - k_lag, 0)]
+    lo = curve.arc_length.u_of_s(np.clip(np.minimum(s_ref - reach, s_past), 0.0, L))
     hi = curve.arc_length.u_of_s(np.clip(s_ref + reach, 0.0, L))
     proj = curve.project(actual, u_ref=sp.u, within_u=(lo, hi))
     return ActualErrors(e[:, 0], e[:, 1], np.asarray(proj.distance, dtype=float))

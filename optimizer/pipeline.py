@@ -646,6 +646,10 @@ def first_pass(
             new_cap, frozen = _revert_cap(
                 cap, accepted_cap, frozen, grid, np.concatenate(flagged_s),
                 2.0 * np.concatenate(backs), 2.0 * np.concatenate(aheads))
+            if np.array_equal(new_cap, cap):
+                # the raise that did it lies outside the revert windows: back to the
+                # cap that held everywhere
+                new_cap = accepted_cap
         elif accepted[0] is not None and ac is not None:
             new_cap = _raise_cap(cap, ceiling, frozen, grid, s, ac, target_mm, m, T)
         elif flagged_s:
@@ -903,7 +907,10 @@ def corner_arc_lengths(curve: Any, *, angle_deg: float = 2.0, step_mm: float = 0
     g = curve.geometry(curve.arc_length.u_of_s(s))
     t = np.asarray(g.tangent, dtype=float)[:, :2]
     turn = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", t[:-1], t[1:]), -1.0, 1.0)))
+    at_knots = np.asarray(out)
     for k in np.flatnonzero(turn > 30.0):
+        if at_knots.size and np.min(np.abs(at_knots - s[k])) <= 0.5:
+            continue  # a corner at a knot is exact; the samples only saw it
         # refine to the parameter of least speed |C'(u)| between the neighbours
         lo_u, hi_u = curve.arc_length.u_of_s(np.array([s[max(k - 1, 0)], s[min(k + 2, n - 1)]]))
         out.append(float(curve.arc_length.s_of_u(_least_speed_u(curve, lo_u, hi_u))))
@@ -993,7 +1000,7 @@ def _optimize_span(
                      else predict_errors(curve, start, model)).max_contour_error_mm
         probe = ({} if start_max <= target
                  else slow_motion_probe(curve, start, model, PROBE_HOPELESS * target))
-        if start is jl_profile:
+        if fraction == jl.window_fraction:
             stages["slow_motion_probe_mm"] = probe
         probe_values.extend(probe.values())
         hopeless = bool(probe) and min(probe.values()) > PROBE_HOPELESS * target

@@ -575,10 +575,17 @@ class Projector:
             lo_b = hi_b = np.zeros(1)
             has_bounds = False
         else:
-            lo_b = np.ascontiguousarray(np.broadcast_to(np.asarray(within_u[0], float), (n,)))
-            hi_b = np.ascontiguousarray(np.broadcast_to(np.asarray(within_u[1], float), (n,)))
+            lo_b = np.broadcast_to(np.asarray(within_u[0], float), (n,))
+            hi_b = np.broadcast_to(np.asarray(within_u[1], float), (n,))
+            d0, d1 = self._curve.domain
+            if not (np.all(np.isfinite(lo_b)) and np.all(np.isfinite(hi_b))):
+                raise ValueError("within_u: bounds must be finite")
             if np.any(hi_b < lo_b):
                 raise ValueError("within_u: every lo must be <= its hi")
+            if np.any(hi_b < d0) or np.any(lo_b > d1):
+                raise ValueError(f"within_u: bounds outside the domain [{d0:g}, {d1:g}]")
+            lo_b = np.ascontiguousarray(np.clip(lo_b, d0, d1))
+            hi_b = np.ascontiguousarray(np.clip(hi_b, d0, d1))
             has_bounds = True
         out_u = np.empty(n)
         out_foot = np.empty((n, dim))

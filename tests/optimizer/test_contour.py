@@ -204,3 +204,22 @@ def test_zero_speed_cusp_limit():
     np.testing.assert_allclose(est, [-0.5, 0.5])
     big = contour_error_estimate(e, t, n, np.array([1e12, -1e12]))
     np.testing.assert_allclose(big, est, atol=1e-9)
+
+
+def test_actual_errors_follow_a_tool_lagging_along_a_hairpin():
+    """A 0.4 mm hairpin run with the actual point = the reference 30 ms earlier: the tool is
+    on the path, 3 mm of arc behind; the branch window reaches back in time to find it."""
+    from optimizer.contour import actual_errors
+    from optimizer.profile import TimedProfile, axis_setpoints
+
+    cp = np.array([(0, 0), (5, 0), (10, 0), (10.4, 0.2), (10, 0.4), (5, 0.4), (0, 0.4)], float)
+    knots = np.concatenate([[0.0] * 4, np.linspace(0, 1, 5)[1:-1], [1.0] * 4])
+    c = Nurbs(cp, 3, None, knots)
+    T = 250e-6
+    prof = TimedProfile(T, np.minimum(100.0 * np.arange(0, c.length / 100.0 + 0.05, T), c.length))
+    sp = axis_setpoints(c, prof)
+    d = int(round(0.03 / T))
+    act = np.vstack([np.repeat(sp.position_mm[:1], d, 0), sp.position_mm[:-d]])
+    ae = actual_errors(c, prof, act[:, 0], act[:, 1])
+    assert np.max(np.hypot(ae.ex_mm, ae.ey_mm)) > 2.9
+    assert np.max(np.abs(ae.contour_mm)) < 1e-9

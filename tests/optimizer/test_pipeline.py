@@ -293,3 +293,17 @@ def test_a_near_cusp_passes_under_a_low_override():
         fp = first_pass(seg.curve, lim, kinematic_baseline(seg.curve, lim))
         assert fp.profile is not None
         assert_within_limits(seg.curve, fp.profile, lim)
+
+
+def test_a_knot_corner_is_kept_exact_when_the_turn_samples_see_it_early():
+    """Speed still rising into a corner at a triple knot: the least-speed search over the
+    turn samples lands 0.1 mm early; the knot's own arc length must win (found in review)."""
+    from optimizer.nurbs import Nurbs
+    from optimizer.pipeline import corner_arc_lengths, jerk_limited_segment
+
+    c = Nurbs([[0, 0], [1, 0], [1.1, 0], [5, 0], [5, 10], [5, 11], [5, 12]], 3, None,
+              [0, 0, 0, 0, 1, 1, 1, 2, 2, 2, 2])
+    corners = corner_arc_lengths(c)
+    np.testing.assert_allclose(corners, [5.0], atol=1e-9)
+    prof = jerk_limited_segment(c, LIMITS, use_nlp=False)
+    assert_within_limits(c, prof, LIMITS)

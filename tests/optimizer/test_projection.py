@@ -310,3 +310,15 @@ def test_within_u_keeps_the_reference_branch_at_self_intersections():
     np.testing.assert_allclose(np.abs(branch.distance), ref, atol=1e-9)
     with pytest.raises(ValueError, match="within_u"):
         curve.project(pts[:2], within_u=(hi[:2], lo[:2]))
+
+
+def test_within_u_outside_the_domain_or_not_finite_is_refused():
+    curve = circle(10.0)
+    q = np.array([[0.0, 12.0]])
+    with pytest.raises(ValueError, match="outside the domain"):
+        curve.project(q, u_ref=0.25, within_u=([2.0], [3.0]))
+    with pytest.raises(ValueError, match="finite"):
+        curve.project(q, within_u=([np.nan], [0.5]))
+    # bounds reaching past the ends are clipped to the domain
+    pr = curve.project(q, u_ref=0.25, within_u=([-1.0], [0.5]))
+    assert 0.0 <= pr.u[0] <= 0.5 and pr.distance[0] == pytest.approx(-2.0)
