@@ -163,8 +163,9 @@ class NlpOptions:
     max_iter : int
         IPOPT iteration limit per solve; a window that does not converge follows the
         reference. Measured on the butterfly (bench_nlp, 1024/512 windows): 60 gives
-        34 s CPU and a 3.589 s cycle (10 of 26 windows fall back), 200 gives 82 s CPU
-        and 3.411 s (9 fall back); the first pass is 4.083 s.
+        30.9 s CPU and a 3.566 s cycle (13 of 26 windows fall back) from today's first
+        pass of 4.029 s; an earlier measurement from a 4.083 s first pass: 60 gave 34 s
+        CPU and 3.589 s, 200 gave 82 s CPU and 3.411 s (9 fall back).
     tol : float
         IPOPT tolerance.
     jit : bool

@@ -116,11 +116,10 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 #: Whether the pipeline calls :mod:`optimizer.nlp` unless told otherwise. Off for
-#: now: without ``optimizer.nlp_contour`` the NLP has no contour constraint (the
-#: polish cannot run), and on the butterfly its jerk-limited solve gave a 1.6 %
-#: shorter profile for 26 s of solve (RTF 6), and after its last update ran over
-#: 12 minutes against a 5 s budget (bench/bench_optimize.py --nlp). The call
-#: sites are ready; flip this when the NLP is.
+#: now: on the butterfly its kinematic solve gives an 11 % shorter profile than the
+#: first pass (3.566 against 4.029 s) for 30.9 s of CPU, 8.7 s per second of motion
+#: (bench/bench_nlp.py --turns 1), far from the real-time budget the pipeline gives
+#: it (:func:`nlp_budget_s`). The call sites are ready; flip this when the NLP is.
 USE_NLP_DEFAULT = False
 
 #: Smallest feed cap the first pass goes down to, mm/s, at the default limits; under
