@@ -24,7 +24,11 @@ Then solve time against path length (butterfly with 1, 2, 4 turns; best of 3 run
 the 4-turn fit has two tangent discontinuities, planned as stops).
 
 Run: .venv/bin/python bench/bench_optimize.py [--model DIR] [--files a.ngc ...]
-     [--tolerances 0.02 0.05 0.1] [--nlp] [--no-override] [--no-scaling]
+     [--tolerances 0.02 0.05 0.1] [--nlp] [--no-override] [--no-scaling] [--only-scaling]
+
+Without ``--files``, every program in the shared folder (the README's table: about 15 min
+of one core for the table, 5 more for the scaling rows; the README's run split the files
+over two processes).
 """
 
 from __future__ import annotations
@@ -51,8 +55,8 @@ from optimizer.program import Program, Segment  # noqa: E402
 from optimizer.verify import verify_on_twin  # noqa: E402
 
 LINUXCNC = Path(__file__).resolve().parents[1].parent / "shared" / "toolpaths" / "linuxcnc"
-DEFAULT_FILES = ["g6_curva_stella_v1.ngc", "g6_curva_mazatrol_v1-xy.ngc",
-                 "g6_curva_chitarra_v1.ngc", "g5_butterfly-xy.ngc"]
+#: Every shared LinuxCNC program (the README's table).
+DEFAULT_FILES = sorted(p.name for p in LINUXCNC.glob("*.ngc"))
 
 
 def scaled_program(program: Program, extent_mm: float = 1000.0) -> Program:
