@@ -97,20 +97,12 @@ def feed_override(curves, limits: MachineLimits, tol: float, use_nlp: bool, step
 
 def arx_stand_in():
     """Linear ARX per axis on a twin identification run (first half fits, second validates)."""
-    from models.artifacts import MachineModel
-    from models.linear_arx import ArxRegressor
-    from models.traces import following_error, velocity_demand
+    from models.fit import fit_arx_model
     from optimizer.excitation import identification_run
     from optimizer.verify import run_identification
 
-    tr = run_identification(identification_run(120_000, seed=5))
-    T = float(tr.t_s[1] - tr.t_s[0])
-    n = tr.t_s.size // 2
-    regs = []
-    for ref, act in ((tr.x_ref_mm, tr.x_mm), (tr.y_ref_mm, tr.y_mm)):
-        u, y = velocity_demand(ref, T), following_error(ref, act)
-        regs.append(ArxRegressor().fit(u[:n], y[:n], u[n:], y[n:]))
-    model = MachineModel.from_regressors(*regs, name="arx-stand-in")
+    model = fit_arx_model(run_identification(identification_run(120_000, seed=5)),
+                          name="arx-stand-in")
     print(f"stand-in ARX: validation free-run MSE {model.validation_mse_mm2}", flush=True)
     return model
 

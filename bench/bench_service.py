@@ -43,20 +43,12 @@ def free_port() -> int:
 
 def fit_arx(out_dir: Path) -> None:
     """A linear ARX model per axis on a 120k-sample twin identification run."""
-    from models.artifacts import MachineModel
-    from models.linear_arx import ArxRegressor
-    from models.traces import following_error, velocity_demand
+    from models.fit import fit_arx_model
     from optimizer.excitation import identification_run
     from optimizer.verify import run_identification
 
     trace = run_identification(identification_run(120_000, seed=5))
-    period_s = float(trace.t_s[1] - trace.t_s[0])
-    half = trace.t_s.size // 2
-    regs = []
-    for ref, act in ((trace.x_ref_mm, trace.x_mm), (trace.y_ref_mm, trace.y_mm)):
-        u, y = velocity_demand(ref, period_s), following_error(ref, act)
-        regs.append(ArxRegressor().fit(u[:half], y[:half], u[half:], y[half:]))
-    MachineModel.from_regressors(*regs, name="arx-bench").save(out_dir)
+    fit_arx_model(trace, name="arx-bench").save(out_dir)
 
 
 def percentile_ms(values: list[float], q: float) -> float:

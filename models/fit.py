@@ -19,7 +19,7 @@ from models.linear_arx import ArxRegressor
 from models.narx import NarxRegressor
 from models.traces import Trace
 
-__all__ = ["FitReport", "fit_machine_model", "trace_sha256"]
+__all__ = ["FitReport", "fit_arx_model", "fit_machine_model", "trace_sha256"]
 
 logger = logging.getLogger(__name__)
 
@@ -134,3 +134,23 @@ def fit_machine_model(
     )
     report = FitReport(fr, sp, arx, times, half, n - half)
     return model, report
+
+
+def fit_arx_model(trace: Trace, *, name: str = "arx") -> MachineModel:
+    """A least-squares linear ARX per axis: first half of ``trace`` fits, second validates.
+
+    Fitted in about a second (no training loop): the stand-in model of tests and
+    benchmarks that must not depend on the shipped NARX, and a linear baseline to
+    compare a trained model with. Validation metrics go into the model card.
+    """
+    half = len(trace.t_s) // 2
+    ux, ex, uy, ey = axis_signals(
+        trace.x_ref_mm, trace.y_ref_mm, trace.x_mm, trace.y_mm, trace.sample_period_s
+    )
+    regs = [ArxRegressor().fit(u[:half], e[:half], u[half:], e[half:])
+            for u, e in ((ux, ex), (uy, ey))]
+    return MachineModel.from_regressors(
+        *regs, name=name, training_data_sha256=trace_sha256(trace),
+        sample_period_s=trace.sample_period_s,
+    )
+

@@ -213,20 +213,12 @@ def arx_model_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     Not the shipped default NARX: a quick stand-in with the same artifact
     format, so the optimize/predict routes run end to end in a few seconds.
     """
-    from models.artifacts import MachineModel
-    from models.linear_arx import ArxRegressor
-    from models.traces import following_error, velocity_demand
+    from models.fit import fit_arx_model
     from optimizer.excitation import identification_run
     from optimizer.verify import run_identification
 
     trace = run_identification(identification_run(60_000, seed=5))
-    period_s = float(trace.t_s[1] - trace.t_s[0])
-    half = trace.t_s.size // 2
-    regressors = []
-    for ref, actual in ((trace.x_ref_mm, trace.x_mm), (trace.y_ref_mm, trace.y_mm)):
-        u, y = velocity_demand(ref, period_s), following_error(ref, actual)
-        regressors.append(ArxRegressor().fit(u[:half], y[:half], u[half:], y[half:]))
-    model = MachineModel.from_regressors(*regressors, name="arx-test")
+    model = fit_arx_model(trace, name="arx-test")
     out = tmp_path_factory.mktemp("models") / "arx-test"
     model.save(out)
     return out
