@@ -261,9 +261,7 @@ def _project_kernel(points, u_ref, has_ref, window, brk, coef, leaf_lo, leaf_hi,
                 if j < leaf_lo.shape[0] and leaf_lo[j] < uu < leaf_hi[j]:
                     skip_leaf = j
         # nearest-first walk of the bounding-circle tree
-        top = n_levels - 1
-        sp = 0
-        stack_level[0] = top
+        stack_level[0] = n_levels - 1
         stack_index[0] = 0
         sp = 1
         while sp > 0:

@@ -6,13 +6,23 @@ import functools
 import json
 import sys
 from collections.abc import Callable
-from typing import Any, TypeVar
+from pathlib import Path
+from typing import Annotated, Any, TypeVar
 
 import typer
 
 from models.errors import ContourfeedError
 
-__all__ = ["app", "user_errors", "echo_json"]
+__all__ = ["ProfileOpt", "ToolpathArg", "app", "echo_json", "user_errors"]
+
+#: The toolpath argument of every command that reads one (formats: optimizer.formats).
+ToolpathArg = Annotated[
+    Path, typer.Argument(help="Toolpath file (.json, .ngc, .nc, .gcode, .tap, .dxf).")
+]
+#: A timed profile for a toolpath (``simulate``, ``predict``).
+ProfileOpt = Annotated[
+    Path, typer.Option("--profile", help="Profile JSON, or a whole optimization result.")
+]
 
 app = typer.Typer(
     name="contourfeed",

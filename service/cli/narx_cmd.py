@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING, Annotated
 import numpy as np
 import typer
 
-from service.cli._app import app, echo_json, user_errors
+from service.cli._app import ProfileOpt, ToolpathArg, app, echo_json, user_errors
 
 if TYPE_CHECKING:
     from optimizer.contour import PredictedErrors
@@ -50,10 +50,8 @@ def train(
 @app.command()
 @user_errors
 def predict(
-    path: Annotated[Path, typer.Argument(help="Toolpath file (.json, .ngc, .dxf).")],
-    profile: Annotated[
-        Path, typer.Option("--profile", help="Profile JSON, or a whole optimization result.")
-    ],
+    path: ToolpathArg,
+    profile: ProfileOpt,
     model: Annotated[
         Path | None, typer.Option("--model", help="Model folder (default: the shipped model).")
     ] = None,

@@ -9,7 +9,7 @@ from typing import Annotated, Any
 
 import typer
 
-from service.cli._app import app, echo_json, user_errors
+from service.cli._app import ToolpathArg, app, echo_json, user_errors
 
 __all__ = ["optimize"]
 
@@ -32,7 +32,7 @@ def _load_model(model_dir: Path | None) -> Any:
 @app.command("optimize")
 @user_errors
 def optimize(
-    path: Annotated[Path, typer.Argument(help="Toolpath file (G-code .ngc, JSON or DXF).")],
+    path: ToolpathArg,
     tolerance: Annotated[float, typer.Option("--tolerance", help="Contour tolerance, mm.")],
     out: Annotated[Path, typer.Option("--out", help="Where to write RESULT.json.")],
     model: Annotated[

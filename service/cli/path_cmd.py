@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Annotated, Any
 
 import numpy as np
@@ -10,7 +9,7 @@ import typer
 
 from optimizer.formats import load_toolpath
 from optimizer.program import Program, Segment
-from service.cli._app import app, echo_json, user_errors
+from service.cli._app import ToolpathArg, app, echo_json, user_errors
 
 __all__ = ["path_app", "program_info", "segment_info"]
 
@@ -75,9 +74,7 @@ def program_info(program: Program) -> dict[str, Any]:
 @path_app.command("info")
 @user_errors
 def info(
-    file: Annotated[
-        Path, typer.Argument(help="Toolpath file (.json, .ngc, .nc, .gcode, .tap, .dxf).")
-    ],
+    file: ToolpathArg,
     fmt: Annotated[
         str | None,
         typer.Option("--format", help="json, gcode or dxf (default: from the file suffix)."),

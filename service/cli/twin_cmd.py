@@ -11,7 +11,7 @@ import numpy as np
 import typer
 
 from models.constants import IDENTIFICATION_SAMPLES
-from service.cli._app import app, echo_json, user_errors
+from service.cli._app import ProfileOpt, ToolpathArg, app, echo_json, user_errors
 
 if TYPE_CHECKING:
     from models.twin import MachineParams
@@ -69,10 +69,8 @@ def identify(
 @app.command()
 @user_errors
 def simulate(
-    path: Annotated[Path, typer.Argument(help="Toolpath file (.json, .ngc, .dxf).")],
-    profile: Annotated[
-        Path, typer.Option("--profile", help="Profile JSON, or a whole optimization result.")
-    ],
+    path: ToolpathArg,
+    profile: ProfileOpt,
     segment: Annotated[int, typer.Option(help="Cutting segment the profile belongs to.")] = 0,
     machine: MachineOpt = None,
     out: Annotated[Path | None, typer.Option("--out", help="Write the trace here.")] = None,

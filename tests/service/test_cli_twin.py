@@ -53,14 +53,20 @@ def test_identify_with_machine_override(tmp_path):
             "--machine", str(machine)], "not_a_parameter")
 
 
-def test_simulate_feed_table_profile_and_write_trace(tmp_path):
-    path = TOOLPATHS / "g5_nurbs-xy.ngc"
+def _triangle_feed_profile(path: Path, tmp_path: Path, peak_mm_s: float) -> Path:
+    """A feed table rising to ``peak_mm_s`` at mid-length of the first segment, saved."""
     from optimizer.formats import load_toolpath
 
     length = load_toolpath(path).segments[0].curve.length
     prof = tmp_path / "profile.json"
     prof.write_text(json.dumps({"feed_table": {"s_mm": [0.0, length / 2, length],
-                                               "feed_mm_s": [0.0, 20.0, 0.0]}}))
+                                               "feed_mm_s": [0.0, peak_mm_s, 0.0]}}))
+    return prof
+
+
+def test_simulate_feed_table_profile_and_write_trace(tmp_path):
+    path = TOOLPATHS / "g5_nurbs-xy.ngc"
+    prof = _triangle_feed_profile(path, tmp_path, 20.0)
     out = tmp_path / "run.parquet"
     summary = _ok(["simulate", str(path), "--profile", str(prof), "--out", str(out)])
     assert 0.0 < summary["max_contour_error_mm"] < 0.05
@@ -107,12 +113,7 @@ def test_train_rejects_a_too_short_trace(tmp_path):
 
 def test_predict_with_the_shipped_model_and_bad_model_dirs(tmp_path):
     path = TOOLPATHS / "g5_nurbs-xy.ngc"
-    from optimizer.formats import load_toolpath
-
-    length = load_toolpath(path).segments[0].curve.length
-    prof = tmp_path / "profile.json"
-    prof.write_text(json.dumps({"feed_table": {"s_mm": [0.0, length / 2, length],
-                                               "feed_mm_s": [0.0, 30.0, 0.0]}}))
+    prof = _triangle_feed_profile(path, tmp_path, 30.0)
     out = tmp_path / "errors.csv"
     summary = _ok(["predict", str(path), "--profile", str(prof), "--out", str(out)])
     assert summary["model"] == "default"
