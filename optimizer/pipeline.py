@@ -347,12 +347,21 @@ def _lower_cap(
 ) -> np.ndarray:
     """``cap <= factor * feed`` on ``[s - back, s + ahead]`` around each flagged sample."""
     cap = cap.copy()
-    for s0, f0, fac, b, a in zip(s_at, feed_at, factor, back_mm, ahead_mm, strict=True):
-        lo, hi = np.searchsorted(grid, [s0 - b, s0 + a])
-        hi = max(hi, lo + 1)
-        target = max(floor_mm_s, fac * f0)
+    targets = np.maximum(floor_mm_s, np.asarray(factor) * np.asarray(feed_at))
+    for (lo, hi), target in zip(_grid_windows(grid, s_at, back_mm, ahead_mm), targets,
+                                strict=True):
         cap[lo:hi] = np.minimum(cap[lo:hi], target)
     return cap
+
+
+def _grid_windows(
+    grid: np.ndarray, s_at: np.ndarray, back_mm: np.ndarray, ahead_mm: np.ndarray
+) -> list[tuple[int, int]]:
+    """Index ranges of ``grid`` covering ``[s - back, s + ahead]``, at least one point each."""
+    s_at = np.asarray(s_at, dtype=float)
+    lo = np.searchsorted(grid, s_at - np.asarray(back_mm))
+    hi = np.maximum(np.searchsorted(grid, s_at + np.asarray(ahead_mm)), lo + 1)
+    return list(zip(lo.tolist(), hi.tolist(), strict=True))
 
 
 #: Refinement of the first pass (see :func:`first_pass`): iterations after the first
@@ -383,9 +392,7 @@ def _revert_cap(
     """``cap`` back to ``held_cap`` on ``[s - back, s + ahead]`` around each sample, frozen."""
     cap = cap.copy()
     frozen = frozen.copy()
-    for s0, b, a in zip(s_at, back_mm, ahead_mm, strict=True):
-        lo, hi = np.searchsorted(grid, [s0 - b, s0 + a])
-        hi = max(hi, lo + 1)
+    for lo, hi in _grid_windows(grid, s_at, back_mm, ahead_mm):
         cap[lo:hi] = np.minimum(cap[lo:hi], held_cap[lo:hi])
         frozen[lo:hi] = True
     return cap, frozen
