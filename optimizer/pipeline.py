@@ -81,7 +81,7 @@ from optimizer.baseline import (
 from optimizer.contour import ErrorModel, PredictedErrors, predict_errors
 from optimizer.errors import ProfileError
 from optimizer.limits import MachineLimits
-from optimizer.profile import TimedProfile, axis_setpoints, profile_from_feed_table
+from optimizer.profile import Setpoints, TimedProfile, axis_setpoints, profile_from_feed_table
 from optimizer.result import (
     BaselineTimes,
     ProgramResult,
@@ -235,7 +235,8 @@ class LimitCheck:
 
 
 def check_limits(
-    curve: Any, profile: TimedProfile, limits: MachineLimits, *, setpoints: Any = None
+    curve: Any, profile: TimedProfile, limits: MachineLimits, *,
+    setpoints: Setpoints | None = None,
 ) -> LimitCheck:
     """Check every sample's backward-difference v, a, j (both axes) and the feed limit.
 
