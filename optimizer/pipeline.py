@@ -40,8 +40,10 @@ Details:
 
 - The first pass re-solves the time-optimal feed under each new cap with
   :func:`optimizer.baseline.fast_time_optimal` (toppra's recursion, compiled),
-  so an iteration costs milliseconds plus one setpoint check and one NARX
-  free run: linear in the number of samples.
+  so an iteration costs milliseconds plus one check of every sample
+  (:func:`optimizer.evaluation.check_profile`: one curve evaluation, the
+  finite differences, the NARX free runs, the contour estimate; about 340 ns
+  per sample): linear in the number of samples.
 - A tolerance below what the model predicts even for slow motion (a uniform
   feed override of the jerk-limited profile, :func:`slow_motion_probe`) gets
   only a few first-pass tries and ends ``infeasible`` with the smallest
@@ -80,6 +82,7 @@ from optimizer.baseline import (
 )
 from optimizer.contour import ErrorModel, PredictedErrors, predict_errors
 from optimizer.errors import ProfileError
+from optimizer.evaluation import Check, check_profile, limit_ratios
 from optimizer.limits import MachineLimits
 from optimizer.profile import Setpoints, TimedProfile, axis_setpoints, profile_from_feed_table
 from optimizer.result import (
@@ -243,18 +246,9 @@ def check_limits(
     ``setpoints``: ``axis_setpoints(curve, profile)`` when the caller has it already.
     """
     sp = axis_setpoints(curve, profile) if setpoints is None else setpoints
-    lim = np.array([[ax.v_max_mm_s, ax.a_max_mm_s2, ax.jerk_max_mm_s3] for ax in limits.axes])
-    r = np.stack(
-        [
-            np.abs(sp.velocity_mm_s) / lim[:, 0],
-            np.abs(sp.acceleration_mm_s2) / lim[:, 1],
-            np.abs(sp.jerk_mm_s3) / lim[:, 2],
-        ]
-    )  # (3, N, 2)
-    r = r.max(axis=2)  # (3, N)
-    if limits.feed_max_mm_s is not None:
-        r[0] = np.maximum(r[0], profile.feed_mm_s / limits.feed_max_mm_s)
-    return LimitCheck(ratio=r.max(axis=0), order=r.argmax(axis=0) + 1, reached=sp.max_abs())
+    ratio, order = limit_ratios(sp.velocity_mm_s, sp.acceleration_mm_s2, sp.jerk_mm_s3,
+                                profile.feed_mm_s, limits)
+    return LimitCheck(ratio=ratio, order=order, reached=sp.max_abs())
 
 
 def smooth_profile(profile: TimedProfile, window_samples: int) -> TimedProfile:
@@ -575,8 +569,8 @@ def first_pass(
     frozen = np.zeros(cap.shape, dtype=bool)
     refine = model is not None and target_mm is not None and refine_iterations > 0
     base_profile = timed(cap)
-    best: tuple[float, TimedProfile | None, PredictedErrors | None] = (math.inf, None, None)
-    accepted: tuple[TimedProfile | None, PredictedErrors | None] = (None, None)
+    best: tuple[float, TimedProfile | None, Check | None] = (math.inf, None, None)
+    accepted: tuple[TimedProfile | None, Check | None] = (None, None)
     accepted_cap = cap
     stalled = False
     history: list[float] = []
@@ -585,9 +579,9 @@ def first_pass(
     it = 0
     for it in range(1, max_iterations + refine_iterations + 1):
         prof = smooth_profile(base_profile, m)
-        sp = axis_setpoints(curve, prof)
-        lc = check_limits(curve, prof, limits, setpoints=sp)
-        pred = predict_errors(curve, prof, model, setpoints=sp) if model is not None else None
+        lc = check_profile(curve, prof, limits, model)
+        limits_ok = lc.worst <= 1.0 + LIMIT_RTOL
+        pred = lc if model is not None else None
         s = prof.s_mm
         feed = prof.feed_mm_s
         flagged_s: list[np.ndarray] = []
@@ -595,7 +589,7 @@ def first_pass(
         factors: list[np.ndarray] = []
         backs: list[np.ndarray] = []
         aheads: list[np.ndarray] = []
-        if not lc.ok:
+        if not limits_ok:
             k = _flag_runs(lc.ratio > 1.0, lc.ratio, s)
             p = lc.order[k].astype(float)
             flagged_s.append(s[k])
@@ -608,7 +602,7 @@ def first_pass(
         ac = None
         if pred is not None and target_mm is not None:
             ac = np.abs(pred.contour_mm)
-            if lc.ok:
+            if limits_ok:
                 if pred.max_contour_error_mm < best[0]:
                     best = (pred.max_contour_error_mm, prof, pred)
                 history.append(pred.max_contour_error_mm)
@@ -616,7 +610,7 @@ def first_pass(
             contour_ok = not bool(bad.any())
             # Errors of a profile that breaks a limit say little about a legal one:
             # fix the limits first, then the contour error.
-            if not contour_ok and lc.ok:
+            if not contour_ok and limits_ok:
                 k = _flag_runs(bad, ac, s)
                 flagged_s.append(s[k])
                 flagged_f.append(feed[k])
@@ -625,7 +619,7 @@ def first_pass(
                 aheads.append(feed[k] * lag_s + 1.0)  # the filter averages ahead too
         if accepted[0] is not None:
             refined += 1
-        if lc.ok and contour_ok:
+        if limits_ok and contour_ok:
             if accepted[0] is None or prof.duration_s < accepted[0].duration_s:
                 gain = (1.0 if accepted[0] is None
                         else 1.0 - prof.duration_s / accepted[0].duration_s)
@@ -682,12 +676,12 @@ def first_pass(
         base_profile = timed(cap)
     return FirstPass(
         profile=accepted[0],
-        predicted=accepted[1],
+        predicted=None if accepted[1] is None or model is None else accepted[1].predicted(),
         feed_cap_mm_s=accepted_cap if accepted[0] is not None else cap,
         iterations=it,
         best_max_contour_mm=best[0],
         best_profile=best[1],
-        best_predicted=best[2],
+        best_predicted=None if best[2] is None else best[2].predicted(),
         stalled=stalled,
         last_profile=prof,
         last_limit_ratio=lc.worst,

@@ -1,0 +1,197 @@
+"""One pass over a profile: axis limits and predicted errors of every sample.
+
+The first pass of the optimizer (:func:`optimizer.pipeline.first_pass`) checks
+a profile tens of times per segment. :func:`check_profile` gives the same
+numbers as :func:`optimizer.pipeline.check_limits` followed by
+:func:`optimizer.contour.predict_errors` (the reference implementations, kept
+for everything else), for half the cost: one curve evaluation gives the
+setpoints and the frame of the contour estimate (the two calls evaluate the
+curve twice, the second time up to the third derivative), and one compiled
+loop takes the finite differences and the limit ratios.
+
+A recheck of only the changed parts of a profile does not pay: the feed-cap
+changes of a first-pass iteration are spread over half the samples, every
+change delays the rest of the profile by a fraction of a sample, and the
+sampled jerk (the moving-average filter turns each acceleration step of the
+feed table into a one-sample spike) depends on where the samples fall: values
+carried over from the last profile were off by up to 2.6 % of the limit at the
+worst sample on the butterfly.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numba
+import numpy as np
+
+from optimizer.contour import (
+    ErrorModel,
+    PredictedErrors,
+    contour_error_estimate,
+    predict_axis_errors,
+)
+from optimizer.limits import MachineLimits
+from optimizer.profile import TimedProfile
+
+__all__ = ["Check", "check_profile", "limit_ratios"]
+
+
+def limit_ratios(
+    velocity: np.ndarray, acceleration: np.ndarray, jerk: np.ndarray,
+    feed_mm_s: np.ndarray, limits: MachineLimits,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Largest of |v|/v_max, |a|/a_max, |j|/j_max over the axes at each sample, and which.
+
+    Parameters
+    ----------
+    velocity, acceleration, jerk : ndarray, shape (N, d)
+        Setpoint derivatives, mm/s, mm/s^2, mm/s^3.
+    feed_mm_s : ndarray, shape (N,)
+        Path feed, checked against ``limits.feed_max_mm_s`` when set.
+
+    Returns
+    -------
+    ratio : ndarray, shape (N,)
+    order : ndarray of int, shape (N,)
+        1 velocity (or feed), 2 acceleration, 3 jerk; the lowest on a tie.
+    """
+    lim = np.array([[ax.v_max_mm_s, ax.a_max_mm_s2, ax.jerk_max_mm_s3] for ax in limits.axes])
+    r = np.stack([np.abs(velocity) / lim[:, 0], np.abs(acceleration) / lim[:, 1],
+                  np.abs(jerk) / lim[:, 2]]).max(axis=2)  # (3, N)
+    if limits.feed_max_mm_s is not None:
+        r[0] = np.maximum(r[0], feed_mm_s / limits.feed_max_mm_s)
+    return r.max(axis=0), r.argmax(axis=0) + 1
+
+
+@numba.njit(cache=True, nogil=True)
+def _difference_kernel(pos, s, period_s, lim, feed_max, velocity, ratio, order):  # pragma: no cover
+    """Backward differences of ``pos`` (at rest before sample 0) and :func:`limit_ratios`.
+
+    The same operations in the same order as ``optimizer.profile.backward_difference``
+    chained three times, so the same floating-point values.
+    """
+    n, d = pos.shape
+    v_prev = np.zeros(d)
+    a_prev = np.zeros(d)
+    for k in range(n):
+        rv = 0.0
+        ra = 0.0
+        rj = 0.0
+        for i in range(d):
+            if k == 0:
+                v = 0.0
+                a = 0.0
+                j = 0.0
+            else:
+                v = (pos[k, i] - pos[k - 1, i]) / period_s
+                a = (v - v_prev[i]) / period_s
+                j = (a - a_prev[i]) / period_s
+            velocity[k, i] = v
+            v_prev[i] = v
+            a_prev[i] = a
+            rv = max(rv, abs(v) / lim[i, 0])
+            ra = max(ra, abs(a) / lim[i, 1])
+            rj = max(rj, abs(j) / lim[i, 2])
+        if feed_max > 0.0:
+            f = 0.0 if k == 0 else (s[k] - s[k - 1]) / period_s
+            rv = max(rv, f / feed_max)
+        best = rv
+        which = 1
+        if ra > best:
+            best = ra
+            which = 2
+        if rj > best:
+            best = rj
+            which = 3
+        ratio[k] = best
+        order[k] = which
+
+
+@dataclass(frozen=True, eq=False)
+class Check:
+    """Limit ratios and predicted errors of one profile, per sample.
+
+    ``ratio`` / ``order`` as in :func:`limit_ratios`; ``errors_mm`` (N, 2) the
+    predicted following errors and ``contour_mm`` (N,) the contour error
+    estimate (``None`` without a model).
+    """
+
+    ratio: np.ndarray
+    order: np.ndarray
+    errors_mm: np.ndarray | None = None
+    contour_mm: np.ndarray | None = None
+
+    @property
+    def worst(self) -> float:
+        """Largest limit ratio (0 for an empty profile)."""
+        return float(self.ratio.max()) if self.ratio.size else 0.0
+
+    @property
+    def max_contour_error_mm(self) -> float:
+        """Largest predicted |contour error|, mm (0 without a model)."""
+        if self.contour_mm is None or not self.contour_mm.size:
+            return 0.0
+        return float(np.abs(self.contour_mm).max())
+
+    def predicted(self) -> PredictedErrors:
+        """The predicted errors as :func:`optimizer.contour.predict_errors` returns them."""
+        if self.errors_mm is None or self.contour_mm is None:
+            raise ValueError("checked without a model: no predicted errors")
+        return PredictedErrors(self.errors_mm[:, 0], self.errors_mm[:, 1], self.contour_mm)
+
+
+def check_profile(
+    curve: Any, profile: TimedProfile, limits: MachineLimits, model: ErrorModel | None = None
+) -> Check:
+    """Axis-limit ratios and (with ``model``) predicted errors of every sample of ``profile``.
+
+    The values of ``check_limits(curve, profile, limits)`` (``ratio``,
+    ``order``) and ``predict_errors(curve, profile, model)`` (following and
+    contour errors), from one evaluation of the curve.
+
+    Parameters
+    ----------
+    curve : optimizer.nurbs.Nurbs
+        A planar curve.
+    profile : TimedProfile
+        ``s(t)`` within ``[0, curve.length]``.
+    limits : MachineLimits
+    model : models.narx.MachineModel, optional
+    """
+    profile.check_within(curve.length)
+    s = np.clip(profile.s_mm, 0.0, curve.length)
+    u = curve.arc_length.u_of_s(s)
+    ders = curve.derivatives(u, order=2 if model is not None else 0)
+    pos = np.ascontiguousarray(ders[0])
+    n, d = pos.shape
+    lim = np.array([[ax.v_max_mm_s, ax.a_max_mm_s2, ax.jerk_max_mm_s3] for ax in limits.axes])
+    if lim.shape[0] != d:
+        raise ValueError(f"limits have {lim.shape[0]} axes, the curve {d}")
+    velocity = np.empty((n, d))
+    ratio = np.empty(n)
+    order = np.empty(n, dtype=np.int64)
+    feed_max = 0.0 if limits.feed_max_mm_s is None else float(limits.feed_max_mm_s)
+    _difference_kernel(pos, np.ascontiguousarray(profile.s_mm), float(profile.sample_period_s),
+                       lim, feed_max, velocity, ratio, order)
+    if model is None:
+        return Check(ratio, order)
+    e = predict_axis_errors(model, velocity)
+    d1, d2 = ders[1], ders[2]
+    speed = np.hypot(d1[:, 0], d1[:, 1])
+    stopped = ~(speed > 0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        tangent = d1 / speed[:, None]
+        kappa = (d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]) / speed**3
+    if d != 2 or stopped.any():
+        # zero parametric speed (a cusp) or not planar: the curve's own one-sided limits
+        idx = slice(None) if d != 2 else np.flatnonzero(stopped)
+        g = curve.geometry(u[idx])
+        tangent[idx] = g.tangent
+        kappa[idx] = g.curvature_1_mm
+    normal = np.column_stack([-tangent[:, 1], tangent[:, 0]])
+    if d != 2:
+        normal = curve.geometry(u).normal
+    contour = contour_error_estimate(e, tangent, normal, kappa)
+    return Check(ratio, order, e, contour)
