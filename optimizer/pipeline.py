@@ -71,6 +71,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from scipy.ndimage import maximum_filter1d
 
 from models.constants import COMMAND_PERIOD_S
 from optimizer.baseline import (
@@ -432,6 +433,13 @@ def _raise_cap(
 #: Along a run of flagged samples, the first pass lowers the cap around one sample per this
 #: many mm of arc length (and around the run's worst sample), each by its own factor.
 FLAG_SPACING_MM = 2.0
+#: Where the predicted |contour error| ``e`` exceeds the target, the cap goes to
+#: ``(target / e) ** CONTOUR_REPAIR_EXPONENT`` times the feed there (within 0.5 .. 0.95).
+#: 1 is right for the error of a servo lag, proportional to the feed; 0.5 (the first
+#: choice, cautious where friction makes the error less than proportional) needed 4..5
+#: repairs where 25 % over, each followed by limit repairs: 12..19 iterations before the
+#: butterfly held, 5..8 now, and the refinement takes back what 1 overshoots.
+CONTOUR_REPAIR_EXPONENT = 1.0
 
 
 def _flag_runs(mask: np.ndarray, value: np.ndarray, s_mm: np.ndarray) -> np.ndarray:
@@ -608,13 +616,18 @@ def first_pass(
                 history.append(pred.max_contour_error_mm)
             bad = ac > target_mm
             contour_ok = not bool(bad.any())
-            # Errors of a profile that breaks a limit say little about a legal one:
-            # fix the limits first, then the contour error.
-            if not contour_ok and limits_ok:
+            if not contour_ok:
+                if not limits_ok:
+                    # The errors next to a limit violation say little about a legal
+                    # profile: there the limits are repaired first; elsewhere both at once
+                    # (a limit repair after each contour repair doubled the iterations).
+                    near = maximum_filter1d((lc.ratio > 1.0).astype(np.int8),
+                                            size=2 * m + 1) > 0
+                    bad = bad & ~near
                 k = _flag_runs(bad, ac, s)
                 flagged_s.append(s[k])
                 flagged_f.append(feed[k])
-                factors.append(np.clip(np.sqrt(target_mm / ac[k]), 0.5, 0.95))
+                factors.append(np.clip((target_mm / ac[k]) ** CONTOUR_REPAIR_EXPONENT, 0.5, 0.95))
                 backs.append(feed[k] * (lag_s + 0.03) + 2.0)
                 aheads.append(feed[k] * lag_s + 1.0)  # the filter averages ahead too
         if accepted[0] is not None:
