@@ -166,32 +166,54 @@ def check_profile(
     ders = curve.derivatives(u, order=2 if model is not None else 0)
     pos = np.ascontiguousarray(ders[0])
     n, d = pos.shape
-    lim = np.array([[ax.v_max_mm_s, ax.a_max_mm_s2, ax.jerk_max_mm_s3] for ax in limits.axes])
+    if limits is None:  # errors only: every ratio 0
+        lim = np.full((d, 3), np.inf)
+        feed_max = 0.0
+    else:
+        lim = np.array([[ax.v_max_mm_s, ax.a_max_mm_s2, ax.jerk_max_mm_s3]
+                        for ax in limits.axes])
+        feed_max = 0.0 if limits.feed_max_mm_s is None else float(limits.feed_max_mm_s)
     if lim.shape[0] != d:
         raise ValueError(f"limits have {lim.shape[0]} axes, the curve {d}")
     velocity = np.empty((n, d))
     ratio = np.empty(n)
     order = np.empty(n, dtype=np.int64)
-    feed_max = 0.0 if limits.feed_max_mm_s is None else float(limits.feed_max_mm_s)
     _difference_kernel(pos, np.ascontiguousarray(profile.s_mm), float(profile.sample_period_s),
                        lim, feed_max, velocity, ratio, order)
     if model is None:
         return Check(ratio, order)
     e = predict_axis_errors(model, velocity)
-    d1, d2 = ders[1], ders[2]
-    speed = np.hypot(d1[:, 0], d1[:, 1])
-    stopped = ~(speed > 0)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        tangent = d1 / speed[:, None]
-        kappa = (d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]) / speed**3
-    if d != 2 or stopped.any():
+    contour = np.empty(n)
+    if d == 2:
+        _contour_kernel(e, np.ascontiguousarray(ders[1]), np.ascontiguousarray(ders[2]),
+                        contour)
+        stopped = np.flatnonzero(np.isnan(contour))
+    else:
+        stopped = np.arange(n)
+    if stopped.size:
         # zero parametric speed (a cusp) or not planar: the curve's own one-sided limits
-        idx = slice(None) if d != 2 else np.flatnonzero(stopped)
-        g = curve.geometry(u[idx])
-        tangent[idx] = g.tangent
-        kappa[idx] = g.curvature_1_mm
-    normal = np.column_stack([-tangent[:, 1], tangent[:, 0]])
-    if d != 2:
-        normal = curve.geometry(u).normal
-    contour = contour_error_estimate(e, tangent, normal, kappa)
+        g = curve.geometry(u[stopped])
+        contour[stopped] = contour_error_estimate(e[stopped], g.tangent, g.normal,
+                                                  g.curvature_1_mm)
     return Check(ratio, order, e, contour)
+
+
+@numba.njit(cache=True, nogil=True)
+def _contour_kernel(e, d1, d2, out):  # pragma: no cover - compiled
+    """:func:`optimizer.contour.contour_error_estimate` with the frame from C', C''.
+
+    Tangent ``C'/|C'|``, normal the tangent turned +90 deg, signed curvature
+    ``C' x C'' / |C'|^3``; NaN where ``|C'| = 0`` (left to the caller).
+    """
+    for k in range(e.shape[0]):
+        speed = np.hypot(d1[k, 0], d1[k, 1])
+        if not speed > 0.0:
+            out[k] = np.nan
+            continue
+        tx = d1[k, 0] / speed
+        ty = d1[k, 1] / speed
+        kappa = (d1[k, 0] * d2[k, 1] - d1[k, 1] * d2[k, 0]) / speed**3
+        e_t = e[k, 0] * tx + e[k, 1] * ty
+        e_n = -e[k, 0] * ty + e[k, 1] * tx
+        root = np.sqrt((1.0 + kappa * e_n) ** 2 + (kappa * e_t) ** 2)
+        out[k] = -(2.0 * e_n + kappa * (e_t * e_t + e_n * e_n)) / (1.0 + root)

@@ -309,7 +309,7 @@ def slow_motion_probe(
     """
     out: dict[str, float] = {}
     for f in sorted(PROBE_FACTORS, reverse=True):
-        err = predict_errors(curve, time_scaled(profile, f), model).max_contour_error_mm
+        err = check_profile(curve, time_scaled(profile, f), None, model).max_contour_error_mm
         out[f"{f:g}"] = err
         if err <= stop_below_mm:
             break
@@ -361,8 +361,12 @@ def _grid_windows(
 
 
 #: Refinement of the first pass (see :func:`first_pass`): iterations after the first
-#: profile that holds, and how many in a row without a faster profile end it.
-REFINE_ITERATIONS = 20
+#: profile that holds, and how many in a row without a faster profile end it. The
+#: bound keeps the iteration count from growing with the path: with 20, the butterfly at
+#: 0.02 mm took 15 refinement iterations for one turn and 19 for two (somewhere along a
+#: longer path a raise still gains); the 13th to 20th brought 0.04 % (1 turn) to 0.6 %
+#: (0.05 mm) of cycle time.
+REFINE_ITERATIONS = 12
 REFINE_PATIENCE = 3
 #: A refinement iteration counts as progress when it shortens the profile by this
 #: fraction (a faster profile is kept either way); REFINE_PATIENCE iterations in a row
@@ -662,7 +666,9 @@ def first_pass(
                 2.0 * np.concatenate(backs), 2.0 * np.concatenate(aheads))
             if np.array_equal(new_cap, cap):
                 # the raise that did it lies outside the revert windows: back to the
-                # cap that held everywhere
+                # cap that held everywhere, and no more raises where the last ones were
+                # (else the same raise breaks the same place again, and again)
+                frozen = frozen | (cap > accepted_cap)
                 new_cap = accepted_cap
         elif accepted[0] is not None and ac is not None:
             new_cap = _raise_cap(cap, ceiling, frozen, grid, s, ac, target_mm, m, T)
@@ -990,13 +996,12 @@ def _optimize_span(
         message = (f"tolerance {tolerance_mm} mm is not larger than the model margin "
                    f"{margin:.4g} mm")
         profile = jl_profile
-        min_achievable = predict_errors(curve, profile, model).max_contour_error_mm
+        min_achievable = check_profile(curve, profile, None, model).max_contour_error_mm
         return _SpanOutcome(profile, status, message, min_achievable, base.cycle_time_s,
                             jl_profile.duration_s, stages)
-    jl_pred = predict_errors(curve, jl_profile, model)
+    jl_pred = check_profile(curve, jl_profile, limits, model)
     stages["jerk_limited_predicted_max_mm"] = jl_pred.max_contour_error_mm
-    jl_holds = jl_pred.max_contour_error_mm <= target and check_limits(
-        curve, jl_profile, limits).ok
+    jl_holds = jl_pred.max_contour_error_mm <= target and jl_pred.worst <= 1.0 + LIMIT_RTOL
     if jl_holds:
         # The jerk-limited optimum already holds the tolerance: nothing is faster.
         stages["contour_constraint"] = "inactive"
@@ -1011,7 +1016,7 @@ def _optimize_span(
         if runs and _past(deadline):
             break
         start_max = (jl_pred if start is jl_profile
-                     else predict_errors(curve, start, model)).max_contour_error_mm
+                     else check_profile(curve, start, None, model)).max_contour_error_mm
         probe = ({} if start_max <= target
                  else slow_motion_probe(curve, start, model, PROBE_HOPELESS * target))
         if fraction == jl.window_fraction:
@@ -1146,7 +1151,7 @@ def optimize_segment(
     T = outcomes[0][1].profile.sample_period_s
     dwell = int(round(CORNER_DWELL_S / T))
     profile = _join([(s0, o.profile) for s0, o in outcomes], dwell)
-    predicted = predict_errors(curve, profile, model)
+    predicted = check_profile(curve, profile, None, model).predicted()
     worst = max((o for _, o in outcomes), key=lambda o: o.status.severity)
     status, message = worst.status, worst.message
     mins = [o.min_achievable for _, o in outcomes if o.min_achievable is not None]

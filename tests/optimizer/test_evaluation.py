@@ -73,6 +73,10 @@ def test_check_profile_matches_the_reference_checks(name, feed_max, arx):
     assert bare.errors_mm is None and bare.max_contour_error_mm == 0.0
     with pytest.raises(ValueError, match="without a model"):
         bare.predicted()
+    # without limits: the same errors, every ratio 0
+    errors_only = check_profile(curve, prof, None, arx)
+    assert not errors_only.ratio.any()
+    np.testing.assert_array_equal(errors_only.contour_mm, got.contour_mm)
 
 
 def test_check_profile_sees_a_jerk_spike_on_one_sample():
