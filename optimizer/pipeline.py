@@ -1007,18 +1007,24 @@ def _optimize_span(
         stages["contour_constraint"] = "inactive"
         return _SpanOutcome(jl_profile, status, message, None, base.cycle_time_s,
                             jl_profile.duration_s, stages)
-    # One contour pass per filter width, each from its own limit-only cap; a width
-    # whose slow-motion probe stays far above the target gets only a few tries.
-    candidates = jl.first_passes or ((jl.window_fraction, jl_profile, jl.feed_cap_mm_s),)
+    # One contour pass per filter width, each from its own limit-only cap, the
+    # jerk-limited profile's first; a width whose slow-motion probe stays far above the
+    # target gets only a few tries (once a pass held, no probe: not hopeless).
+    candidates = sorted(jl.first_passes
+                        or ((jl.window_fraction, jl_profile, jl.feed_cap_mm_s),),
+                        key=lambda c: c[0] != jl.window_fraction)
     runs: list[tuple[float, FirstPass]] = []
     probe_values: list[float] = []
     for fraction, start, cap0 in candidates:
         if runs and _past(deadline):
             break
-        start_max = (jl_pred if start is jl_profile
-                     else check_profile(curve, start, None, model)).max_contour_error_mm
-        probe = ({} if start_max <= target
-                 else slow_motion_probe(curve, start, model, PROBE_HOPELESS * target))
+        if any(r.profile is not None for _, r in runs):
+            probe = {}  # a pass held: not hopeless
+        else:
+            start_max = (jl_pred if start is jl_profile
+                         else check_profile(curve, start, None, model)).max_contour_error_mm
+            probe = ({} if start_max <= target
+                     else slow_motion_probe(curve, start, model, PROBE_HOPELESS * target))
         if fraction == jl.window_fraction:
             stages["slow_motion_probe_mm"] = probe
         probe_values.extend(probe.values())
