@@ -67,6 +67,7 @@ import importlib
 import logging
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -444,6 +445,9 @@ FLAG_SPACING_MM = 2.0
 #: repairs where 25 % over, each followed by limit repairs: 12..19 iterations before the
 #: butterfly held, 5..8 now, and the refinement takes back what 1 overshoots.
 CONTOUR_REPAIR_EXPONENT = 1.0
+#: ... but never below this (the jerk-limited profile is 10..20x over a 0.02 mm
+#: tolerance: 0.25 gets there in 2..3 iterations, 0.5 took 5).
+CONTOUR_REPAIR_MIN = 0.25
 
 
 def _flag_runs(mask: np.ndarray, value: np.ndarray, s_mm: np.ndarray) -> np.ndarray:
@@ -521,6 +525,7 @@ def first_pass(
     initial_cap_mm_s: np.ndarray | None = None,
     refine_iterations: int | None = None,
     window_fraction: float = 1.0,
+    hopeless: Callable[[], bool] | None = None,
 ) -> FirstPass:
     """Lower the toppra feed cap until the filtered profile passes every check.
 
@@ -551,6 +556,9 @@ def first_pass(
     window_fraction : float
         Width of the jerk filter as a fraction of ``2 a_max / j_max``
         (:data:`JERK_WINDOW_FRACTIONS`).
+    hopeless : callable, optional
+        Asked once, after :data:`PROBE_ITERATIONS` iterations without a profile
+        that holds; ``True`` ends the pass (stalled).
 
     Each iteration re-solves the time-optimal feed under the new cap with
     :func:`optimizer.baseline.fast_time_optimal` (the toppra recursion,
@@ -631,7 +639,8 @@ def first_pass(
                 k = _flag_runs(bad, ac, s)
                 flagged_s.append(s[k])
                 flagged_f.append(feed[k])
-                factors.append(np.clip((target_mm / ac[k]) ** CONTOUR_REPAIR_EXPONENT, 0.5, 0.95))
+                factors.append(np.clip((target_mm / ac[k]) ** CONTOUR_REPAIR_EXPONENT,
+                                       CONTOUR_REPAIR_MIN, 0.95))
                 backs.append(feed[k] * (lag_s + 0.03) + 2.0)
                 aheads.append(feed[k] * lag_s + 1.0)  # the filter averages ahead too
         if accepted[0] is not None:
@@ -656,6 +665,10 @@ def first_pass(
                                         or no_gain >= REFINE_PATIENCE):
             break
         if accepted[0] is None and it >= max_iterations:
+            break
+        if accepted[0] is None and it == PROBE_ITERATIONS and hopeless is not None \
+                and hopeless():
+            stalled = True
             break
         new_cap = cap
         if accepted[0] is not None and flagged_s:
@@ -1008,31 +1021,34 @@ def _optimize_span(
         return _SpanOutcome(jl_profile, status, message, None, base.cycle_time_s,
                             jl_profile.duration_s, stages)
     # One contour pass per filter width, each from its own limit-only cap, the
-    # jerk-limited profile's first; a width whose slow-motion probe stays far above the
-    # target gets only a few tries (once a pass held, no probe: not hopeless).
+    # jerk-limited profile's first. A pass that has not held after PROBE_ITERATIONS
+    # asks the slow-motion probe, and ends if even slow motion stays far above the
+    # target (once a pass held, the tolerance is not hopeless: no probe).
     candidates = sorted(jl.first_passes
                         or ((jl.window_fraction, jl_profile, jl.feed_cap_mm_s),),
                         key=lambda c: c[0] != jl.window_fraction)
     runs: list[tuple[float, FirstPass]] = []
-    probe_values: list[float] = []
+    probes: list[dict[str, float]] = []
     for fraction, start, cap0 in candidates:
         if runs and _past(deadline):
             break
-        if any(r.profile is not None for _, r in runs):
-            probe = {}  # a pass held: not hopeless
-        else:
+
+        def probe_hopeless(start: TimedProfile = start, fraction: float = fraction) -> bool:
+            """The slow-motion probe of this width's start, only if its pass is slow to hold."""
             start_max = (jl_pred if start is jl_profile
                          else check_profile(curve, start, None, model)).max_contour_error_mm
             probe = ({} if start_max <= target
                      else slow_motion_probe(curve, start, model, PROBE_HOPELESS * target))
-        if fraction == jl.window_fraction:
-            stages["slow_motion_probe_mm"] = probe
-        probe_values.extend(probe.values())
-        hopeless = bool(probe) and min(probe.values()) > PROBE_HOPELESS * target
+            if fraction == jl.window_fraction:
+                stages["slow_motion_probe_mm"] = probe
+            probes.append(probe)
+            return bool(probe) and min(probe.values()) > PROBE_HOPELESS * target
+
         runs.append((fraction, first_pass(
             curve, limits, base, model=model, target_mm=target, deadline=deadline,
             initial_cap_mm_s=cap0, window_fraction=fraction,
-            max_iterations=PROBE_ITERATIONS if hopeless else 40)))
+            hopeless=None if any(r.profile is not None for _, r in runs) else probe_hopeless)))
+    probe_values = [v for probe in probes for v in probe.values()]
     held = [(f, r) for f, r in runs if r.profile is not None]
     fraction, fp = (min(held, key=lambda fr: fr[1].profile.duration_s) if held  # type: ignore[union-attr]
                     else min(runs, key=lambda fr: fr[1].best_max_contour_mm))
