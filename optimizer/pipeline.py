@@ -45,9 +45,10 @@ Details:
   finite differences, the NARX free runs, the contour estimate; about 340 ns
   per sample): linear in the number of samples.
 - A tolerance below what the model predicts even for slow motion (a uniform
-  feed override of the jerk-limited profile, :func:`slow_motion_probe`) gets
-  only a few first-pass tries and ends ``infeasible`` with the smallest
-  predicted error seen (``min_achievable_contour_error_mm``).
+  feed override of the jerk-limited profile, :func:`slow_motion_probe`, asked
+  by a pass that has not held after ``PROBE_ITERATIONS`` tries) ends the pass
+  early, ``infeasible`` with the smallest predicted error seen
+  (``min_achievable_contour_error_mm``).
 - The margin is :func:`model_margin_mm`: ``MARGIN_SIGMAS`` RMS validation
   errors from the model card; the result reports it.
 - Interior corners (tangent discontinuities, :func:`corner_arc_lengths`)
