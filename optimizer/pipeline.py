@@ -23,7 +23,7 @@ For each cutting segment, rest to rest:
    (and leaves it) wherever a raise broke a limit or the tolerance, and keeps
    the fastest profile that holds (``REFINE_ITERATIONS``): lowering alone
    overshoots by its step, and the refinement takes that back (on the
-   butterfly at 0.02 mm: 37.8 s -> 35.4 s).
+   butterfly at 0.02 mm: 39.5 s -> 35.0 s).
 3. **NLP polish** (:func:`optimizer.nlp.solve_feedrate`, when that module is
    available): warm-started from the first pass, with the toppra controllable
    set as terminal condition and the contour constraint. Its answer is
