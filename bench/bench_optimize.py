@@ -26,9 +26,9 @@ the 4-turn fit has two tangent discontinuities, planned as stops).
 Run: .venv/bin/python bench/bench_optimize.py [--model DIR] [--files a.ngc ...]
      [--tolerances 0.02 0.05 0.1] [--nlp] [--no-override] [--no-scaling] [--only-scaling]
 
-Without ``--files``, every program in the shared folder (the README's table: about 15 min
-of one core for the table, 5 more for the scaling rows; the README's run split the files
-over two processes).
+Without ``--files``, every program in the shared folder (the README's table: about 10 min
+of one core, most of it the feed-override bisection on the twin, 2 more for the scaling
+rows; the README's run split the files over two processes: 5 min).
 """
 
 from __future__ import annotations

@@ -6,16 +6,23 @@ numbers as :func:`optimizer.pipeline.check_limits` followed by
 :func:`optimizer.contour.predict_errors` (the reference implementations, kept
 for everything else), for half the cost: one curve evaluation gives the
 setpoints and the frame of the contour estimate (the two calls evaluate the
-curve twice, the second time up to the third derivative), and one compiled
-loop takes the finite differences and the limit ratios.
+curve twice, the second time up to the third derivative), and compiled loops
+take the finite differences with the limit ratios, and the contour estimate
+(about 310 against 740 ns per sample).
 
-A recheck of only the changed parts of a profile does not pay: the feed-cap
-changes of a first-pass iteration are spread over half the samples, every
-change delays the rest of the profile by a fraction of a sample, and the
-sampled jerk (the moving-average filter turns each acceleration step of the
-feed table into a one-sample spike) depends on where the samples fall: values
-carried over from the last profile were off by up to 2.6 % of the limit at the
-worst sample on the butterfly.
+Rechecking only the changed parts of a profile was tried twice and does not
+pay. The feed-cap changes of a first-pass iteration are spread over half the
+path or more, and every change delays the rest of the profile by a fraction
+of a sample; the sampled jerk depends on where the samples fall (the moving
+average turns each acceleration step of the feed table into a one-sample
+spike), so values carried over from the last profile were off by up to 2.6 %
+of the limit at the worst sample on the butterfly (limits must then be checked
+everywhere anyway), and the predicted errors carried over need a fresh check of
+the profile returned. Carrying errors over between changed stretches gave the
+same solve time (6.05 s against 5.87 s, butterfly 0.02 mm); rechecking 0.05 s
+windows only when their feed changed (50..70 % of them per iteration) saved
+about 10 % and lengthened the refinement. Halving the cost of every check did
+more.
 """
 
 from __future__ import annotations
