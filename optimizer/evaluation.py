@@ -4,7 +4,8 @@ The first pass of the optimizer (:func:`optimizer.pipeline.first_pass`) checks
 a profile tens of times per segment. :func:`check_profile` gives the same
 numbers as :func:`optimizer.pipeline.check_limits` followed by
 :func:`optimizer.contour.predict_errors` (the reference implementations, kept
-for everything else), for half the cost: one curve evaluation gives the
+for everything else: the limit ratios and following errors bit for bit, the
+contour error to 1e-15 mm), for half the cost: one curve evaluation gives the
 setpoints and the frame of the contour estimate (the two calls evaluate the
 curve twice, the second time up to the third derivative), and compiled loops
 take the finite differences with the limit ratios, and the contour estimate
@@ -73,6 +74,14 @@ def limit_ratios(
 
 
 @numba.njit(cache=True, nogil=True)
+def _max_nan(a, b):  # pragma: no cover - compiled
+    """``max(a, b)``, NaN if either is (as ``np.max``: a NaN setpoint fails the check)."""
+    if a != a or b != b:
+        return np.nan
+    return a if a >= b else b
+
+
+@numba.njit(cache=True, nogil=True)
 def _difference_kernel(pos, s, period_s, lim, feed_max, velocity, ratio, order):  # pragma: no cover
     """Backward differences of ``pos`` (at rest before sample 0) and :func:`limit_ratios`.
 
@@ -98,18 +107,18 @@ def _difference_kernel(pos, s, period_s, lim, feed_max, velocity, ratio, order):
             velocity[k, i] = v
             v_prev[i] = v
             a_prev[i] = a
-            rv = max(rv, abs(v) / lim[i, 0])
-            ra = max(ra, abs(a) / lim[i, 1])
-            rj = max(rj, abs(j) / lim[i, 2])
+            rv = _max_nan(rv, abs(v) / lim[i, 0])
+            ra = _max_nan(ra, abs(a) / lim[i, 1])
+            rj = _max_nan(rj, abs(j) / lim[i, 2])
         if feed_max > 0.0:
             f = 0.0 if k == 0 else (s[k] - s[k - 1]) / period_s
-            rv = max(rv, f / feed_max)
+            rv = _max_nan(rv, f / feed_max)
         best = rv
         which = 1
-        if ra > best:
+        if ra > best or (ra != ra and best == best):
             best = ra
             which = 2
-        if rj > best:
+        if rj > best or (rj != rj and best == best):
             best = rj
             which = 3
         ratio[k] = best
@@ -189,16 +198,14 @@ def check_profile(
                        lim, feed_max, velocity, ratio, order)
     if model is None:
         return Check(ratio, order)
+    if d != 2:
+        raise ValueError(f"the contour error estimate needs a planar curve, got {d} axes")
     e = predict_axis_errors(model, velocity)
     contour = np.empty(n)
-    if d == 2:
-        _contour_kernel(e, np.ascontiguousarray(ders[1]), np.ascontiguousarray(ders[2]),
-                        contour)
-        stopped = np.flatnonzero(np.isnan(contour))
-    else:
-        stopped = np.arange(n)
+    _contour_kernel(e, np.ascontiguousarray(ders[1]), np.ascontiguousarray(ders[2]), contour)
+    stopped = np.flatnonzero(np.isnan(contour))
     if stopped.size:
-        # zero parametric speed (a cusp) or not planar: the curve's own one-sided limits
+        # zero parametric speed (a cusp): the curve's own one-sided limits
         g = curve.geometry(u[stopped])
         contour[stopped] = contour_error_estimate(e[stopped], g.tangent, g.normal,
                                                   g.curvature_1_mm)

@@ -440,7 +440,8 @@ def _raise_cap(
 #: many mm of arc length (and around the run's worst sample), each by its own factor.
 FLAG_SPACING_MM = 2.0
 #: Where the predicted |contour error| ``e`` exceeds the target, the cap goes to
-#: ``(target / e) ** CONTOUR_REPAIR_EXPONENT`` times the feed there (within 0.5 .. 0.95).
+#: ``(target / e) ** CONTOUR_REPAIR_EXPONENT`` times the feed there (within
+#: CONTOUR_REPAIR_MIN .. 0.95).
 #: 1 is right for the error of a servo lag, proportional to the feed; 0.5 (the first
 #: choice, cautious where friction makes the error less than proportional) needed 4..5
 #: repairs where 25 % over, each followed by limit repairs: 12..19 iterations before the
@@ -679,11 +680,12 @@ def first_pass(
                 cap, accepted_cap, frozen, grid, np.concatenate(flagged_s),
                 2.0 * np.concatenate(backs), 2.0 * np.concatenate(aheads))
             if np.array_equal(new_cap, cap):
-                # the raise that did it lies outside the revert windows: back to the
-                # cap that held everywhere, and no more raises where the last ones were
-                # (else the same raise breaks the same place again, and again)
-                frozen = frozen | (cap > accepted_cap)
-                new_cap = accepted_cap
+                # The raise that did it lies outside the revert windows (it changed the
+                # feed further away, through a braking or an acceleration): the cap
+                # that held stands, and the refinement ends (raising the same places
+                # again breaks the same place again; freezing only those near it was
+                # tried and gained nothing on the rows tried).
+                break
         elif accepted[0] is not None and ac is not None:
             new_cap = _raise_cap(cap, ceiling, frozen, grid, s, ac, target_mm, m, T)
         elif flagged_s:
@@ -1049,8 +1051,12 @@ def _optimize_span(
             curve, limits, base, model=model, target_mm=target, deadline=deadline,
             initial_cap_mm_s=cap0, window_fraction=fraction,
             hopeless=None if any(r.profile is not None for _, r in runs) else probe_hopeless)))
-    probe_values = [v for probe in probes for v in probe.values()]
     held = [(f, r) for f, r in runs if r.profile is not None]
+    if not held and not probes and not _past(deadline):
+        # every pass ended (stalled) before it asked: what slow motion achieves still
+        # belongs in the report
+        probe_hopeless(jl_profile, jl.window_fraction)
+    probe_values = [v for probe in probes for v in probe.values()]
     fraction, fp = (min(held, key=lambda fr: fr[1].profile.duration_s) if held  # type: ignore[union-attr]
                     else min(runs, key=lambda fr: fr[1].best_max_contour_mm))
     stages["first_pass_iterations"] = fp.iterations

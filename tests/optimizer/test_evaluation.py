@@ -22,7 +22,7 @@ from optimizer.examples import butterfly_curve
 from optimizer.limits import MachineLimits
 from optimizer.nurbs import Nurbs
 from optimizer.pipeline import check_limits, first_pass, time_scaled
-from optimizer.profile import axis_setpoints
+from optimizer.profile import TimedProfile, axis_setpoints
 
 
 @pytest.fixture(scope="module")
@@ -65,8 +65,8 @@ def test_check_profile_matches_the_reference_checks(name, feed_max, arx):
     np.testing.assert_allclose(got.contour_mm, ref_errors.contour_mm, rtol=1e-12, atol=1e-15)
     assert got.max_contour_error_mm == pytest.approx(ref_errors.max_contour_error_mm, rel=1e-12)
     assert got.worst == ref_limits.worst
-    if feed_max is not None:
-        assert got.worst > 1.0 and set(np.unique(got.order)) >= {1}
+    if feed_max is not None:  # the feed limit is what breaks
+        assert got.worst > 1.0 and np.all(got.order[got.ratio > 1.0] == 1)
     # without a model: the same limit ratios and no errors
     bare = check_profile(curve, prof, limits)
     np.testing.assert_array_equal(bare.ratio, ref_limits.ratio)
@@ -91,4 +91,44 @@ def test_check_profile_sees_a_jerk_spike_on_one_sample():
     ref = check_limits(curve, kinked, MachineLimits())
     np.testing.assert_array_equal(got.ratio, ref.ratio)
     assert got.order[k] == 3 and got.ratio[k] > 1.0
-    assert axis_setpoints(curve, kinked).jerk_mm_s3.shape == (s.size, 2)
+    assert np.abs(axis_setpoints(curve, kinked).jerk_mm_s3[k]).max() > 500_000.0
+
+
+def test_at_a_zero_speed_cusp_the_frame_comes_from_the_curves_one_sided_limits(arx):
+    """A triple control point stops the curve (|C'| = 0) inside it; a profile that dwells
+    there while the servo still lags has a non-zero error at the stopped samples."""
+    cp = [[0, 0], [10, 0], [20, 0], [30, 0], [30, 0], [30, 0], [30, 10], [30, 20], [30, 30]]
+    curve = Nurbs(cp, degree=3, knots=[0, 0, 0, 0, 1, 2, 3, 4, 5, 6, 6, 6, 6])
+    s_cusp = float(curve.arc_length.s_of_u(3.0))
+    assert np.linalg.norm(curve.derivatives(np.array([3.0]), 1)[1][0]) == 0.0
+    s = np.concatenate([np.linspace(0.0, s_cusp, 400), np.full(50, s_cusp)])
+    prof = TimedProfile(2.5e-4, s)
+    got = check_profile(curve, prof, MachineLimits(), arx)
+    ref = predict_errors(curve, prof, arx)
+    u = curve.arc_length.u_of_s(s)
+    stopped = np.flatnonzero(np.linalg.norm(curve.derivatives(u, 1)[1], axis=-1) == 0.0)
+    assert stopped.size > 10
+    assert np.abs(got.errors_mm[stopped]).max() > 1e-4  # the servo still lags there
+    np.testing.assert_allclose(got.contour_mm, ref.contour_mm, rtol=1e-12, atol=1e-15)
+    assert np.abs(got.contour_mm[stopped]).max() > 1e-4
+
+
+def test_a_non_planar_curve_is_refused_by_the_contour_estimate(arx):
+    curve = Nurbs([[0, 0, 0], [10, 5, 1], [20, 0, 2], [30, 5, 3]], degree=3)
+    prof = TimedProfile(2.5e-4, np.linspace(0.0, curve.length, 200))
+    with pytest.raises(ValueError, match="planar"):
+        check_profile(curve, prof, None, arx)
+
+
+def test_a_nan_setpoint_fails_the_limit_check():
+    """As np.max does for the reference check: a NaN never passes as within the limits."""
+    from optimizer.evaluation import _difference_kernel
+
+    pos = np.column_stack([np.linspace(0.0, 1.0, 8), np.zeros(8)])
+    pos[4, 1] = np.nan
+    lim = np.array([[2500.0, 25_000.0, 500_000.0]] * 2)
+    velocity, ratio = np.empty((8, 2)), np.empty(8)
+    order = np.empty(8, dtype=np.int64)
+    _difference_kernel(pos, np.linspace(0.0, 1.0, 8), 2.5e-4, lim, 0.0, velocity, ratio, order)
+    assert np.isnan(ratio[4:]).all() and not np.isnan(ratio[:4]).any()
+    assert not (ratio.max() <= 1.0)

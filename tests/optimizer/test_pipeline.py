@@ -24,6 +24,7 @@ from optimizer.baseline import PathDerivatives, fast_time_optimal, kinematic_bas
 from optimizer.examples import arc_nurbs, line_nurbs, random_nurbs
 from optimizer.limits import MachineLimits
 from optimizer.pipeline import (
+    PROBE_ITERATIONS,
     first_pass,
     optimize_program,
     optimize_segment,
@@ -107,6 +108,24 @@ def test_tolerance_below_what_slow_motion_holds_is_infeasible(model):
     assert res.min_achievable_contour_error_mm > 1e-6
     assert "predicts at best" in res.message
     assert_within_limits(c, res.profile.timed, LIMITS)
+    # the pass that did not hold asked the slow-motion probe, and gave up after it
+    probe = res.stages["slow_motion_probe_mm"]
+    assert set(probe) == {"0.25", "0.1", "0.05"}
+    assert res.min_achievable_contour_error_mm <= min(probe.values())
+    assert res.stages["first_pass_iterations"] == PROBE_ITERATIONS
+
+
+def test_a_pass_that_holds_early_does_not_ask_the_slow_motion_probe(model):
+    """The probe (three slowed copies of the profile, 4x..20x its samples) is for
+    tolerances the pass is slow to hold; one that binds and holds at once goes without."""
+    c = random_nurbs(6, seed=7, area_mm=(300.0, 600.0))
+    easy = optimize_segment(c, 0.1, LIMITS, model, margin_mm=0.001, use_nlp=False)
+    assert easy.status is ResultStatus.OK
+    assert easy.stages["jerk_limited_predicted_max_mm"] > 0.1 - 0.001  # the tolerance binds
+    assert "slow_motion_probe_mm" not in easy.stages
+    hard = optimize_segment(c, 0.005, LIMITS, model, margin_mm=0.001, use_nlp=False)
+    assert hard.status is ResultStatus.OK
+    assert "slow_motion_probe_mm" in hard.stages  # slow to hold: asked, and not hopeless
 
 
 def test_program_result_round_trip_and_predict_program(model, tmp_path):
