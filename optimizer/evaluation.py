@@ -159,7 +159,8 @@ class Check:
 
 
 def check_profile(
-    curve: Any, profile: TimedProfile, limits: MachineLimits, model: ErrorModel | None = None
+    curve: Any, profile: TimedProfile, limits: MachineLimits | None,
+    model: ErrorModel | None = None,
 ) -> Check:
     """Axis-limit ratios and (with ``model``) predicted errors of every sample of ``profile``.
 
@@ -173,7 +174,8 @@ def check_profile(
         A planar curve.
     profile : TimedProfile
         ``s(t)`` within ``[0, curve.length]``.
-    limits : MachineLimits
+    limits : MachineLimits or None
+        ``None``: the predicted errors only (every ratio 0).
     model : models.narx.MachineModel, optional
     """
     profile.check_within(curve.length)
