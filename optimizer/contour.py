@@ -225,9 +225,7 @@ def predict_axis_errors(model: ErrorModel, velocity_mm_s: np.ndarray) -> np.ndar
     return np.column_stack([ex, ey])
 
 
-def predict_errors(
-    curve: Any, profile: TimedProfile, model: ErrorModel, *, setpoints: Setpoints | None = None
-) -> PredictedErrors:
+def predict_errors(curve: Any, profile: TimedProfile, model: ErrorModel) -> PredictedErrors:
     """Predicted following errors and contour error of ``profile`` on ``curve``.
 
     The axis setpoints of the profile give the velocity demands (backward
@@ -244,10 +242,8 @@ def predict_errors(
     model : models.narx.MachineModel
         ``model.x.simulate(u)`` / ``model.y.simulate(u)``: velocity demand
         in mm/s -> following error in mm.
-    setpoints : Setpoints, optional
-        ``axis_setpoints(curve, profile)`` when the caller has it already.
     """
-    sp = axis_setpoints(curve, profile) if setpoints is None else setpoints
+    sp = axis_setpoints(curve, profile)
     e = predict_axis_errors(model, sp.velocity_mm_s)
     contour = estimate_along(curve, sp.u, e)
     return PredictedErrors(e[:, 0], e[:, 1], contour)
@@ -262,7 +258,8 @@ BRANCH_LAG_S = 0.05
 
 
 def actual_errors(
-    curve: Any, profile: TimedProfile, x_mm: np.ndarray, y_mm: np.ndarray
+    curve: Any, profile: TimedProfile, x_mm: np.ndarray, y_mm: np.ndarray, *,
+    setpoints: Setpoints | None = None,
 ) -> ActualErrors:
     """Exact errors of a recorded (or simulated) run of ``profile``.
 
@@ -273,6 +270,8 @@ def actual_errors(
         The commanded profile (gives the reference points).
     x_mm, y_mm : ndarray, shape (N,)
         Actual axis positions at the command samples, mm.
+    setpoints : Setpoints, optional
+        ``axis_setpoints(curve, profile)`` when the caller has it already.
 
     Returns
     -------
@@ -284,7 +283,7 @@ def actual_errors(
         (Newton from the reference parameter, certified within that part),
         positive on the normal side.
     """
-    sp = axis_setpoints(curve, profile)
+    sp = axis_setpoints(curve, profile) if setpoints is None else setpoints
     actual = np.column_stack([np.asarray(x_mm, dtype=float), np.asarray(y_mm, dtype=float)])
     if actual.shape != sp.position_mm.shape:
         raise ValueError(

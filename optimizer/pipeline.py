@@ -42,7 +42,7 @@ Details:
   :func:`optimizer.baseline.fast_time_optimal` (toppra's recursion, compiled),
   so an iteration costs milliseconds plus one check of every sample
   (:func:`optimizer.evaluation.check_profile`: one curve evaluation, the
-  finite differences, the NARX free runs, the contour estimate; about 340 ns
+  finite differences, the NARX free runs, the contour estimate; about 310 ns
   per sample): linear in the number of samples.
 - A tolerance below what the model predicts even for slow motion (a uniform
   feed override of the jerk-limited profile, :func:`slow_motion_probe`, asked
@@ -87,7 +87,7 @@ from optimizer.contour import ErrorModel, PredictedErrors, predict_errors
 from optimizer.errors import ProfileError
 from optimizer.evaluation import Check, check_profile, limit_ratios
 from optimizer.limits import MachineLimits
-from optimizer.profile import Setpoints, TimedProfile, axis_setpoints, profile_from_feed_table
+from optimizer.profile import TimedProfile, axis_setpoints, profile_from_feed_table
 from optimizer.result import (
     BaselineTimes,
     ProgramResult,
@@ -240,18 +240,17 @@ class LimitCheck:
         return float(self.ratio.max()) if self.ratio.size else 0.0
 
 
-def check_limits(
-    curve: Any, profile: TimedProfile, limits: MachineLimits, *,
-    setpoints: Setpoints | None = None,
-) -> LimitCheck:
-    """Check every sample's backward-difference v, a, j (both axes) and the feed limit.
-
-    ``setpoints``: ``axis_setpoints(curve, profile)`` when the caller has it already.
-    """
-    sp = axis_setpoints(curve, profile) if setpoints is None else setpoints
+def check_limits(curve: Any, profile: TimedProfile, limits: MachineLimits) -> LimitCheck:
+    """Check every sample's backward-difference v, a, j (both axes) and the feed limit."""
+    sp = axis_setpoints(curve, profile)
     ratio, order = limit_ratios(sp.velocity_mm_s, sp.acceleration_mm_s2, sp.jerk_mm_s3,
                                 profile.feed_mm_s, limits)
     return LimitCheck(ratio=ratio, order=order, reached=sp.max_abs())
+
+
+def _holds(check: Check, target_mm: float) -> bool:
+    """Within every axis limit and the predicted contour target."""
+    return check.worst <= 1.0 + LIMIT_RTOL and check.max_contour_error_mm <= target_mm
 
 
 def smooth_profile(profile: TimedProfile, window_samples: int) -> TimedProfile:
@@ -420,8 +419,6 @@ def _raise_cap(
     RAISE_BELOW * target``, never above ``ceiling`` (the limit-only cap) and not
     where ``frozen`` (a raise there broke a limit or the tolerance before).
     """
-    from scipy.ndimage import maximum_filter1d
-
     behind = window_samples // 2 + 1
     ahead = window_samples // 2 + int(round(ERROR_MEMORY_S / period_s)) + 1
     size = behind + ahead + 1
@@ -444,8 +441,9 @@ FLAG_SPACING_MM = 2.0
 #: CONTOUR_REPAIR_MIN .. 0.95).
 #: 1 is right for the error of a servo lag, proportional to the feed; 0.5 (the first
 #: choice, cautious where friction makes the error less than proportional) needed 4..5
-#: repairs where 25 % over, each followed by limit repairs: 12..19 iterations before the
-#: butterfly held, 5..8 now, and the refinement takes back what 1 overshoots.
+#: repairs where 25 % over, each followed by limit repairs: 9..13 iterations before the
+#: butterfly held at 0.02 mm, 4..5 now (with CONTOUR_REPAIR_MIN), and the refinement
+#: takes back what 1 overshoots.
 CONTOUR_REPAIR_EXPONENT = 1.0
 #: ... but never below this (the jerk-limited profile is 10..20x over a 0.02 mm
 #: tolerance: 0.25 gets there in 2..3 iterations, 0.5 took 5).
@@ -634,7 +632,7 @@ def first_pass(
                 if not limits_ok:
                     # The errors next to a limit violation say little about a legal
                     # profile: there the limits are repaired first; elsewhere both at once
-                    # (a limit repair after each contour repair doubled the iterations).
+                    # (each contour repair used to wait for 2..3 limit-only rounds).
                     near = maximum_filter1d((lc.ratio > 1.0).astype(np.int8),
                                             size=2 * m + 1) > 0
                     bad = bad & ~near
@@ -1017,7 +1015,7 @@ def _optimize_span(
                             jl_profile.duration_s, stages)
     jl_pred = check_profile(curve, jl_profile, limits, model)
     stages["jerk_limited_predicted_max_mm"] = jl_pred.max_contour_error_mm
-    jl_holds = jl_pred.max_contour_error_mm <= target and jl_pred.worst <= 1.0 + LIMIT_RTOL
+    jl_holds = _holds(jl_pred, target)
     if jl_holds:
         # The jerk-limited optimum already holds the tolerance: nothing is faster.
         stages["contour_constraint"] = "inactive"
@@ -1086,12 +1084,21 @@ def _optimize_span(
         sol = _solve_nlp(nlp, curve, limits, profile, base, model, tolerance_mm, margin,
                          remaining)
         if sol is not None and sol.duration_s < profile.duration_s \
-                and check_limits(curve, sol, limits).ok \
-                and predict_errors(curve, sol, model).max_contour_error_mm <= target:
+                and _holds(check_profile(curve, sol, limits, model), target):
             profile = sol
             stages["nlp"] = "accepted"
     return _SpanOutcome(profile, status, message, None, base.cycle_time_s,
                         jl_profile.duration_s, stages)
+
+
+def _pieces(curve: Any, corners: np.ndarray) -> list[tuple[float, Any]]:
+    """``(s0, piece)`` of the rest-to-rest pieces between interior ``corners`` (the curve itself
+    when there are none)."""
+    bounds = np.concatenate([[0.0], corners, [float(curve.length)]])
+    if bounds.size == 2:
+        return [(0.0, curve)]
+    return [(float(s0), CurveSpan(curve, s0, s1))
+            for s0, s1 in zip(bounds[:-1], bounds[1:], strict=True)]
 
 
 def _join(pieces: list[tuple[float, TimedProfile]], dwell_samples: int) -> TimedProfile:
@@ -1120,12 +1127,8 @@ def jerk_limited_segment(
     JerkLimitFailed
         A piece has no profile within the limits.
     """
-    corners = corner_arc_lengths(curve)
-    bounds = np.concatenate([[0.0], corners, [float(curve.length)]])
-    pieces = []
-    for s0, s1 in zip(bounds[:-1], bounds[1:], strict=True):
-        span = curve if len(bounds) == 2 else CurveSpan(curve, s0, s1)
-        pieces.append((float(s0), jerk_limited_profile(span, limits, use_nlp=use_nlp).profile))
+    pieces = [(s0, jerk_limited_profile(span, limits, use_nlp=use_nlp).profile)
+              for s0, span in _pieces(curve, corner_arc_lengths(curve))]
     T = pieces[0][1].sample_period_s
     return _join(pieces, int(round(CORNER_DWELL_S / T)))
 
@@ -1171,12 +1174,9 @@ def optimize_segment(
     margin = model_margin_mm(model) if margin_mm is None else float(margin_mm)
     target = tolerance_mm - margin
     corners = corner_arc_lengths(curve)
-    bounds = np.concatenate([[0.0], corners, [float(curve.length)]])
-    outcomes = []
-    for s0, s1 in zip(bounds[:-1], bounds[1:], strict=True):
-        span = curve if len(bounds) == 2 else CurveSpan(curve, s0, s1)
-        outcomes.append((float(s0), _optimize_span(span, tolerance_mm, limits, model, margin,
-                                                   deadline, use_nlp)))
+    outcomes = [(s0, _optimize_span(span, tolerance_mm, limits, model, margin, deadline,
+                                    use_nlp))
+                for s0, span in _pieces(curve, corners)]
     T = outcomes[0][1].profile.sample_period_s
     dwell = int(round(CORNER_DWELL_S / T))
     profile = _join([(s0, o.profile) for s0, o in outcomes], dwell)

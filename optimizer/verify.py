@@ -94,7 +94,7 @@ def verify_on_twin(
     machine = MachineParams.default() if machine is None else machine
     sp = axis_setpoints(curve, profile)
     run = simulate_machine(machine, sp.x_mm, sp.y_mm, seed=seed)
-    errors = actual_errors(curve, profile, run.x_mm, run.y_mm)
+    errors = actual_errors(curve, profile, run.x_mm, run.y_mm, setpoints=sp)
     trace = Trace(
         t_s=sp.t_s, x_ref_mm=sp.x_mm, y_ref_mm=sp.y_mm, x_mm=run.x_mm, y_mm=run.y_mm
     )
