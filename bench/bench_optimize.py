@@ -20,11 +20,13 @@ Columns, per path and tolerance:
   error, actual (twin, exact projection) max contour error, solve time,
   real-time factor (solve / motion time), ``ours / override``.
 
-Then solve time against path length (butterfly with 1, 2, 4 turns; best of 3 runs;
-the 4-turn fit has two tangent discontinuities, planned as stops).
+Then solve time against path length (butterfly with 1, 2, 4 turns, run in
+interleaved rounds, best and median of ``--scaling-repeats`` rounds; the 4-turn fit has
+two tangent discontinuities, planned as stops).
 
 Run: .venv/bin/python bench/bench_optimize.py [--model DIR] [--files a.ngc ...]
      [--tolerances 0.02 0.05 0.1] [--nlp] [--no-override] [--no-scaling] [--only-scaling]
+     [--scaling-repeats 5]
 
 Without ``--files``, every program in the shared folder (the README's table: about 10 min
 of one core, most of it the feed-override bisection on the twin, 2 more for the scaling
@@ -35,6 +37,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import statistics
 import sys
 import time
 from pathlib import Path
@@ -121,6 +124,7 @@ def main() -> None:
     ap.add_argument("--only-scaling", action="store_true")
     ap.add_argument("--no-override", action="store_true", help="skip the feed-override bisection")
     ap.add_argument("--scaling-tolerances", nargs="*", type=float, default=[0.05, 0.02])
+    ap.add_argument("--scaling-repeats", type=int, default=5)
     args = ap.parse_args()
     use_nlp = args.nlp and not args.no_nlp
     if args.arx:
@@ -161,22 +165,34 @@ def main() -> None:
                   f"{res.segments[0].stages.get('jerk_limited_method', '?'):>10s}", flush=True)
     if args.no_scaling:
         return
+    turns_list = (1, 2, 4)
+    curves = {turns: butterfly_curve(t_max=2 * math.pi * turns) for turns in turns_list}
     for tol in args.scaling_tolerances:
-        print(f"\nsolve time vs path length (butterfly turns, tolerance {tol} mm)")
-        for turns in (1, 2, 4):
-            c = butterfly_curve(t_max=2 * math.pi * turns)
-            solves = []
-            for _ in range(3):  # the machine is shared: best of three
+        print(f"\nsolve time vs path length (butterfly turns, tolerance {tol} mm; "
+              f"{args.scaling_repeats} interleaved rounds of 1x, 2x, 4x)")
+        # The machine is shared and its speed drifts by tens of percent over minutes:
+        # the paths are run in rounds (1x, 2x, 4x, 1x, ...) so that drift falls on all
+        # of them alike, and both the best and the median of the rounds are printed.
+        solves: dict[int, list[float]] = {turns: [] for turns in turns_list}
+        results = {}
+        for _ in range(args.scaling_repeats):
+            for turns in turns_list:
                 t0 = time.perf_counter()
-                res = optimize_program(Program((Segment(c),)), tol, limits, model,
-                                       use_nlp=use_nlp)
-                solves.append(time.perf_counter() - t0)
-            solve = min(solves)
-            print(f"  {turns}x  L={c.length:8.1f} mm  motion {res.cycle_time_s:7.3f} s  "
-                  f"solve {solve:7.2f} s  solve/motion {solve / res.cycle_time_s:5.2f}  "
+                results[turns] = optimize_program(Program((Segment(curves[turns]),)), tol,
+                                                  limits, model, use_nlp=use_nlp)
+                solves[turns].append(time.perf_counter() - t0)
+        best = {turns: min(v) for turns, v in solves.items()}
+        median = {turns: statistics.median(v) for turns, v in solves.items()}
+        for turns in turns_list:
+            res = results[turns]
+            print(f"  {turns}x  L={curves[turns].length:8.1f} mm  motion {res.cycle_time_s:7.3f} s  "
+                  f"solve best {best[turns]:6.2f} s  median {median[turns]:6.2f} s  "
+                  f"best/motion {best[turns] / res.cycle_time_s:5.2f}  "
                   f"corners {len(res.segments[0].stages['corners_mm'])} "
                   f"({res.status.value})", flush=True)
-
+        for label, d in (("best", best), ("median", median)):
+            print(f"  {label:6s} 2x/1x {d[2] / d[1]:.2f}  4x/2x {d[4] / d[2]:.2f}  "
+                  f"4x/1x {d[4] / d[1]:.2f}", flush=True)
 
 if __name__ == "__main__":
     main()
