@@ -73,7 +73,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.ndimage import maximum_filter1d, minimum_filter1d
+from scipy.ndimage import maximum_filter1d
 
 from models.constants import COMMAND_PERIOD_S
 from optimizer.baseline import (
@@ -409,7 +409,6 @@ def _raise_cap(
     target_mm: float,
     window_samples: int,
     period_s: float,
-    headroom: np.ndarray | None = None,
 ) -> np.ndarray:
     """Raise the cap where every error the grid point influences has slack.
 
@@ -419,11 +418,6 @@ def _raise_cap(
     ``e``, sets the raise ``min(RAISE_MAX, sqrt(target / e))`` where ``e <
     RAISE_BELOW * target``, never above ``ceiling`` (the limit-only cap) and not
     where ``frozen`` (a raise there broke a limit or the tolerance before).
-
-    ``headroom`` (per sample: how far the feed could scale before a limit,
-    ``ratio ** (-1 / order)``), if given, bounds the raise too: by its smallest
-    value over the filter window of the grid point (a raise beyond it would
-    break the limit there, and be reverted).
     """
     behind = window_samples // 2 + 1
     ahead = window_samples // 2 + int(round(ERROR_MEMORY_S / period_s)) + 1
@@ -436,10 +430,6 @@ def _raise_cap(
     with np.errstate(divide="ignore"):
         factor = np.where((e < RAISE_BELOW * target_mm) & ~frozen,
                           np.minimum(RAISE_MAX, np.sqrt(target_mm / np.maximum(e, 1e-12))), 1.0)
-    if headroom is not None:
-        half = window_samples // 2 + 1
-        room = minimum_filter1d(headroom, size=2 * half + 1, mode="nearest")[k]
-        factor = np.minimum(factor, np.maximum(1.0, LIMIT_REPAIR_FACTOR * room))
     return np.minimum(cap * factor, np.maximum(ceiling, cap))
 
 
@@ -695,9 +685,7 @@ def first_pass(
                 # tried and gained nothing on the rows tried).
                 break
         elif accepted[0] is not None and ac is not None:
-            with np.errstate(divide="ignore"):
-                headroom = lc.ratio ** (-1.0 / lc.order)
-            new_cap = _raise_cap(cap, ceiling, frozen, grid, s, ac, target_mm, m, T, headroom)
+            new_cap = _raise_cap(cap, ceiling, frozen, grid, s, ac, target_mm, m, T)
         elif flagged_s:
             new_cap = _lower_cap(
                 new_cap, grid, np.concatenate(flagged_s), np.concatenate(flagged_f),

@@ -24,10 +24,7 @@ from optimizer.baseline import PathDerivatives, fast_time_optimal, kinematic_bas
 from optimizer.examples import arc_nurbs, line_nurbs, random_nurbs
 from optimizer.limits import MachineLimits
 from optimizer.pipeline import (
-    LIMIT_REPAIR_FACTOR,
     PROBE_ITERATIONS,
-    RAISE_MAX,
-    _raise_cap,
     first_pass,
     optimize_program,
     optimize_segment,
@@ -301,26 +298,6 @@ def test_refinement_raises_the_cap_where_the_prediction_has_slack(model):
     # ... and it is faster than the first profile that held
     assert refined.profile.duration_s < 0.99 * plain.profile.duration_s
     assert refined.iterations > plain.iterations
-
-
-def test_refinement_raise_stops_at_the_limit_headroom():
-    """Where a sample sits at its limit, the grid points whose filter window covers it are
-    not raised (the raise would break it and be reverted); elsewhere the raise is
-    bounded by the headroom, and without one only by the contour slack."""
-    grid = np.linspace(0.0, 100.0, 101)
-    s = np.linspace(0.0, 100.0, 2001)  # 20 samples per mm
-    cap = np.full(grid.size, 100.0)
-    args = (cap, np.full(grid.size, 1e3), np.zeros(grid.size, dtype=bool), grid, s,
-            np.full(s.size, 0.001), 0.02, 40, T)
-    free = _raise_cap(*args)
-    np.testing.assert_allclose(free, 100.0 * RAISE_MAX)
-    headroom = np.full(s.size, 1.1)
-    headroom[np.abs(s - 50.0) < 0.5] = 1.0  # at the limit around s = 50 mm
-    bounded = _raise_cap(*args, headroom)
-    near = np.abs(grid - 50.0) <= 1.0  # within the filter half-width (21 samples)
-    far = np.abs(grid - 50.0) >= 3.0
-    np.testing.assert_allclose(bounded[near], 100.0)
-    np.testing.assert_allclose(bounded[far], 100.0 * LIMIT_REPAIR_FACTOR * 1.1)
 
 
 def test_a_near_cusp_passes_under_a_low_override():
