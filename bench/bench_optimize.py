@@ -185,7 +185,8 @@ def main() -> None:
         median = {turns: statistics.median(v) for turns, v in solves.items()}
         for turns in turns_list:
             res = results[turns]
-            print(f"  {turns}x  L={curves[turns].length:8.1f} mm  motion {res.cycle_time_s:7.3f} s  "
+            print(f"  {turns}x  L={curves[turns].length:8.1f} mm  "
+                  f"motion {res.cycle_time_s:7.3f} s  "
                   f"solve best {best[turns]:6.2f} s  median {median[turns]:6.2f} s  "
                   f"best/motion {best[turns] / res.cycle_time_s:5.2f}  "
                   f"corners {len(res.segments[0].stages['corners_mm'])} "

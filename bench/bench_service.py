@@ -11,7 +11,9 @@ server. Nothing leaves the machine.
 
 Requests: ``/v1/predict`` of a feed-table profile on a cubic NURBS (about
 1 s of motion, ~4000 samples); ``/v1/optimize`` of short seeded random lines
-(30..90 mm) at 0.05 mm tolerance with a 10 s solver limit.
+(30..90 mm) at 0.05 mm tolerance with a 10 s solver limit. The requests start once
+``/health`` says the solver processes are warm (``solver_warm``: each has loaded the
+default model and optimized once at start, as a deployed service does).
 """
 
 from __future__ import annotations
@@ -102,16 +104,23 @@ def main() -> None:
                                "--port", str(port), "--log-level", "warning"], env=env, cwd=ROOT)
     base = f"http://127.0.0.1:{port}"
     try:
-        deadline = time.monotonic() + 120
-        while True:
+        t_start = time.monotonic()
+        deadline = t_start + 120
+        up_s = None
+        while True:  # up, then every solver process warm (the service's start-up warm-up)
             try:
-                if httpx.get(f"{base}/health", timeout=2).status_code == 200:
-                    break
+                health = httpx.get(f"{base}/health", timeout=2)
+                if health.status_code == 200:
+                    up_s = up_s or time.monotonic() - t_start
+                    if health.json().get("solver_warm") is not False:
+                        break
             except httpx.HTTPError:
                 pass
             if time.monotonic() > deadline or server.poll() is not None:
                 sys.exit("the server did not start")
             time.sleep(0.2)
+        print(f"server up after {up_s:.1f} s, its {args.concurrency} solver processes warm "
+              f"after {time.monotonic() - t_start:.1f} s")
         if httpx.get(f"{base}/v1/models/{model}").status_code != 200:
             sys.exit(f"model {model!r} is not available (use --arx for a stand-in)")
 

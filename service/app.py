@@ -17,6 +17,7 @@ from fastapi import Depends, FastAPI
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.routing import APIRoute
 
+from service import engine
 from service.auth import require_api_key
 from service.deps import Services
 from service.errors import install_error_handlers
@@ -86,6 +87,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         if services.worker is not None:
             services.worker.start()
+        if settings.warm_up:
+            threading.Thread(target=engine.warm_up_routes, name="warm-up", daemon=True,
+                             args=(settings.default_model, settings.models_dir)).start()
+            try:
+                services.warm_ups = services.solver.warm_up(settings.default_model,
+                                                            settings.models_dir)
+            except Exception as err:  # the service runs without it (requests pay the cost)
+                logger.warning("solver warm-up not started: %s", err)
         logger.info("contourfeed service up: store %s, executor %s", store.engine.url.drivername,
                     executor.name)
         try:

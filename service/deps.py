@@ -9,15 +9,16 @@ and pass them to ``create_app`` (which overrides :func:`get_settings`).
 from __future__ import annotations
 
 import threading
-from dataclasses import dataclass
-from typing import TYPE_CHECKING, Annotated
+from concurrent.futures import Future
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Annotated, Any
 
 from fastapi import Depends, Request
 
 from service.settings import Settings, get_settings
 
 if TYPE_CHECKING:
-    from service.jobs.executor import Executor
+    from service.jobs.executor import Executor, PoolExecutor
     from service.jobs.store import JobStore
     from service.jobs.worker import Worker
     from service.metrics import Metrics
@@ -34,8 +35,10 @@ class Services:
     executor: Executor
     metrics: Metrics
     sync_slots: threading.BoundedSemaphore
-    solver: Executor
+    solver: PoolExecutor
     worker: Worker | None = None
+    #: Futures of the solver pool's warm-up (:meth:`PoolExecutor.warm_up`), if any.
+    warm_ups: list[Future[Any]] = field(default_factory=list)
 
 
 def get_services(request: Request) -> Services:

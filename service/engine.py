@@ -34,6 +34,7 @@ __all__ = [
     "path_info",
     "optimize",
     "predict",
+    "warm_up_routes",
     "export_result",
     "validate_trace",
     "train_model",
@@ -284,6 +285,24 @@ def optimize(request: dict[str, Any], models_dir: Path | None = None) -> dict[st
     )
     out: dict[str, Any] = result.to_dict()
     return out
+
+
+#: What the service's warm-up (:func:`service.jobs.kinds.warm_up`) optimizes: a 60 mm
+#: diagonal, whose lag-mismatch error breaks 0.05 mm at full feed, so that the contour
+#: pass (every compiled kernel) runs too.
+WARM_UP_TOOLPATH = {"units": "mm", "segments": [
+    {"degree": 1, "control_points": [[100.0, 100.0], [142.5, 142.5]]}]}
+
+
+def warm_up_routes(model_id: str, models_dir: Path | None = None) -> None:
+    """What the API process itself does before it hands a request to a solver: parse and
+    measure a toolpath, read the model's card (imports worth about 2 s on the reference
+    machine). Run at service start in a background thread; never raises."""
+    try:
+        min_motion_time_s(program_length_mm(WARM_UP_TOOLPATH), None)
+        get_model(model_id, models_dir)
+    except Exception as err:  # noqa: BLE001 - a warm-up failure must not stop the service
+        logger.warning("route warm-up with model %r failed: %s", model_id, err)
 
 
 def predict(request: dict[str, Any], models_dir: Path | None = None) -> dict[str, Any]:

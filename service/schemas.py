@@ -563,6 +563,12 @@ class Health(BaseModel):
     worker: bool
     queued_jobs: int | None = None
     running_jobs: int | None = None
+    solver_warm: bool | None = Field(
+        default=None,
+        description="Whether every synchronous solver has run its start-up warm-up "
+        "successfully (the first request does not wait for imports and the model): false "
+        "while it runs or if it failed (see the log), null when the warm-up is off.",
+    )
     version: str
 
 

@@ -102,6 +102,12 @@ class Settings(BaseSettings):
         "functions are not shared between threads) or threads of the API process.",
     )
     retry_after_s: int = Field(default=5, ge=1, description="Retry-After of 503 answers.")
+    warm_up: bool = Field(
+        default=True,
+        description="At start, load the default model and run one small optimization in "
+        "every synchronous solver (process or thread pool), so that the first request does "
+        "not wait for the imports and the model (about 6 s per process).",
+    )
 
     # --- jobs ------------------------------------------------------------------
     executor: Literal["threads", "processes", "dask"] = Field(

@@ -14,11 +14,12 @@ import logging
 import multiprocessing
 import threading
 from concurrent.futures import Executor as _FuturesExecutor
-from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
+from pathlib import Path
 from typing import Any, Protocol
 
-from service.jobs.kinds import run_item
+from service.jobs.kinds import run_item, warm_up
 
 __all__ = ["ItemFuture", "Executor", "PoolExecutor", "DaskExecutor", "make_executor"]
 
@@ -77,11 +78,14 @@ class PoolExecutor:
             )
         return ThreadPoolExecutor(max_workers=self.capacity, thread_name_prefix="job-item")
 
+    def _reopen(self) -> None:
+        if self._closed:  # shut down by an earlier app lifespan: open again
+            self._pool = self._new_pool()
+            self._closed = False
+
     def submit_item(self, kind: str, item: dict[str, Any], options: dict[str, Any]) -> ItemFuture:
         with self._lock:
-            if self._closed:  # shut down by an earlier app lifespan: open again
-                self._pool = self._new_pool()
-                self._closed = False
+            self._reopen()
             try:
                 return self._pool.submit(run_item, kind, item, options)
             except BrokenProcessPool:
@@ -90,6 +94,16 @@ class PoolExecutor:
                 self._pool.shutdown(wait=False, cancel_futures=True)
                 self._pool = self._new_pool()
                 return self._pool.submit(run_item, kind, item, options)
+
+    def warm_up(self, model_id: str, models_dir: Path | None = None) -> list[Future[Any]]:
+        """Run :func:`service.jobs.kinds.warm_up` in every worker (once for threads: they
+        share the process). Returns the futures; nothing waits for them."""
+        with self._lock:
+            self._reopen()
+            n = self.capacity if self.processes else 1
+            # a process pool spawns a worker per submission while none is idle, so these
+            # start all of them; each takes seconds, so each lands in its own process
+            return [self._pool.submit(warm_up, model_id, models_dir) for _ in range(n)]
 
     def shutdown(self) -> None:
         with self._lock:

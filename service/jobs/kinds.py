@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -19,7 +20,7 @@ from typing import Any
 from models.errors import ContourfeedError
 from service import engine
 
-__all__ = ["JOB_KINDS", "run_item"]
+__all__ = ["JOB_KINDS", "run_item", "warm_up"]
 
 logger = logging.getLogger(__name__)
 
@@ -103,3 +104,27 @@ def run_item(kind: str, item: dict[str, Any], options: dict[str, Any]) -> dict[s
             "run_time_s": time.perf_counter() - t0,
         }
     return {"status": "ok", "result": result, "run_time_s": time.perf_counter() - t0}
+
+
+def warm_up(model_id: str, models_dir: Path | None = None) -> dict[str, Any]:
+    """Run one small optimize item with ``model_id`` in this process, as a request would.
+
+    What a fresh solver process pays once (the imports, the model, loading the
+    compiled kernels: 3..6 s per process on the 2-core reference machine); the
+    service runs it in each solver process at start so that the first request
+    does not. Like :func:`run_item` it never raises: a failure (e.g. no such
+    model) is logged and returned with ``status`` ``error``, and requests then
+    pay the cost (or get the same error) as without the warm-up.
+    """
+    options = {"models_dir": None if models_dir is None else str(Path(models_dir).resolve())}
+    item = {"toolpath": engine.WARM_UP_TOOLPATH, "tolerance_mm": 0.05, "model": model_id}
+    out = run_item("optimize", item, options)
+    report: dict[str, Any] = {"status": out["status"], "pid": os.getpid(), "model": model_id,
+                              "seconds": out["run_time_s"]}
+    if out["status"] == "ok":
+        logger.info("solver process %d warm (model %r) after %.1f s", os.getpid(), model_id,
+                    out["run_time_s"])
+    else:
+        report["error"] = out["error"]["message"]
+        logger.warning("warm-up with model %r failed: %s", model_id, report["error"])
+    return report

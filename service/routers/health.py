@@ -51,8 +51,17 @@ def health(services: ServicesDep) -> Health | JSONResponse:
         worker=worker,
         queued_jobs=counts[JobState.QUEUED],
         running_jobs=counts[JobState.RUNNING],
+        solver_warm=_solver_warm(services),
         version=_VERSION,
     )
+
+
+def _solver_warm(services: ServicesDep) -> bool | None:
+    """``True`` once every solver's warm-up has run and succeeded; ``None`` without one."""
+    if not services.warm_ups:
+        return None
+    return all(f.done() and f.exception() is None and f.result().get("status") == "ok"
+               for f in services.warm_ups)
 
 
 @router.get(

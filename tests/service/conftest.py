@@ -84,6 +84,7 @@ def settings(tmp_path: Path) -> Settings:
         workers=2,
         executor="threads",
         sync_solver="threads",
+        warm_up=False,  # tests/service/test_solver_routes.py tests it
     )
 
 
@@ -164,6 +165,8 @@ class Processes:
         return self.start([sys.executable, "-m", "service.jobs.worker"], env, "worker")
 
     def serve(self, env: dict[str, str], port: int) -> subprocess.Popen[bytes]:
+        # the solver warm-up (seconds of CPU per process) only where a test asks for it
+        env = {"CONTOURFEED_WARM_UP": "false", **env}
         proc = self.start([str(VENV_BIN / "contourfeed"), "serve", "--port", str(port),
                            "--log-level", "warning"], env, "serve")
         wait_http(f"http://127.0.0.1:{port}/health", proc=proc)

@@ -54,6 +54,7 @@ def test_health(client: TestClient) -> None:
     body = response.json()
     assert body["status"] == "ok" and body["database"] == "ok" and body["worker"] is True
     assert body["executor"] == "threads" and body["queued_jobs"] == 0
+    assert body["solver_warm"] is None  # the warm-up is off in these settings
 
 
 def test_health_503_when_the_database_is_gone(settings: Settings, postgres_server: str) -> None:

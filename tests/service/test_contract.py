@@ -32,6 +32,7 @@ app = create_app(
         sync_time_limit_s=2.0,
         sync_max_length_mm=100.0,
         max_queued_jobs=10_000,
+        warm_up=False,
     )
 )
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Iterator
 from typing import Any
@@ -239,3 +240,34 @@ def test_a_single_segment_without_the_wrapper_is_accepted(client: TestClient) ->
     error = client.post("/v1/optimize", json=short)
     assert error.status_code == 422
     assert "degree 2 needs at least 3 control points" in error.json()["detail"]
+
+
+@pytest.mark.parametrize("solver", ["processes", "threads"])
+def test_the_solvers_are_warmed_up_at_start(model_settings: Settings, solver: str) -> None:
+    """Each solver process loads the default model and optimizes once at start (threads:
+    once, in the API process), so the first request does not pay for it."""
+    settings = model_settings.model_copy(update={"sync_solver": solver, "warm_up": True,
+                                                 "default_model": "arx-test"})
+    app = create_app(settings)
+    with TestClient(app) as client:
+        results = [f.result(timeout=180) for f in app.state.services.warm_ups]
+        assert len(results) == (settings.max_sync_requests if solver == "processes" else 1)
+        assert all(r["status"] == "ok" and r["model"] == "arx-test" for r in results), results
+        pids = {r["pid"] for r in results}
+        assert (os.getpid() not in pids) if solver == "processes" else (pids == {os.getpid()})
+        assert client.get("/health").json()["solver_warm"] is True
+        body = {"toolpath": LINE, "tolerance_mm": 0.05, "time_limit_s": 5.0}
+        assert client.post("/v1/optimize", json=body).status_code == 200
+
+
+def test_a_failed_warm_up_leaves_the_service_up(model_settings: Settings) -> None:
+    """No default model: the warm-up says so in the log and its result; the service runs."""
+    settings = model_settings.model_copy(update={"warm_up": True, "default_model": "absent"})
+    app = create_app(settings)
+    with TestClient(app) as client:
+        (result,) = [f.result(timeout=60) for f in app.state.services.warm_ups]
+        assert result["status"] == "error" and "absent" in result["error"]
+        health = client.get("/health")
+        assert health.status_code == 200 and health.json()["solver_warm"] is False
+        body = {"toolpath": LINE, "tolerance_mm": 0.05, "model": "arx-test", "time_limit_s": 5.0}
+        assert client.post("/v1/optimize", json=body).status_code == 200

@@ -19,7 +19,7 @@ TOOLPATHS = Path(__file__).resolve().parents[2].parent / "shared" / "toolpaths" 
 @pytest.fixture
 def server(processes, port: int, tmp_path: Path) -> str:
     env = {"CONTOURFEED_DATA_DIR": str(tmp_path / "data"), "CONTOURFEED_POLL_S": "0.05",
-           "CONTOURFEED_HEARTBEAT_S": "0.2"}
+           "CONTOURFEED_HEARTBEAT_S": "0.2", "CONTOURFEED_WARM_UP": "true"}  # as deployed
     processes.serve(env, port)
     return f"http://127.0.0.1:{port}"
 
