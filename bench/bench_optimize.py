@@ -29,7 +29,7 @@ Run: .venv/bin/python bench/bench_optimize.py [--model DIR] [--files a.ngc ...]
      [--scaling-repeats 5]
 
 Without ``--files``, every program in the shared folder (the README's table: about 10 min
-of one core, most of it the feed-override bisection on the twin, 2 more for the scaling
+of one core, most of it the feed-override bisection on the twin, 3 more for the scaling
 rows; the README's run split the files over two processes: 5 min).
 """
 
