@@ -102,8 +102,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         finally:
             if services.worker is not None:
                 services.worker.stop()
-            executor.shutdown()
-            services.solver.shutdown()
+            executor.shutdown()  # running job items are abandoned: their leases expire
+            services.solver.shutdown(wait=True)  # uvicorn has drained the requests by now
             store.close()
 
     app = FastAPI(

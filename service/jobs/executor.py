@@ -105,10 +105,12 @@ class PoolExecutor:
             # start all of them; each takes seconds, so each lands in its own process
             return [self._pool.submit(warm_up, model_id, models_dir) for _ in range(n)]
 
-    def shutdown(self) -> None:
+    def shutdown(self, wait: bool = False) -> None:
+        """Stop the pool; ``wait`` for the running items (and the workers to exit: a
+        process pool left running warns of leaked semaphores at exit) or abandon them."""
         with self._lock:
             self._closed = True
-            self._pool.shutdown(wait=False, cancel_futures=True)
+            self._pool.shutdown(wait=wait, cancel_futures=True)
 
 
 class DaskExecutor:

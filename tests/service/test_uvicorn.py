@@ -113,3 +113,27 @@ def test_uvicorn_optimizes_the_butterfly_with_the_shipped_default_model(server: 
     print(f"butterfly over uvicorn: status {result['status']}, cycle {totals['cycle_time_s']:.3f} s"
           f" (toppra {totals['kinematic_cycle_time_s']:.3f} s), solve {totals['solve_time_s']:.1f}"
           f" s, predicted max contour error {totals['max_contour_error_mm']:.4f} mm")
+
+
+def test_a_warm_service_stops_cleanly_on_sigterm(processes, port: int, tmp_path: Path) -> None:
+    """``contourfeed serve`` as deployed: the solvers warm up (``/health``), a request is
+    answered, and SIGTERM (``docker stop``, systemd) ends the process gracefully, without
+    multiprocessing's leaked-semaphore warning (the solver pool is joined, not abandoned)."""
+    import signal
+    import time
+
+    env = {"CONTOURFEED_DATA_DIR": str(tmp_path / "data"), "CONTOURFEED_WARM_UP": "true"}
+    proc = processes.serve(env, port)
+    base = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + 120
+    while httpx.get(f"{base}/health").json()["solver_warm"] is not True:
+        assert time.monotonic() < deadline, "the solvers did not warm up"
+        time.sleep(0.2)
+    body = {"toolpath": {"degree": 1, "control_points": [[0, 0], [60, 60]]}, "tolerance_mm": 0.05}
+    assert httpx.post(f"{base}/v1/optimize", json=body, timeout=60).status_code == 200
+    proc.send_signal(signal.SIGTERM)
+    # uvicorn shuts down gracefully, then re-raises the signal: the exit status says SIGTERM
+    assert proc.wait(60) in (0, -signal.SIGTERM)
+    time.sleep(5.0)  # abandoned workers and the resource tracker outlive the server by seconds
+    log = next((tmp_path / "logs").glob("serve-*.log")).read_text()
+    assert "leaked semaphore" not in log, log[-2000:]
