@@ -8,7 +8,7 @@ from importlib.metadata import PackageNotFoundError, version
 from fastapi import APIRouter
 from fastapi.responses import JSONResponse, Response
 
-from service.deps import ServicesDep
+from service.deps import Services, ServicesDep
 from service.errors import ERROR_RESPONSES
 from service.jobs.store import JobState
 from service.metrics import CONTENT_TYPE
@@ -56,12 +56,12 @@ def health(services: ServicesDep) -> Health | JSONResponse:
     )
 
 
-def _solver_warm(services: ServicesDep) -> bool | None:
+def _solver_warm(services: Services) -> bool | None:
     """``True`` once every solver's warm-up has run and succeeded; ``None`` without one."""
     if not services.warm_ups:
         return None
-    return all(f.done() and f.exception() is None and f.result().get("status") == "ok"
-               for f in services.warm_ups)
+    return all(f.done() and not f.cancelled() and f.exception() is None
+               and f.result().get("status") == "ok" for f in services.warm_ups)
 
 
 @router.get(
