@@ -322,9 +322,13 @@ def slow_motion_probe(
 #: to follow small feed changes (a change of dv needs only ``2 sqrt(dv / j_max)``);
 #: a narrower filter breaks the jerk limit where the acceleration swings fully and
 #: the pass lowers the cap there. Which is faster depends on the path (jerk-limited
-#: cycle: butterfly 4.03 s at 1, 4.18 s at 0.6; g6_curva_farfalla 6.76 s / 5.60 s);
-#: below 0.5 the repairs stall. Each segment gets the faster.
-JERK_WINDOW_FRACTIONS = (1.0, 0.6)
+#: cycle: butterfly 4.03 s at 1, 3.90 s at 0.8, 4.18 s at 0.6; g6_curva_farfalla 6.76 /
+#: 5.84 / 5.60 s); below 0.5 the repairs stall. Each segment gets the fastest, and the
+#: contour pass runs from each. 0.8 (added at stop 10) was the fastest jerk-limited width
+#: on 6 of 18 pieces of the shared programs; over the 45-row table ours got 0..4.9 %
+#: shorter (geometric mean 0.998 / 0.995 / 0.999 per tolerance) for about 11 % more
+#: solve time.
+JERK_WINDOW_FRACTIONS = (1.0, 0.8, 0.6)
 
 
 def _window_samples(limits: MachineLimits, period_s: float, fraction: float = 1.0) -> int:
