@@ -28,9 +28,9 @@ Run: .venv/bin/python bench/bench_optimize.py [--model DIR] [--files a.ngc ...]
      [--tolerances 0.02 0.05 0.1] [--nlp] [--no-override] [--no-scaling] [--only-scaling]
      [--scaling-repeats 5]
 
-Without ``--files``, every program in the shared folder (the README's table: about 10 min
-of one core, most of it the feed-override bisection on the twin, 3 more for the scaling
-rows; the README's run split the files over two processes: 5 min).
+Without ``--files``, every program in the shared folder (the README's table: most of the
+time is the feed-override bisection on the twin; split over two processes it took 8 min
+on this 2-core machine, and the 5 scaling rounds at two tolerances 7 min more).
 """
 
 from __future__ import annotations
@@ -194,6 +194,7 @@ def main() -> None:
         for label, d in (("best", best), ("median", median)):
             print(f"  {label:6s} 2x/1x {d[2] / d[1]:.2f}  4x/2x {d[4] / d[2]:.2f}  "
                   f"4x/1x {d[4] / d[1]:.2f}", flush=True)
+
 
 if __name__ == "__main__":
     main()
