@@ -29,8 +29,8 @@ Run: .venv/bin/python bench/bench_optimize.py [--model DIR] [--files a.ngc ...]
      [--scaling-repeats 5]
 
 Without ``--files``, every program in the shared folder (the README's table: most of the
-time is the feed-override bisection on the twin; split over two processes it took 8 min
-on this 2-core machine, and the 5 scaling rounds at two tolerances 7 min more).
+time is the feed-override bisection on the twin; split over two processes it took 5 min
+on this 2-core machine, and the 5 scaling rounds at two tolerances 3 min more).
 """
 
 from __future__ import annotations
