@@ -46,7 +46,8 @@ Details:
   per sample): linear in the number of samples.
 - A tolerance below what the model predicts even for slow motion (a uniform
   feed override of the jerk-limited profile, :func:`slow_motion_probe`, asked
-  by a pass that has not held after ``PROBE_ITERATIONS`` tries) ends the pass
+  by a pass that has not held after ``PROBE_ITERATIONS`` tries and has not come
+  within ``PROBE_HOPELESS`` times the target either) ends the pass
   early, ``infeasible`` with the smallest predicted error seen
   (``min_achievable_contour_error_mm``).
 - The margin is :func:`model_margin_mm`: ``MARGIN_SIGMAS`` RMS validation
@@ -562,7 +563,11 @@ def first_pass(
         (:data:`JERK_WINDOW_FRACTIONS`).
     hopeless : callable, optional
         Asked once, after :data:`PROBE_ITERATIONS` iterations without a profile
-        that holds; ``True`` ends the pass (stalled).
+        that holds; ``True`` ends the pass (stalled). Not asked when a profile
+        tried within the limits already came within :data:`PROBE_HOPELESS` times
+        the target: that profile shows the tolerance is within reach, and the
+        probe (slowed copies of 4x..20x the samples) would cost 10..30
+        iterations.
 
     Each iteration re-solves the time-optimal feed under the new cap with
     :func:`optimizer.baseline.fast_time_optimal` (the toppra recursion,
@@ -671,7 +676,7 @@ def first_pass(
         if accepted[0] is None and it >= max_iterations:
             break
         if accepted[0] is None and it == PROBE_ITERATIONS and hopeless is not None \
-                and hopeless():
+                and best[0] > PROBE_HOPELESS * target_mm and hopeless():
             stalled = True
             break
         new_cap = cap
@@ -1027,8 +1032,9 @@ def _optimize_span(
                             jl_profile.duration_s, stages)
     # One contour pass per filter width, each from its own limit-only cap, the
     # jerk-limited profile's first. A pass that has not held after PROBE_ITERATIONS
-    # asks the slow-motion probe, and ends if even slow motion stays far above the
-    # target (once a pass held, the tolerance is not hopeless: no probe).
+    # and has not come within PROBE_HOPELESS x the target asks the slow-motion probe,
+    # and ends if even slow motion stays far above the target (once a pass held, the
+    # tolerance is not hopeless: no probe).
     candidates = sorted(jl.first_passes
                         or ((jl.window_fraction, jl_profile, jl.feed_cap_mm_s),),
                         key=lambda c: c[0] != jl.window_fraction)

@@ -26,6 +26,7 @@ from optimizer.limits import MachineLimits
 from optimizer.pipeline import (
     PROBE_ITERATIONS,
     first_pass,
+    jerk_limited_profile,
     optimize_program,
     optimize_segment,
     predict_program,
@@ -123,9 +124,29 @@ def test_a_pass_that_holds_early_does_not_ask_the_slow_motion_probe(model):
     assert easy.status is ResultStatus.OK
     assert easy.stages["jerk_limited_predicted_max_mm"] > 0.1 - 0.001  # the tolerance binds
     assert "slow_motion_probe_mm" not in easy.stages
-    hard = optimize_segment(c, 0.005, LIMITS, model, margin_mm=0.001, use_nlp=False)
-    assert hard.status is ResultStatus.OK
-    assert "slow_motion_probe_mm" in hard.stages  # slow to hold: asked, and not hopeless
+
+
+@pytest.mark.parametrize(("target_mm", "asks"), [(0.004, False), (0.001, True)])
+def test_the_probe_is_asked_only_while_no_try_came_near_the_target(model, target_mm, asks):
+    """After PROBE_ITERATIONS tries without a hold, the pass asks ``hopeless`` only
+    if no try within the limits came within PROBE_HOPELESS x the target (such a try
+    shows the target is within reach; the probe would cost 10..30 iterations). At
+    0.004 mm the tries get near at once, at 0.001 mm not: both hold in the end."""
+    c = random_nurbs(6, seed=7, area_mm=(300.0, 600.0))
+    base = kinematic_baseline(c, LIMITS)
+    jl = jerk_limited_profile(c, LIMITS, base)
+    asked: list[int] = []
+
+    def hopeless() -> bool:
+        asked.append(1)
+        return False
+
+    fp = first_pass(c, LIMITS, base, model=model, target_mm=target_mm,
+                    initial_cap_mm_s=jl.feed_cap_mm_s, window_fraction=jl.window_fraction,
+                    hopeless=hopeless)
+    assert fp.profile is not None and fp.iterations > PROBE_ITERATIONS
+    assert fp.best_max_contour_mm <= target_mm
+    assert asked == ([1] if asks else [])
 
 
 def test_program_result_round_trip_and_predict_program(model, tmp_path):
