@@ -22,7 +22,9 @@ Columns, per path and tolerance:
 
 Then solve time against path length (butterfly with 1, 2, 4 turns, run in
 interleaved rounds, best and median of ``--scaling-repeats`` rounds; the 4-turn fit has
-two tangent discontinuities, planned as stops).
+two tangent discontinuities, planned as stops), and the work free of the machine's
+drift: the samples checked (``stages.samples_checked``: every evaluation of the curve,
+the differences and the NARX), in all and per sample of motion.
 
 Run: .venv/bin/python bench/bench_optimize.py [--model DIR] [--files a.ngc ...]
      [--tolerances 0.02 0.05 0.1] [--nlp] [--no-override] [--no-scaling] [--only-scaling]
@@ -44,7 +46,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from models.constants import WORK_AREA_MM  # noqa: E402
+from models.constants import COMMAND_PERIOD_S, WORK_AREA_MM  # noqa: E402
 from optimizer.baseline import kinematic_baseline  # noqa: E402
 from optimizer.examples import butterfly_curve  # noqa: E402
 from optimizer.formats import load_toolpath  # noqa: E402
@@ -183,6 +185,10 @@ def main() -> None:
                 solves[turns].append(time.perf_counter() - t0)
         best = {turns: min(v) for turns, v in solves.items()}
         median = {turns: statistics.median(v) for turns, v in solves.items()}
+        # The work, free of the machine's drift: samples of every check (one curve
+        # evaluation, the differences, the NARX) of the segment, per sample of motion.
+        checked = {turns: sum(s.stages["samples_checked"] for s in res.segments)
+                   for turns, res in results.items()}
         for turns in turns_list:
             res = results[turns]
             print(f"  {turns}x  L={curves[turns].length:8.1f} mm  "
@@ -190,8 +196,10 @@ def main() -> None:
                   f"solve best {best[turns]:6.2f} s  median {median[turns]:6.2f} s  "
                   f"best/motion {best[turns] / res.cycle_time_s:5.2f}  "
                   f"corners {len(res.segments[0].stages['corners_mm'])} "
-                  f"({res.status.value})", flush=True)
-        for label, d in (("best", best), ("median", median)):
+                  f"({res.status.value})  checked {checked[turns] / 1e6:6.2f} M samples "
+                  f"= {checked[turns] * COMMAND_PERIOD_S / res.cycle_time_s:5.1f} per "
+                  f"motion sample", flush=True)
+        for label, d in (("best", best), ("median", median), ("checked", checked)):
             print(f"  {label:6s} 2x/1x {d[2] / d[1]:.2f}  4x/2x {d[4] / d[2]:.2f}  "
                   f"4x/1x {d[4] / d[1]:.2f}", flush=True)
 

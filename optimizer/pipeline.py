@@ -282,6 +282,11 @@ PROBE_HOPELESS = 1.5
 PROBE_ITERATIONS = 4
 
 
+def scaled_samples(profile: TimedProfile, factor: float) -> int:
+    """Number of samples of :func:`time_scaled` ``(profile, factor)``."""
+    return int(math.ceil(profile.duration_s / factor / profile.sample_period_s)) + 1
+
+
 def time_scaled(profile: TimedProfile, factor: float) -> TimedProfile:
     """``profile`` run at ``factor`` times its speed: ``s_new(t) = s(factor t)``.
 
@@ -291,7 +296,7 @@ def time_scaled(profile: TimedProfile, factor: float) -> TimedProfile:
     from scipy.interpolate import CubicSpline
 
     t_old = profile.t_s
-    n = int(math.ceil(profile.duration_s / factor / profile.sample_period_s)) + 1
+    n = scaled_samples(profile, factor)
     t_new = np.minimum(np.arange(n) * profile.sample_period_s * factor, t_old[-1])
     s_new = CubicSpline(t_old, profile.s_mm, bc_type="clamped")(t_new)
     s_new = np.clip(np.maximum.accumulate(s_new), 0.0, profile.s_mm[-1])
@@ -502,7 +507,10 @@ class FirstPass:
     ``profile`` is the fastest profile that passed every check (``None`` if
     none did); ``predicted`` its prediction; ``best_max_contour_mm`` the
     smallest predicted max |contour error| among all limit-respecting
-    profiles tried (what is achievable according to the model).
+    profiles tried (what is achievable according to the model);
+    ``samples_checked`` the samples of all its checks together (the pass's
+    work: each costs one evaluation of the curve, the differences and, with a
+    model, the NARX).
     """
 
     profile: TimedProfile | None
@@ -513,6 +521,7 @@ class FirstPass:
     best_profile: TimedProfile | None
     best_predicted: PredictedErrors | None
     stalled: bool
+    samples_checked: int = 0
     last_profile: TimedProfile | None = None
     last_limit_ratio: float = 0.0
     last_limit_s_mm: float = 0.0
@@ -605,10 +614,12 @@ def first_pass(
     history: list[float] = []
     refined = 0
     no_gain = 0
+    checked = 0
     it = 0
     for it in range(1, max_iterations + refine_iterations + 1):
         prof = smooth_profile(base_profile, m)
         lc = check_profile(curve, prof, limits, model)
+        checked += prof.s_mm.size
         limits_ok = lc.worst <= 1.0 + LIMIT_RTOL
         pred = lc if model is not None else None
         s = prof.s_mm
@@ -725,6 +736,7 @@ def first_pass(
         best_profile=best[1],
         best_predicted=None if best[2] is None else best[2].predicted(),
         stalled=stalled,
+        samples_checked=checked,
         last_profile=prof,
         last_limit_ratio=lc.worst,
         last_limit_s_mm=float(prof.s_mm[int(np.argmax(lc.ratio))]),
@@ -744,7 +756,9 @@ class JerkLimited:
     ``feed_cap_mm_s`` and ``window_fraction`` are those of ``profile``;
     ``first_passes`` holds ``(window_fraction, profile, feed_cap_mm_s)`` of every
     filter width that gave a profile within the limits (the contour pass starts
-    from each).
+    from each); ``pass_iterations`` the iterations of each width's limit-only
+    pass (:data:`JERK_WINDOW_FRACTIONS` order) and ``samples_checked`` their
+    samples checked together (:class:`FirstPass`).
     """
 
     profile: TimedProfile
@@ -752,6 +766,8 @@ class JerkLimited:
     feed_cap_mm_s: np.ndarray
     window_fraction: float = 1.0
     first_passes: tuple[tuple[float, TimedProfile, np.ndarray], ...] = ()
+    pass_iterations: tuple[int, ...] = ()
+    samples_checked: int = 0
 
 
 def jerk_limited_profile(
@@ -774,8 +790,12 @@ def jerk_limited_profile(
         baseline = kinematic_baseline(curve, limits)
     passes = []
     failed: FirstPass | None = None
+    iterations = []
+    checked = 0
     for fraction in JERK_WINDOW_FRACTIONS:
         fp = first_pass(curve, limits, baseline, window_fraction=fraction)
+        iterations.append(fp.iterations)
+        checked += fp.samples_checked
         if fp.profile is None:
             failed = fp if failed is None else failed
             continue
@@ -795,8 +815,10 @@ def jerk_limited_profile(
         sol = _solve_nlp(nlp, curve, limits, best, baseline, None, None, 0.0, budget)
         if sol is not None and check_limits(curve, sol, limits).ok \
                 and sol.duration_s < best.duration_s:
-            return JerkLimited(sol, "nlp", cap, fraction, tuple(passes))
-    return JerkLimited(best, "first_pass", cap, fraction, tuple(passes))
+            return JerkLimited(sol, "nlp", cap, fraction, tuple(passes), tuple(iterations),
+                               checked)
+    return JerkLimited(best, "first_pass", cap, fraction, tuple(passes), tuple(iterations),
+                       checked)
 
 
 # ---------------------------------------------------------------------------
@@ -1004,6 +1026,8 @@ def _optimize_span(
                             base.cycle_time_s, math.nan, stages)
     jl_profile = jl.profile
     stages["jerk_limited_method"] = jl.method
+    stages["limit_pass_iterations"] = list(jl.pass_iterations)
+    stages["samples_checked"] = jl.samples_checked
     status = ResultStatus.OK
     message = ""
     min_achievable: float | None = None
@@ -1020,9 +1044,11 @@ def _optimize_span(
                    f"{margin:.4g} mm")
         profile = jl_profile
         min_achievable = check_profile(curve, profile, None, model).max_contour_error_mm
+        stages["samples_checked"] += profile.s_mm.size
         return _SpanOutcome(profile, status, message, min_achievable, base.cycle_time_s,
                             jl_profile.duration_s, stages)
     jl_pred = check_profile(curve, jl_profile, limits, model)
+    stages["samples_checked"] += jl_profile.s_mm.size
     stages["jerk_limited_predicted_max_mm"] = jl_pred.max_contour_error_mm
     jl_holds = _holds(jl_pred, target)
     if jl_holds:
@@ -1050,6 +1076,8 @@ def _optimize_span(
                          else check_profile(curve, start, None, model)).max_contour_error_mm
             probe = ({} if start_max <= target
                      else slow_motion_probe(curve, start, model, PROBE_HOPELESS * target))
+            stages["samples_checked"] += (0 if start is jl_profile else start.s_mm.size) + sum(
+                scaled_samples(start, float(f)) for f in probe)
             if fraction == jl.window_fraction:
                 stages["slow_motion_probe_mm"] = probe
             probes.append(probe)
@@ -1065,6 +1093,8 @@ def _optimize_span(
         # belongs in the report
         probe_hopeless(jl_profile, jl.window_fraction)
     probe_values = [v for probe in probes for v in probe.values()]
+    stages["contour_pass_iterations"] = [r.iterations for _, r in runs]
+    stages["samples_checked"] += sum(r.samples_checked for _, r in runs)
     fraction, fp = (min(held, key=lambda fr: fr[1].profile.duration_s) if held  # type: ignore[union-attr]
                     else min(runs, key=lambda fr: fr[1].best_max_contour_mm))
     stages["first_pass_iterations"] = fp.iterations
@@ -1093,6 +1123,8 @@ def _optimize_span(
                      else max(0.0, deadline - time.perf_counter()))
         sol = _solve_nlp(nlp, curve, limits, profile, base, model, tolerance_mm, margin,
                          remaining)
+        if sol is not None:
+            stages["samples_checked"] += sol.s_mm.size
         if sol is not None and sol.duration_s < profile.duration_s \
                 and _holds(check_profile(curve, sol, limits, model), target):
             profile = sol
@@ -1203,6 +1235,9 @@ def optimize_segment(
                    f"exceeds the tolerance minus margin {target:.4g} mm")
     stages: dict[str, Any] = dict(outcomes[0][1].stages) if len(outcomes) == 1 else {
         "pieces": [o.stages for _, o in outcomes]}
+    # the segment's work: its pieces' checks and the check of the joined profile
+    stages["samples_checked"] = profile.s_mm.size + sum(
+        o.stages.get("samples_checked", 0) for _, o in outcomes)
     stages["margin_source"] = "card" if margin_mm is None else "given"
     stages["corners_mm"] = corners.tolist()
     kin = float(sum(o.kinematic_s for _, o in outcomes))

@@ -102,6 +102,36 @@ def test_segment_within_limits_and_tolerance(model, tol):
     assert res.margin_mm == 0.001
 
 
+@pytest.mark.parametrize("tol", [0.05, 1e-6])
+def test_samples_checked_counts_every_check(model, tol, monkeypatch):
+    """``stages["samples_checked"]`` (the work measure bench_optimize prints) is the
+    number of samples of every check_profile call of the segment, probes included
+    (1e-6 mm asks the slow-motion probe, 0.05 mm does not)."""
+    import optimizer.pipeline as pipeline
+
+    counted = []
+    real = pipeline.check_profile
+
+    def counting(curve, profile, limits, model_=None):
+        counted.append(profile.s_mm.size)
+        return real(curve, profile, limits, model_)
+
+    monkeypatch.setattr(pipeline, "check_profile", counting)
+    c = random_nurbs(6, seed=7, area_mm=(300.0, 600.0))
+    res = optimize_segment(c, tol, LIMITS, model, margin_mm=0.0, use_nlp=False)
+    assert ("slow_motion_probe_mm" in res.stages) == (tol < 1e-3)
+    assert res.stages["samples_checked"] == sum(counted)
+    assert len(res.stages["limit_pass_iterations"]) == 3
+    # one check per iteration, the jerk-limited profile's and the joined profile's; at
+    # 1e-6 mm every width's pass asks the probe: its start (the two not the jerk-limited
+    # profile) and three slowed copies
+    probes = 3 * 3 + 2 if tol < 1e-3 else 0
+    if probes:
+        assert res.stages["contour_pass_iterations"] == [PROBE_ITERATIONS] * 3
+    assert len(counted) == (sum(res.stages["limit_pass_iterations"])
+                            + sum(res.stages["contour_pass_iterations"]) + 2 + probes)
+
+
 def test_tolerance_below_what_slow_motion_holds_is_infeasible(model):
     c = random_nurbs(6, seed=7, area_mm=(300.0, 600.0))
     res = optimize_segment(c, 1e-6, LIMITS, model, margin_mm=0.0, use_nlp=False)
