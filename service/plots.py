@@ -16,7 +16,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-__all__ = ["PLOTTERS", "plot_prediction"]
+__all__ = ["PLOTTERS", "plot_optimization", "plot_prediction"]
 
 _AXES = ("X", "Y")
 
@@ -137,6 +137,191 @@ def plot_prediction(
     if title:
         axes[0].set_title(title)
     axes[-1].set_xlabel("time [s]")
+    return _save(fig, out_dir, name)
+
+
+def _joined(parts: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
+    """Concatenate per-segment (x, y) series with a NaN between them (separate lines)."""
+    if not parts:
+        return np.empty(0), np.empty(0)
+    xs: list[np.ndarray] = []
+    ys: list[np.ndarray] = []
+    for x, y in parts:
+        xs += [np.asarray(x, dtype=float), np.array([np.nan])]
+        ys += [np.asarray(y, dtype=float), np.array([np.nan])]
+    return np.concatenate(xs[:-1]), np.concatenate(ys[:-1])
+
+
+def plot_optimization(
+    *,
+    program: Any,
+    result: Any,
+    limits: Any,
+    out_dir: Path,
+    twin: bool = True,
+    name: str = "optimization.png",
+) -> Path:
+    """An optimization result along the whole program, as a motion-control engineer reads it.
+
+    Four panels over the cumulative arc length of the cutting segments (rapids
+    left out): the path in the XY plane coloured by our feed; the feed of ours
+    against the two lower bounds (toppra's time-optimal feed without jerk limit
+    and the jerk-limited kinematic profile, both recomputed here); the contour
+    error, predicted and (``twin``) actual on the machine twin, against the
+    tolerance and the tolerance minus the model margin; the binding axis limit
+    at every sample (the largest of |v|/v_max, |a|/a_max, |j|/j_max over both
+    axes, by finite differences of the setpoints), coloured by which.
+
+    Parameters
+    ----------
+    program : optimizer.program.Program
+        The toolpath the result was computed for (segment ``i`` of the result
+        is ``program.segments[i]``).
+    result : optimizer.result.ProgramResult
+    limits : optimizer.limits.MachineLimits
+        The limits of the run (the baselines are planned under them).
+    twin : bool
+        Run every segment's profile on the twin (its default machine) and plot
+        the actual contour error too.
+    """
+    from matplotlib.collections import LineCollection
+    from matplotlib.colors import Normalize
+
+    from optimizer.baseline import kinematic_baseline
+    from optimizer.pipeline import check_limits, jerk_limited_segment
+    from optimizer.verify import verify_on_twin
+
+    segments = list(result.segments)
+    if len(segments) != len(program.segments):
+        raise ValueError(f"the result has {len(segments)} segments, the toolpath "
+                         f"{len(program.segments)}: not the result of this toolpath")
+    feed: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {"ours": [], "jerk": [], "kin": []}
+    contour: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {"pred": [], "twin": []}
+    ratios: dict[int, list[tuple[np.ndarray, np.ndarray]]] = {1: [], 2: [], 3: []}
+    xy: list[np.ndarray] = []
+    xy_feed: list[np.ndarray] = []
+    boundaries: list[float] = []
+    twin_max = 0.0
+    jerk_total = 0.0
+    offset = 0.0
+    for seg_result, seg in zip(segments, program.segments, strict=True):
+        curve = seg.curve
+        prof = seg_result.profile.timed
+        s = prof.s_mm + offset
+        f = prof.feed_mm_s
+        feed["ours"].append((s, f))
+        kin = kinematic_baseline(curve, limits)
+        feed["kin"].append((kin.s_grid_mm + offset, kin.feed_mm_s))
+        jerk = jerk_limited_segment(curve, limits)
+        jerk_total += jerk.duration_s
+        feed["jerk"].append((jerk.s_mm + offset, jerk.feed_mm_s))
+        contour["pred"].append((s, seg_result.predicted.contour_mm))
+        if twin:
+            actual = verify_on_twin(curve, prof).contour_error_mm
+            twin_max = max(twin_max, float(np.abs(actual).max()))
+            contour["twin"].append((s, actual))
+        lc = check_limits(curve, prof, limits)
+        # the envelope: the largest ratio in each bin of about 0.1 % of the segment,
+        # marked by the limit that reached it (the sampled jerk flips from sample to sample)
+        edges = np.linspace(s[0], s[-1], max(2, min(s.size // 20, 1000)) + 1)
+        b = np.clip(np.searchsorted(edges, s, side="right") - 1, 0, edges.size - 2)
+        top = np.full(edges.size - 1, -1.0)
+        np.maximum.at(top, b, lc.ratio)
+        first = np.full(edges.size - 1, s.size)
+        np.minimum.at(first, b, np.where(lc.ratio == top[b], np.arange(s.size), s.size))
+        has = first < s.size
+        for order in ratios:
+            pick = has & (lc.order[np.minimum(first, s.size - 1)] == order)
+            ratios[order].append((s[first[pick]], top[pick]))
+        pts = np.column_stack([seg_result.profile.x_mm, seg_result.profile.y_mm])
+        step = max(1, pts.shape[0] // 20000)  # the colour line needs no more points
+        xy.append(pts[::step])
+        xy_feed.append(f[::step])
+        offset += float(curve.length)
+        boundaries.append(offset)
+
+    fig = plt.figure(figsize=(12, 11))
+    grid = fig.add_gridspec(3, 2, width_ratios=(1, 2.2), height_ratios=(1, 1, 1))
+    ax_xy = fig.add_subplot(grid[0:2, 0])
+    ax_d = fig.add_subplot(grid[2, 0])
+    ax_f = fig.add_subplot(grid[0, 1])
+    ax_c = fig.add_subplot(grid[1, 1], sharex=ax_f)
+    ax_r = fig.add_subplot(grid[2, 1], sharex=ax_f)
+
+    f_all = np.concatenate(xy_feed) if xy_feed else np.zeros(1)
+    norm = Normalize(0.0, max(float(np.nanmax(f_all)), 1e-9))
+    for pts, f in zip(xy, xy_feed, strict=True):
+        if pts.shape[0] < 2:
+            continue
+        seg_lines = np.stack([pts[:-1], pts[1:]], axis=1)
+        lines = LineCollection(list(seg_lines), cmap="viridis", norm=norm, linewidths=1.6)
+        lines.set_array(f[1:])
+        ax_xy.add_collection(lines)
+    ax_xy.autoscale()
+    ax_xy.set_aspect("equal", adjustable="box")
+    ax_xy.set_xlabel("X [mm]")
+    ax_xy.set_ylabel("Y [mm]")
+    ax_xy.set_title("path, coloured by our feed")
+    fig.colorbar(plt.cm.ScalarMappable(norm=norm, cmap="viridis"), ax=ax_xy,
+                 orientation="horizontal", label="feed [mm/s]", pad=0.08)
+
+    kin_t = result.kinematic_cycle_time_s
+    styles: tuple[tuple[str, dict[str, Any], str], ...] = (
+        ("kin", {"color": "0.6", "lw": 0.8}, f"toppra, no jerk limit ({kin_t:.3f} s)"),
+        ("jerk", {"color": "tab:orange", "lw": 2.2, "alpha": 0.55},
+         f"jerk-limited ({jerk_total:.3f} s)"),
+        ("ours", {"color": "tab:blue", "lw": 1.1}, f"ours ({result.cycle_time_s:.3f} s)"),
+    )
+    for key, style, label in styles:
+        ax_f.plot(*_joined(feed[key]), label=label, **style)
+    ax_f.set_ylabel("feed [mm/s]")
+    ax_f.legend(loc="upper right", fontsize=8)
+    ax_f.set_title(f"{result.source or 'toolpath'}: tolerance {result.tolerance_mm:g} mm")
+
+    tol = result.tolerance_mm
+    margin = max((s.margin_mm for s in segments), default=0.0)
+    if twin:
+        ax_c.plot(*_joined([(s, c * 1e3) for s, c in contour["twin"]]), lw=2.2,
+                  color="tab:green", alpha=0.45,
+                  label=f"twin, actual (max {twin_max * 1e3:.2f} um)")
+    ax_c.plot(*_joined([(s, c * 1e3) for s, c in contour["pred"]]), lw=0.7, color="tab:blue",
+              label=f"predicted (max {result.max_contour_error_mm * 1e3:.2f} um)")
+    for sign in (1, -1):
+        ax_c.axhline(sign * tol * 1e3, color="tab:red", lw=0.9,
+                     label="tolerance" if sign > 0 else None)
+        ax_c.axhline(sign * (tol - margin) * 1e3, color="tab:red", lw=0.7, ls=":",
+                     label=f"tolerance - margin ({margin * 1e3:.1f} um)" if sign > 0 else None)
+    ax_c.set_ylabel("contour error [um]")
+    ax_c.legend(loc="upper right", fontsize=8, ncol=2)
+
+    if twin:
+        diff = [(s, (a - p) * 1e3) for (s, p), (_, a) in zip(contour["pred"], contour["twin"],
+                                                              strict=True)]
+        ax_d.plot(*_joined(diff), lw=0.6, color="tab:green")
+        ax_d.axhline(margin * 1e3, color="tab:red", lw=0.7, ls=":", label="margin")
+        ax_d.axhline(-margin * 1e3, color="tab:red", lw=0.7, ls=":")
+        ax_d.set_ylabel("twin - predicted [um]")
+        ax_d.set_xlabel("arc length [mm]")
+        ax_d.set_title("prediction error of the contour error", fontsize=10)
+        ax_d.grid(True, alpha=0.3)
+        ax_d.legend(loc="upper right", fontsize=8)
+    else:
+        ax_d.set_axis_off()
+    for order, color, label in ((1, "tab:blue", "velocity / feed"),
+                                (2, "tab:orange", "acceleration"),
+                                (3, "tab:purple", "jerk")):
+        x, y = _joined(ratios[order])
+        ax_r.plot(x, y, ".", ms=2.0, color=color, label=label)
+    ax_r.axhline(1.0, color="tab:red", lw=0.9)
+    ax_r.set_ylim(0.0, 1.1)
+    ax_r.set_ylabel("binding limit ratio (envelope)")
+    ax_r.set_xlabel("arc length along the cutting segments [mm]")
+    ax_r.legend(loc="lower right", fontsize=8, markerscale=4, ncol=3)
+    for ax in (ax_f, ax_c, ax_r):
+        ax.grid(True, alpha=0.3)
+        if len(boundaries) <= 40:
+            for b in boundaries[:-1]:
+                ax.axvline(b, color="0.8", lw=0.6)
     return _save(fig, out_dir, name)
 
 

@@ -56,8 +56,18 @@ def optimize(
         bool, typer.Option("--nlp/--no-nlp", help="Also run the NLP (jerk-limited optimum "
                            "and polish); off by default while optimizer.nlp is in progress.")
     ] = False,
+    plot: Annotated[
+        Path | None,
+        typer.Option("--plot", help="Folder for a PNG of the result: path coloured by feed, "
+                     "feed against toppra's and the jerk-limited profile, predicted and twin "
+                     "contour error against the tolerance, the binding axis limit."),
+    ] = None,
 ) -> None:
-    """Optimize the feedrate of every cutting segment of PATH; print the totals as JSON."""
+    """Optimize the feedrate of every cutting segment of PATH; print the totals as JSON.
+
+    With --plot the result is also run on the machine twin (its default machine) for
+    the figure's actual contour error.
+    """
     from optimizer.errors import ProfileError
     from optimizer.export import export_csv, export_gcode
     from optimizer.formats import load_toolpath
@@ -79,6 +89,13 @@ def optimize(
         export.write_text(text)
     summary = dict(data["totals"])
     summary["out"] = str(out)
+    if plot is not None:
+        from service.plots import plot_optimization
+
+        plot.mkdir(parents=True, exist_ok=True)
+        summary["plot"] = str(plot_optimization(
+            program=program, result=result, limits=limits, out_dir=plot,
+            name=f"{Path(path).stem}_{tolerance:g}mm.png"))
     summary["segments"] = [
         {k: s[k] for k in ("index", "status", "cycle_time_s", "solve_time_s", "margin_mm",
                            "min_achievable_contour_error_mm", "message")}

@@ -142,3 +142,37 @@ def test_train_writes_a_loadable_model(short_trace, tmp_path):
     model = load_model(out)
     assert model.card["name"] == "mymachine"
     assert model.card["axes"]["x"]["metrics"]["free_run_max_abs_error_mm"] > 0.0
+
+
+def test_optimize_writes_a_plot_of_the_result(tmp_path):
+    """``optimize --plot``: one PNG of the result, the profile run on the twin for it."""
+    from matplotlib.image import imread
+
+    path = TOOLPATHS / "g5_leto-xy.ngc"
+    summary = _ok(["optimize", str(path), "--tolerance", "0.05", "--out",
+                   str(tmp_path / "r.json"), "--plot", str(tmp_path / "plots")])
+    png = Path(summary["plot"])
+    assert png == tmp_path / "plots" / "g5_leto-xy_0.05mm.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert imread(png).shape[:2] == (1320, 1440)
+    assert png.stat().st_size > 50_000
+
+
+def test_plot_optimization_of_a_two_segment_program_and_a_foreign_result(tmp_path):
+    from optimizer.examples import arc_nurbs, line_nurbs
+    from optimizer.limits import MachineLimits
+    from optimizer.pipeline import optimize_program
+    from optimizer.program import Program, Segment
+    from service.plots import plot_optimization
+
+    line = line_nurbs((100.0, 100.0), (400.0, 250.0))
+    arc = arc_nurbs((400.0, 250.0), (500.0, 350.0), (500.0, 250.0), clockwise=False)
+    program = Program((Segment(line, kind="line"), Segment(arc, kind="arc")), source="two")
+    limits = MachineLimits()
+    result = optimize_program(program, 0.05, limits)
+    png = plot_optimization(program=program, result=result, limits=limits, out_dir=tmp_path,
+                            twin=False)
+    assert png.name == "optimization.png" and png.stat().st_size > 50_000
+    with pytest.raises(ValueError, match="the result has 2 segments, the toolpath 1"):
+        plot_optimization(program=Program((Segment(line, kind="line"),)), result=result,
+                          limits=limits, out_dir=tmp_path)
