@@ -50,6 +50,10 @@ Details:
   within ``PROBE_HOPELESS`` times the target either) ends the pass
   early, ``infeasible`` with the smallest predicted error seen
   (``min_achievable_contour_error_mm``).
+- A segment where every pass stalls (lowering the cap around a predicted
+  glitch does not remove it) but the jerk-limited profile slowed as a whole
+  holds gets that uniform feed override, bisected on the model
+  (:func:`_slowed_that_holds`, ``stages["uniform_override"]``), status ``ok``.
 - The margin is :func:`model_margin_mm`: ``MARGIN_SIGMAS`` RMS validation
   errors from the model card; the result reports it.
 - Interior corners (tangent discontinuities, :func:`corner_arc_lengths`)
@@ -1006,6 +1010,58 @@ def _past(deadline: float | None) -> bool:
     return deadline is not None and time.perf_counter() > deadline
 
 
+#: Bisection steps of :func:`_slowed_that_holds` between a factor that holds and one that fails.
+OVERRIDE_BISECTIONS = 6
+
+
+def _slowed_that_holds(
+    curve: Any, profile: TimedProfile, limits: MachineLimits, model: Any, target_mm: float,
+    stages: dict[str, Any],
+) -> tuple[float, TimedProfile] | None:
+    """The fastest uniform slow-down of ``profile`` found to hold, ``(factor, profile)``.
+
+    The fallback of a segment whose first passes all stalled: lowering the cap
+    where the error is too large did not help (a glitch the model predicts
+    however slowly that place is passed), but slowing the whole motion may (the
+    model's errors are neither monotonic in speed nor local). :data:`PROBE_FACTORS`
+    from the fastest down, then :data:`OVERRIDE_BISECTIONS` bisections (in log
+    factor) between the first that holds and the faster one that did not (1 for
+    the fastest: ``profile`` itself fails). Slowing ``s(t)`` by ``f`` scales
+    velocity, acceleration and jerk by ``f``, ``f**2``, ``f**3``: the limits
+    still hold, and are checked again. ``None`` if no factor holds. Factors the
+    slow-motion probe of ``profile`` (``stages["slow_motion_probe_mm"]``) found
+    above the target are not tried again.
+    """
+
+    known = stages.get("slow_motion_probe_mm", {})  # the probe of the same profile
+
+    def holds(f: float) -> TimedProfile | None:
+        if known.get(f"{f:g}", 0.0) > target_mm:
+            return None
+        slowed = time_scaled(profile, f)
+        stages["samples_checked"] += slowed.s_mm.size
+        return slowed if _holds(check_profile(curve, slowed, limits, model), target_mm) else None
+
+    fails = 1.0
+    for f in sorted(PROBE_FACTORS, reverse=True):
+        slowed = holds(f)
+        if slowed is None:
+            fails = f
+            continue
+        best = (f, slowed)
+        lo, hi = math.log(f), math.log(fails)
+        for _ in range(OVERRIDE_BISECTIONS):
+            mid = 0.5 * (lo + hi)
+            faster = holds(math.exp(mid))
+            if faster is None:
+                hi = mid
+            else:
+                lo = mid
+                best = (math.exp(mid), faster)
+        return best
+    return None
+
+
 def _optimize_span(
     curve: Any, tolerance_mm: float, limits: MachineLimits, model: Any, margin: float,
     deadline: float | None, use_nlp: bool,
@@ -1099,6 +1155,16 @@ def _optimize_span(
                     else min(runs, key=lambda fr: fr[1].best_max_contour_mm))
     stages["first_pass_iterations"] = fp.iterations
     stages["jerk_window_fraction"] = fraction
+    if fp.profile is None and not _past(deadline):
+        slowed = _slowed_that_holds(curve, jl_profile, limits, model, target, stages)
+        if slowed is not None:
+            factor, profile = slowed
+            stages["uniform_override"] = factor
+            stages["first_pass_cycle_time_s"] = profile.duration_s
+            message = (f"no local slow-down held the tolerance; the jerk-limited profile at "
+                       f"{factor:.3g} of its speed does (a uniform feed override)")
+            return _SpanOutcome(profile, status, message, None, base.cycle_time_s,
+                                jl_profile.duration_s, stages)
     if fp.profile is None:
         timed_out = deadline is not None and time.perf_counter() > deadline
         stalled = all(r.stalled for _, r in runs)

@@ -377,3 +377,25 @@ def test_a_knot_corner_is_kept_exact_when_the_turn_samples_see_it_early():
     np.testing.assert_allclose(corners, [5.0], atol=1e-9)
     prof = jerk_limited_segment(c, LIMITS, use_nlp=False)
     assert_within_limits(c, prof, LIMITS)
+
+
+def test_a_segment_no_local_slow_down_holds_gets_a_uniform_override():
+    """g6_homer_v1.ngc as it is (not scaled), segment 8 at 0.02 mm, shipped model: the model
+    predicts an 18 um Y glitch at a slow Y reversal that lowering the cap there does not
+    remove, so every first pass stalls; the jerk-limited profile slowed as a whole holds
+    (the fallback bisects the factor). It used to end ``infeasible`` with a message saying
+    the model predicts at best 1.5 um, below the target."""
+    from optimizer.formats import load_toolpath
+    from optimizer.pipeline import PROBE_FACTORS, load_default_model
+
+    curve = load_toolpath(str(LINUXCNC_FILES / "g6_homer_v1.ngc")).segments[8].curve
+    model = load_default_model()
+    res = optimize_segment(curve, 0.02, LIMITS, model, use_nlp=False)
+    assert res.status is ResultStatus.OK
+    factor = res.stages["uniform_override"]
+    assert max(PROBE_FACTORS) < factor < 1.0  # bisected above the fastest probe factor
+    assert f"{factor:.3g} of its speed" in res.message
+    assert res.predicted.max_contour_error_mm <= 0.02 - res.margin_mm
+    assert_within_limits(curve, res.profile.timed, LIMITS)
+    jl = res.baseline.jerk_limited_cycle_time_s
+    assert res.cycle_time_s == pytest.approx(jl / factor, rel=0.02)
