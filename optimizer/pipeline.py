@@ -951,6 +951,11 @@ def _least_speed_u(curve: Any, lo: float, hi: float, iterations: int = 80) -> fl
     return 0.5 * (a + b)
 
 
+#: A corner closer than this to an end of the segment is that end (a piece shorter than
+#: this is not planned; the motion is at rest there anyway), mm.
+CORNER_END_MM = 1e-3
+
+
 def corner_arc_lengths(curve: Any, *, angle_deg: float = 2.0, step_mm: float = 0.05) -> np.ndarray:
     """Arc lengths of the interior corners (tangent discontinuities) of ``curve``, mm.
 
@@ -983,7 +988,7 @@ def corner_arc_lengths(curve: Any, *, angle_deg: float = 2.0, step_mm: float = 0
         # refine to the parameter of least speed |C'(u)| between the neighbours
         lo_u, hi_u = curve.arc_length.u_of_s(np.array([s[max(k - 1, 0)], s[min(k + 2, n - 1)]]))
         out.append(float(curve.arc_length.s_of_u(_least_speed_u(curve, lo_u, hi_u))))
-    out = sorted(x for x in out if 0.05 < x < L - 0.05)
+    out = sorted(x for x in out if CORNER_END_MM < x < L - CORNER_END_MM)
     merged: list[float] = []
     for x in out:
         if not merged or x - merged[-1] > 0.5:

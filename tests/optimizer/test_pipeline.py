@@ -280,10 +280,15 @@ def test_interior_corner_is_a_stop_and_limits_hold(model):
     assert (np.abs(jl.s_mm - corners[0]) < 1e-9).sum() >= 80
 
 
-def test_a_feature_finer_than_the_grid_is_reported_not_hidden(model):
-    """g5_curva_delfino_v1_g5.ngc ends in a 0.03 mm hook the 0.5 mm grid cannot resolve."""
+def test_a_feature_finer_than_the_grid_is_reported_not_hidden(model, monkeypatch):
+    """g5_curva_delfino_v1_g5.ngc ends in a 0.021 mm hook (a cusp) the 0.5 mm grid cannot
+    resolve. Planned as a corner it is fine (next test); taken as part of the end (corners
+    within 0.05 mm of the ends were, up to stop 11) no feed passes it within the limits,
+    and the result says so instead of hiding it."""
+    import optimizer.pipeline as pipeline
     from optimizer.formats import load_toolpath
 
+    monkeypatch.setattr(pipeline, "CORNER_END_MM", 0.05)
     curve = load_toolpath(
         str(LINUXCNC_FILES / "g5_curva_delfino_v1_g5.ngc")).segments[0].curve
     res = optimize_segment(curve, 0.05, LIMITS, model, margin_mm=0.001, use_nlp=False)
@@ -399,3 +404,21 @@ def test_a_segment_no_local_slow_down_holds_gets_a_uniform_override():
     assert_within_limits(curve, res.profile.timed, LIMITS)
     jl = res.baseline.jerk_limited_cycle_time_s
     assert res.cycle_time_s == pytest.approx(jl / factor, rel=0.02)
+
+
+def test_a_cusp_just_before_the_end_is_a_corner(model):
+    """g5_curva_delfino_v1_g5.ngc as it is: its NURBS turns back on itself 0.021 mm before
+    its end. That cusp used to be dropped as "at the end" (corners within 0.05 mm were), so
+    no feed >= the 1 mm/s floor passed it within the limits: solver_failed. Now it is a stop
+    and the 0.021 mm after it a piece of its own."""
+    from optimizer.formats import load_toolpath
+    from optimizer.pipeline import CORNER_END_MM, corner_arc_lengths
+
+    curve = load_toolpath(str(LINUXCNC_FILES / "g5_curva_delfino_v1_g5.ngc")).segments[0].curve
+    corners = corner_arc_lengths(curve)
+    assert corners.size == 1
+    assert CORNER_END_MM < curve.length - corners[0] < 0.05
+    res = optimize_segment(curve, 0.05, LIMITS, model, margin_mm=0.001, use_nlp=False)
+    assert res.status is ResultStatus.OK, res.message
+    assert res.stages["corners_mm"] == pytest.approx(corners.tolist())
+    assert_within_limits(curve, res.profile.timed, LIMITS)
