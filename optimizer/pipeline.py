@@ -514,7 +514,8 @@ class FirstPass:
     profiles tried (what is achievable according to the model);
     ``samples_checked`` the samples of all its checks together (the pass's
     work: each costs one evaluation of the curve, the differences and, with a
-    model, the NARX).
+    model, the NARX); ``held_after`` the iteration whose profile held first
+    (0: none did).
     """
 
     profile: TimedProfile | None
@@ -526,6 +527,7 @@ class FirstPass:
     best_predicted: PredictedErrors | None
     stalled: bool
     samples_checked: int = 0
+    held_after: int = 0
     last_profile: TimedProfile | None = None
     last_limit_ratio: float = 0.0
     last_limit_s_mm: float = 0.0
@@ -619,6 +621,7 @@ def first_pass(
     refined = 0
     no_gain = 0
     checked = 0
+    held_after = 0
     it = 0
     for it in range(1, max_iterations + refine_iterations + 1):
         prof = smooth_profile(base_profile, m)
@@ -676,6 +679,7 @@ def first_pass(
                 if accepted[0] is None:
                     logger.debug("first pass holds after %d iterations, T=%.4f s",
                                  it, prof.duration_s)
+                    held_after = it
                 accepted = (prof, pred)
                 accepted_cap = cap
                 no_gain = 0 if gain >= REFINE_MIN_GAIN else no_gain + 1
@@ -741,6 +745,7 @@ def first_pass(
         best_predicted=None if best[2] is None else best[2].predicted(),
         stalled=stalled,
         samples_checked=checked,
+        held_after=held_after,
         last_profile=prof,
         last_limit_ratio=lc.worst,
         last_limit_s_mm=float(prof.s_mm[int(np.argmax(lc.ratio))]),
@@ -1015,6 +1020,13 @@ def _past(deadline: float | None) -> bool:
     return deadline is not None and time.perf_counter() > deadline
 
 
+#: A contour pass that first holds after this many iterations crept there (small cuts whose
+#: error barely fell); it is run once more with repairs aimed at ``CREEP_TARGET_FRACTION``
+#: of the target (g6_ruota_dentata_v1 as it is, 0.02 mm: held after 13 iterations at
+#: 24.405 s, refined to 23.537 s, slower than its 20.096 s at 0.01 mm; the restart: 20.131 s).
+CREEP_ITERATIONS = 8
+CREEP_TARGET_FRACTION = 0.5
+
 #: Bisection steps of :func:`_slowed_that_holds` between a factor that holds and one that fails.
 OVERRIDE_BISECTIONS = 6
 
@@ -1149,6 +1161,24 @@ def _optimize_span(
             initial_cap_mm_s=cap0, window_fraction=fraction,
             hopeless=None if any(r.profile is not None for _, r in runs) else probe_hopeless)))
     held = [(f, r) for f, r in runs if r.profile is not None]
+    if held and not _past(deadline):
+        fraction, fp = min(held, key=lambda fr: fr[1].profile.duration_s)  # type: ignore[union-attr]
+        if fp.held_after >= CREEP_ITERATIONS:
+            # The pass crept to its hold: feed cut after feed cut the error barely fell
+            # (a band of feeds where friction keeps it up). Repairs aimed at a fraction of
+            # the target cut past the band; the refinement raises back where there is
+            # slack. Its profile holds the real target a fortiori; the faster one is kept.
+            cap0 = next(c for f, _, c in candidates if f == fraction)
+            harder = first_pass(curve, limits, base, model=model,
+                                target_mm=CREEP_TARGET_FRACTION * target, deadline=deadline,
+                                initial_cap_mm_s=cap0, window_fraction=fraction)
+            stages["creep_restart"] = {
+                "held_after": fp.held_after,
+                "crept_cycle_time_s": fp.profile.duration_s,  # type: ignore[union-attr]
+                "cycle_time_s": None if harder.profile is None else harder.profile.duration_s}
+            runs.append((fraction, harder))
+            if harder.profile is not None:
+                held.append((fraction, harder))
     if not held and not probes and not _past(deadline):
         # every pass ended (stalled) before it asked: what slow motion achieves still
         # belongs in the report

@@ -422,3 +422,22 @@ def test_a_cusp_just_before_the_end_is_a_corner(model):
     assert res.status is ResultStatus.OK, res.message
     assert res.stages["corners_mm"] == pytest.approx(corners.tolist())
     assert_within_limits(curve, res.profile.timed, LIMITS)
+
+
+def test_a_pass_that_creeps_to_its_hold_is_run_again_with_harder_cuts():
+    """g6_ruota_dentata_v1.ngc as it is, 0.02 mm, shipped model: at s ~ 112 mm and ~ 381 mm
+    the model predicts 16..19 um at 3..6 mm/s (friction) but < 6 um at 8..12 mm/s, so the
+    pass cut the feed there 12 times by a few percent each and held at 24.4 s (23.5 s after
+    its refinement), slower than its own result at 0.01 mm (20.1 s). The restart aims its
+    repairs at half the target, cuts past that band of feeds, and is kept: faster."""
+    from optimizer.formats import load_toolpath
+    from optimizer.pipeline import CREEP_ITERATIONS, load_default_model
+
+    curve = load_toolpath(str(LINUXCNC_FILES / "g6_ruota_dentata_v1.ngc")).segments[0].curve
+    res = optimize_segment(curve, 0.02, LIMITS, load_default_model(), use_nlp=False)
+    assert res.status is ResultStatus.OK
+    creep = res.stages["creep_restart"]
+    assert creep["held_after"] >= CREEP_ITERATIONS
+    assert res.cycle_time_s == creep["cycle_time_s"] < 0.9 * creep["crept_cycle_time_s"]
+    assert res.predicted.max_contour_error_mm <= 0.02 - res.margin_mm
+    assert_within_limits(curve, res.profile.timed, LIMITS)
