@@ -695,7 +695,8 @@ def first_pass(
         if accepted[0] is None and it >= max_iterations:
             break
         if accepted[0] is None and it == PROBE_ITERATIONS and hopeless is not None \
-                and best[0] > PROBE_HOPELESS * target_mm and hopeless():
+                and target_mm is not None and best[0] > PROBE_HOPELESS * target_mm \
+                and hopeless():
             stalled = True
             break
         new_cap = cap
@@ -753,9 +754,11 @@ def first_pass(
 
 
 class JerkLimitFailed(BaselineFailed):
-    """The first pass found no profile within the axis limits; ``profile`` is its last try."""
+    """The first pass found no profile within the axis limits; ``profile`` is its last try,
+    ``samples_checked`` the work of all its passes."""
 
     profile: TimedProfile | None = None
+    samples_checked: int = 0
 
 
 @dataclass(frozen=True, eq=False)
@@ -816,6 +819,7 @@ def jerk_limited_profile(
             f"{failed.last_limit_ratio:.3g}x at s = {failed.last_limit_s_mm:.4f} mm "
             f"(a path feature finer than the {np.diff(baseline.s_grid_mm).max():.3g} mm grid?)")
         err.profile = failed.last_profile
+        err.samples_checked = checked
         raise err
     fraction, best, cap = min(passes, key=lambda p: p[1].duration_s)
     nlp = _nlp_module() if use_nlp else None
@@ -956,9 +960,14 @@ def _least_speed_u(curve: Any, lo: float, hi: float, iterations: int = 80) -> fl
     return 0.5 * (a + b)
 
 
-#: A corner closer than this to an end of the segment is that end (a piece shorter than
-#: this is not planned; the motion is at rest there anyway), mm.
-CORNER_END_MM = 1e-3
+#: A corner closer than this to an end of the segment is that end (float noise of the arc
+#: length; any longer piece after a corner is planned rest to rest, however short), mm.
+CORNER_END_MM = 1e-6
+#: A sampled sharp turn within this of a corner found at a knot is that corner (the
+#: samples are ``step_mm`` apart), mm.
+CORNER_SKIP_MM = 0.1
+#: Corners closer than this are one (the same cusp found from two samples), mm.
+CORNER_MERGE_MM = 1e-3
 
 
 def corner_arc_lengths(curve: Any, *, angle_deg: float = 2.0, step_mm: float = 0.05) -> np.ndarray:
@@ -988,7 +997,7 @@ def corner_arc_lengths(curve: Any, *, angle_deg: float = 2.0, step_mm: float = 0
     turn = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", t[:-1], t[1:]), -1.0, 1.0)))
     at_knots = np.asarray(out)
     for k in np.flatnonzero(turn > 30.0):
-        if at_knots.size and np.min(np.abs(at_knots - s[k])) <= 0.5:
+        if at_knots.size and np.min(np.abs(at_knots - s[k])) <= CORNER_SKIP_MM:
             continue  # a corner at a knot is exact; the samples only saw it
         # refine to the parameter of least speed |C'(u)| between the neighbours
         lo_u, hi_u = curve.arc_length.u_of_s(np.array([s[max(k - 1, 0)], s[min(k + 2, n - 1)]]))
@@ -996,7 +1005,7 @@ def corner_arc_lengths(curve: Any, *, angle_deg: float = 2.0, step_mm: float = 0
     out = sorted(x for x in out if CORNER_END_MM < x < L - CORNER_END_MM)
     merged: list[float] = []
     for x in out:
-        if not merged or x - merged[-1] > 0.5:
+        if not merged or x - merged[-1] > CORNER_MERGE_MM:
             merged.append(x)
     return np.asarray(merged)
 
@@ -1020,10 +1029,11 @@ def _past(deadline: float | None) -> bool:
     return deadline is not None and time.perf_counter() > deadline
 
 
-#: A contour pass that first holds after this many iterations crept there (small cuts whose
-#: error barely fell); it is run once more with repairs aimed at ``CREEP_TARGET_FRACTION``
-#: of the target (g6_ruota_dentata_v1 as it is, 0.02 mm: held after 13 iterations at
-#: 24.405 s, refined to 23.537 s, slower than its 20.096 s at 0.01 mm; the restart: 20.131 s).
+#: A contour pass that first holds after this many iterations (it crept there: small cuts
+#: whose error barely fell, on the file below) is run once more with repairs aimed at
+#: ``CREEP_TARGET_FRACTION`` of the target (g6_ruota_dentata_v1 as it is, 0.02 mm: held after
+#: 13 iterations at 24.405 s, refined to 23.537 s, slower than its 20.096 s at 0.01 mm; the
+#: restart: 20.131 s).
 CREEP_ITERATIONS = 8
 CREEP_TARGET_FRACTION = 0.5
 
@@ -1033,7 +1043,8 @@ OVERRIDE_BISECTIONS = 6
 
 def _slowed_that_holds(
     curve: Any, profile: TimedProfile, limits: MachineLimits, model: Any, target_mm: float,
-    stages: dict[str, Any],
+    stages: dict[str, Any], *, known: dict[str, float] | None = None,
+    deadline: float | None = None,
 ) -> tuple[float, TimedProfile] | None:
     """The fastest uniform slow-down of ``profile`` found to hold, ``(factor, profile)``.
 
@@ -1045,12 +1056,13 @@ def _slowed_that_holds(
     factor) between the first that holds and the faster one that did not (1 for
     the fastest: ``profile`` itself fails). Slowing ``s(t)`` by ``f`` scales
     velocity, acceleration and jerk by ``f``, ``f**2``, ``f**3``: the limits
-    still hold, and are checked again. ``None`` if no factor holds. Factors the
-    slow-motion probe of ``profile`` (``stages["slow_motion_probe_mm"]``) found
-    above the target are not tried again.
+    still hold, and are checked again. ``None`` if no factor holds (or the
+    ``deadline`` passed before one did; the bisection stops at it). Factors that
+    ``known`` (:func:`slow_motion_probe` of this same ``profile``) found above
+    the target are not tried again; each check adds its samples to
+    ``stages["samples_checked"]``.
     """
-
-    known = stages.get("slow_motion_probe_mm", {})  # the probe of the same profile
+    known = {} if known is None else known
 
     def holds(f: float) -> TimedProfile | None:
         if known.get(f"{f:g}", 0.0) > target_mm:
@@ -1061,6 +1073,8 @@ def _slowed_that_holds(
 
     fails = 1.0
     for f in sorted(PROBE_FACTORS, reverse=True):
+        if _past(deadline):
+            return None
         slowed = holds(f)
         if slowed is None:
             fails = f
@@ -1068,6 +1082,8 @@ def _slowed_that_holds(
         best = (f, slowed)
         lo, hi = math.log(f), math.log(fails)
         for _ in range(OVERRIDE_BISECTIONS):
+            if _past(deadline):
+                break
             mid = 0.5 * (lo + hi)
             faster = holds(math.exp(mid))
             if faster is None:
@@ -1094,6 +1110,7 @@ def _optimize_span(
     except JerkLimitFailed as err:
         # Never a silent violation: the profile is returned only with this status.
         assert err.profile is not None
+        stages["samples_checked"] = err.samples_checked
         return _SpanOutcome(err.profile, ResultStatus.SOLVER_FAILED,
                             f"{err}; the profile violates the limits, do not run it", None,
                             base.cycle_time_s, math.nan, stages)
@@ -1139,6 +1156,7 @@ def _optimize_span(
                         key=lambda c: c[0] != jl.window_fraction)
     runs: list[tuple[float, FirstPass]] = []
     probes: list[dict[str, float]] = []
+    jl_probe: dict[str, float] = {}  # the probe of jl_profile itself, if asked
     for fraction, start, cap0 in candidates:
         if runs and _past(deadline):
             break
@@ -1153,6 +1171,8 @@ def _optimize_span(
                 scaled_samples(start, float(f)) for f in probe)
             if fraction == jl.window_fraction:
                 stages["slow_motion_probe_mm"] = probe
+            if start is jl_profile:
+                jl_probe.update(probe)
             probes.append(probe)
             return bool(probe) and min(probe.values()) > PROBE_HOPELESS * target
 
@@ -1164,9 +1184,10 @@ def _optimize_span(
     if held and not _past(deadline):
         fraction, fp = min(held, key=lambda fr: fr[1].profile.duration_s)  # type: ignore[union-attr]
         if fp.held_after >= CREEP_ITERATIONS:
-            # The pass crept to its hold: feed cut after feed cut the error barely fell
-            # (a band of feeds where friction keeps it up). Repairs aimed at a fraction of
-            # the target cut past the band; the refinement raises back where there is
+            # The pass needed many iterations to hold: a sign that feed cut after feed cut
+            # the error barely fell (on g6_ruota_dentata_v1 a band of feeds where friction
+            # keeps it up; the trigger is the count alone). Repairs aimed at a fraction of
+            # the target cut past such a band; the refinement raises back where there is
             # slack. Its profile holds the real target a fortiori; the faster one is kept.
             cap0 = next(c for f, _, c in candidates if f == fraction)
             harder = first_pass(curve, limits, base, model=model,
@@ -1191,7 +1212,8 @@ def _optimize_span(
     stages["first_pass_iterations"] = fp.iterations
     stages["jerk_window_fraction"] = fraction
     if fp.profile is None and not _past(deadline):
-        slowed = _slowed_that_holds(curve, jl_profile, limits, model, target, stages)
+        slowed = _slowed_that_holds(curve, jl_profile, limits, model, target, stages,
+                                    known=jl_probe, deadline=deadline)
         if slowed is not None:
             factor, profile = slowed
             stages["uniform_override"] = factor
@@ -1224,7 +1246,7 @@ def _optimize_span(
                      else max(0.0, deadline - time.perf_counter()))
         sol = _solve_nlp(nlp, curve, limits, profile, base, model, tolerance_mm, margin,
                          remaining)
-        if sol is not None:
+        if sol is not None and sol.duration_s < profile.duration_s:
             stages["samples_checked"] += sol.s_mm.size
         if sol is not None and sol.duration_s < profile.duration_s \
                 and _holds(check_profile(curve, sol, limits, model), target):

@@ -163,14 +163,17 @@ def plot_optimization(
 ) -> Path:
     """An optimization result along the whole program, as a motion-control engineer reads it.
 
-    Four panels over the cumulative arc length of the cutting segments (rapids
-    left out): the path in the XY plane coloured by our feed; the feed of ours
-    against the two lower bounds (toppra's time-optimal feed without jerk limit
-    and the jerk-limited kinematic profile, both recomputed here); the contour
-    error, predicted and (``twin``) actual on the machine twin, against the
-    tolerance and the tolerance minus the model margin; the binding axis limit
-    at every sample (the largest of |v|/v_max, |a|/a_max, |j|/j_max over both
-    axes, by finite differences of the setpoints), coloured by which.
+    Five panels, all but the first over the cumulative arc length of the
+    cutting segments (rapids left out): the path in the XY plane coloured by
+    our feed; the feed of ours against the two lower bounds (toppra's
+    time-optimal feed without jerk limit and the jerk-limited kinematic
+    profile, both recomputed here; left out for a segment where they cannot be
+    planned); the contour error, predicted and (``twin``) actual on the machine
+    twin, against the tolerance and the tolerance minus the model margin; the
+    twin's minus the predicted contour error against the margin (``twin``);
+    the binding axis limit (the largest of |v|/v_max, |a|/a_max, |j|/j_max
+    over both axes, by finite differences of the setpoints; the envelope over
+    bins of about 0.1 % of a segment), coloured by which.
 
     Parameters
     ----------
@@ -180,14 +183,28 @@ def plot_optimization(
     result : optimizer.result.ProgramResult
     limits : optimizer.limits.MachineLimits
         The limits of the run (the baselines are planned under them).
+    out_dir : Path
+        Existing folder for the PNG.
     twin : bool
         Run every segment's profile on the twin (its default machine) and plot
         the actual contour error too.
+    name : str
+        File name of the PNG.
+
+    Returns
+    -------
+    Path
+        The PNG written.
+
+    Raises
+    ------
+    ValueError
+        ``result`` has another number of segments than ``program``.
     """
     from matplotlib.collections import LineCollection
     from matplotlib.colors import Normalize
 
-    from optimizer.baseline import kinematic_baseline
+    from optimizer.baseline import BaselineFailed, kinematic_baseline
     from optimizer.pipeline import check_limits, jerk_limited_segment
     from optimizer.verify import verify_on_twin
 
@@ -203,6 +220,7 @@ def plot_optimization(
     boundaries: list[float] = []
     twin_max = 0.0
     jerk_total = 0.0
+    unplanned = 0  # segments whose baselines cannot be planned (a solver_failed result)
     offset = 0.0
     for seg_result, seg in zip(segments, program.segments, strict=True):
         curve = seg.curve
@@ -210,11 +228,15 @@ def plot_optimization(
         s = prof.s_mm + offset
         f = prof.feed_mm_s
         feed["ours"].append((s, f))
-        kin = kinematic_baseline(curve, limits)
-        feed["kin"].append((kin.s_grid_mm + offset, kin.feed_mm_s))
-        jerk = jerk_limited_segment(curve, limits)
-        jerk_total += jerk.duration_s
-        feed["jerk"].append((jerk.s_mm + offset, jerk.feed_mm_s))
+        try:
+            kin = kinematic_baseline(curve, limits)
+            jerk = jerk_limited_segment(curve, limits)
+        except BaselineFailed:
+            unplanned += 1
+        else:
+            feed["kin"].append((kin.s_grid_mm + offset, kin.feed_mm_s))
+            jerk_total += jerk.duration_s
+            feed["jerk"].append((jerk.s_mm + offset, jerk.feed_mm_s))
         contour["pred"].append((s, seg_result.predicted.contour_mm))
         if twin:
             actual = verify_on_twin(curve, prof).contour_error_mm
@@ -266,17 +288,20 @@ def plot_optimization(
                  orientation="horizontal", label="feed [mm/s]", pad=0.08)
 
     kin_t = result.kinematic_cycle_time_s
+    jerk_label = ("jerk-limited (cannot be planned)" if unplanned == len(segments)
+                  else f"jerk-limited ({jerk_total:.3f} s, {unplanned} segment(s) not planned)"
+                  if unplanned else f"jerk-limited ({jerk_total:.3f} s)")
     styles: tuple[tuple[str, dict[str, Any], str], ...] = (
         ("kin", {"color": "0.6", "lw": 0.8}, f"toppra, no jerk limit ({kin_t:.3f} s)"),
-        ("jerk", {"color": "tab:orange", "lw": 2.2, "alpha": 0.55},
-         f"jerk-limited ({jerk_total:.3f} s)"),
+        ("jerk", {"color": "tab:orange", "lw": 2.2, "alpha": 0.55}, jerk_label),
         ("ours", {"color": "tab:blue", "lw": 1.1}, f"ours ({result.cycle_time_s:.3f} s)"),
     )
     for key, style, label in styles:
         ax_f.plot(*_joined(feed[key]), label=label, **style)
     ax_f.set_ylabel("feed [mm/s]")
     ax_f.legend(loc="upper right", fontsize=8)
-    ax_f.set_title(f"{result.source or 'toolpath'}: tolerance {result.tolerance_mm:g} mm")
+    status = "" if result.status.value == "ok" else f", status {result.status.value}"
+    ax_f.set_title(f"{result.source or 'toolpath'}: tolerance {result.tolerance_mm:g} mm{status}")
 
     tol = result.tolerance_mm
     margin = max((s.margin_mm for s in segments), default=0.0)
@@ -313,7 +338,9 @@ def plot_optimization(
         x, y = _joined(ratios[order])
         ax_r.plot(x, y, ".", ms=2.0, color=color, label=label)
     ax_r.axhline(1.0, color="tab:red", lw=0.9)
-    ax_r.set_ylim(0.0, 1.1)
+    tops = [float(np.nanmax(y)) for parts in ratios.values() for _, y in parts if y.size]
+    worst = max(tops) if tops else 0.0
+    ax_r.set_ylim(0.0, max(1.1, 1.05 * worst))  # a violation (solver_failed) stays in view
     ax_r.set_ylabel("binding limit ratio (envelope)")
     ax_r.set_xlabel("arc length along the cutting segments [mm]")
     ax_r.legend(loc="lower right", fontsize=8, markerscale=4, ncol=3)

@@ -60,7 +60,8 @@ def optimize(
         Path | None,
         typer.Option("--plot", help="Folder for a PNG of the result: path coloured by feed, "
                      "feed against toppra's and the jerk-limited profile, predicted and twin "
-                     "contour error against the tolerance, the binding axis limit."),
+                     "contour error against the tolerance, twin minus predicted, the binding "
+                     "axis limit."),
     ] = None,
 ) -> None:
     """Optimize the feedrate of every cutting segment of PATH; print the totals as JSON.

@@ -441,3 +441,23 @@ def test_a_pass_that_creeps_to_its_hold_is_run_again_with_harder_cuts():
     assert res.cycle_time_s == creep["cycle_time_s"] < 0.9 * creep["crept_cycle_time_s"]
     assert res.predicted.max_contour_error_mm <= 0.02 - res.margin_mm
     assert_within_limits(curve, res.profile.timed, LIMITS)
+
+
+@pytest.mark.parametrize(("points", "corners"), [
+    ([(100, 100), (150, 100), (150, 100.0008)], [50.0]),  # a turn 0.8 um before the end
+    ([(100, 100), (100, 100.0008), (150, 100.0008)], [0.0008]),  # ... after the start
+    ([(100, 100), (150, 100), (150, 100.31), (150.3, 100.31)], [50.0, 50.31]),  # two, close
+])
+def test_corners_next_to_each_other_or_to_an_end_are_all_stops(model, points, corners):
+    """Up to stop 11 corners within 0.05 mm of an end were dropped (then within 1 um) and
+    corners within 0.5 mm of each other merged: each of these ended solver_failed or
+    crawled at the feed floor."""
+    from optimizer.examples import polyline_nurbs
+    from optimizer.pipeline import corner_arc_lengths
+
+    curve = polyline_nurbs(points)
+    assert corner_arc_lengths(curve) == pytest.approx(corners, abs=1e-9)
+    res = optimize_segment(curve, 0.05, LIMITS, model, margin_mm=0.001, use_nlp=False)
+    assert res.status is ResultStatus.OK, res.message
+    assert res.cycle_time_s < 0.4  # 50 mm rest to rest plus short pieces (a crawl: > 1 s)
+    assert_within_limits(curve, res.profile.timed, LIMITS)

@@ -176,3 +176,21 @@ def test_plot_optimization_of_a_two_segment_program_and_a_foreign_result(tmp_pat
     with pytest.raises(ValueError, match="the result has 2 segments, the toolpath 1"):
         plot_optimization(program=Program((Segment(line, kind="line"),)), result=result,
                           limits=limits, out_dir=tmp_path)
+
+
+def test_plot_optimization_of_a_solver_failed_segment(tmp_path, monkeypatch):
+    """g5_curva_delfino_v1_g5 with its end cusp taken as part of the end (as up to stop 11):
+    solver_failed, and its baselines cannot be planned either; the figure is still drawn
+    (without them, the limit panel tall enough for the violation)."""
+    import optimizer.pipeline as pipeline
+    from optimizer.formats import load_toolpath
+    from optimizer.limits import MachineLimits
+    from service.plots import plot_optimization
+
+    monkeypatch.setattr(pipeline, "CORNER_END_MM", 0.05)
+    program = load_toolpath(TOOLPATHS / "g5_curva_delfino_v1_g5.ngc")
+    result = pipeline.optimize_program(program, 0.05, MachineLimits())
+    assert result.status.value == "solver_failed"
+    png = plot_optimization(program=program, result=result, limits=MachineLimits(),
+                            out_dir=tmp_path, twin=False)
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 50_000
