@@ -40,10 +40,8 @@ import time
 from typing import Any
 
 import numpy as np
-import torch
 from numpy.typing import NDArray
 from threadpoolctl import threadpool_limits
-from torch import nn
 
 from models.narx_fast import FastNarx, n_params
 from models.narx_training import (
@@ -55,7 +53,17 @@ from models.narx_training import (
     window_starts,
 )
 
-__all__ = ["NarxNet", "NarxRegressor", "free_run_mse", "simulate_torch"]
+__all__ = ["NarxRegressor", "free_run_mse"]  # (NarxNet, simulate_torch: models.narx_torch)
+
+
+def __getattr__(name: str) -> Any:
+    # torch (about 1 s to import) is needed to train, export or save a model, not to
+    # predict with one: its module is imported on first use (PEP 562).
+    if name in ("NarxNet", "simulate_torch"):
+        from models import narx_torch
+
+        return getattr(narx_torch, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 logger = logging.getLogger(__name__)
 
@@ -69,43 +77,6 @@ _FRICTION_FEATURES: tuple[tuple[float, float], ...] = (
     (0.0, 2.0), (0.0, 20.0), (15.0, 10.0), (-15.0, 10.0), (0.0, 800.0))
 
 
-class NarxNet(nn.Module):
-    """The static part of the NARX, ``phi_n -> y_n``: ``Sequential(Linear, Tanh, Linear)``.
-
-    Parameters
-    ----------
-    n_regressors : int
-        Length of the regressor ``phi`` (input delays + feedback delays).
-    hidden_size : int
-        Number of tanh neurons.
-
-    Notes
-    -----
-    float64 throughout; ``forward`` takes ``(..., n_regressors)`` and returns
-    ``(...,)``. ``net`` is the layer list the CasADi export walks.
-    """
-
-    def __init__(self, n_regressors: int, hidden_size: int) -> None:
-        super().__init__()
-        self.net = nn.Sequential(
-            nn.Linear(n_regressors, hidden_size, dtype=torch.float64),
-            nn.Tanh(),
-            nn.Linear(hidden_size, 1, dtype=torch.float64),
-        )
-
-    def forward(self, phi: torch.Tensor) -> torch.Tensor:
-        return self.net(phi).squeeze(-1)
-
-    def get_flat(self) -> FloatArray:
-        """All weights as one vector, torch's parameter order."""
-        return nn.utils.parameters_to_vector(self.parameters()).detach().numpy().copy()
-
-    def set_flat(self, theta: FloatArray) -> None:
-        """Set all weights from one vector (inverse of :meth:`get_flat`)."""
-        nn.utils.vector_to_parameters(torch.as_tensor(np.asarray(theta, dtype=np.float64)),
-                                      self.parameters())
-
-
 def _as_series(a: Any, name: str) -> FloatArray:
     arr = np.asarray(a, dtype=np.float64)
     if arr.ndim != 1:
@@ -113,39 +84,6 @@ def _as_series(a: Any, name: str) -> FloatArray:
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name} contains NaN or infinite values")
     return arr
-
-
-def simulate_torch(
-    module: NarxNet,
-    u_n: torch.Tensor,
-    y_init_n: torch.Tensor,
-    input_delays: tuple[int, ...],
-    feedback_delays: tuple[int, ...],
-) -> torch.Tensor:
-    """Reference free run with the torch module, normalized units (slow: a Python loop).
-
-    Parameters
-    ----------
-    module : NarxNet
-    u_n : tensor, shape (max(input_delays) + N,)
-        Normalized inputs with ``max(input_delays)`` leading history samples.
-    y_init_n : tensor, shape (max(feedback_delays),)
-        Normalized outputs at ``k = 0 .. max_fb - 1``, returned unchanged.
-    input_delays, feedback_delays : tuple of int
-
-    Returns
-    -------
-    tensor, shape (N,)
-        Differentiable; the tests pin the fast simulator to it.
-    """
-    nu = max(input_delays) if input_delays else 0
-    n_fb = max(feedback_delays) if feedback_delays else 0
-    n = u_n.shape[0] - nu
-    ys: list[torch.Tensor] = list(y_init_n[:n_fb])
-    for k in range(n_fb, n):
-        parts = [u_n[nu + k - d] for d in input_delays] + [ys[k - f] for f in feedback_delays]
-        ys.append(module(torch.stack(parts)))
-    return torch.stack(ys)
 
 
 def free_run_mse(y_true_mm: FloatArray, y_sim_mm: FloatArray, n_skip: int) -> float:
@@ -197,8 +135,11 @@ class NarxRegressor:
 
     Attributes
     ----------
-    module_ : NarxNet
-        The trained network (normalized units).
+    theta_ : ndarray
+        The trained weights (normalized units), torch's parameter order.
+    module_ : models.narx_torch.NarxNet
+        The same weights as a torch module, built on first use (torch is imported
+        only then: prediction runs on ``fast_``).
     u_mean_, u_std_, y_mean_, y_std_ : float
         Normalization, mm/s and mm.
     fast_ : FastNarx
@@ -299,11 +240,32 @@ class NarxRegressor:
             raise ValueError("hidden_size must be >= 1")
 
     def _check_fitted(self) -> None:
-        if not hasattr(self, "module_"):
+        if not hasattr(self, "theta_"):
             raise RuntimeError("NarxRegressor is not fitted; call fit() or load a model")
 
     def _theta(self) -> FloatArray:
-        return self.module_.get_flat()
+        module = self.__dict__.get("_module")
+        return self.theta_ if module is None else module.get_flat()
+
+    def _set_theta(self, theta: FloatArray) -> None:
+        self.theta_ = np.array(theta, dtype=np.float64)
+        self.__dict__.pop("_module", None)
+        self._refresh_fast()
+
+    @property
+    def module_(self) -> Any:
+        """The weights as a torch module (:class:`models.narx_torch.NarxNet`), built on
+        first use: prediction runs on :attr:`fast_` and needs no torch."""
+        module = self.__dict__.get("_module")
+        if module is None:
+            if not hasattr(self, "theta_"):
+                raise AttributeError("module_")
+            from models.narx_torch import NarxNet
+
+            module = NarxNet(self.n_regressors, self.hidden_size)
+            module.set_flat(self.theta_)
+            self.__dict__["_module"] = module
+        return module
 
     def _initial_theta(self, rng: np.random.Generator) -> FloatArray:
         # Nguyen-Widrow-like: hidden units spread over the normalized input range,
@@ -329,9 +291,7 @@ class NarxRegressor:
             raise ValueError(f"theta must have shape ({self.n_params},), got {theta.shape}")
         self.u_mean_, self.u_std_ = float(u_mean), float(u_std)
         self.y_mean_, self.y_std_ = float(y_mean), float(y_std)
-        self.module_ = NarxNet(self.n_regressors, self.hidden_size)
-        self.module_.set_flat(theta)
-        self._refresh_fast()
+        self._set_theta(theta)
         return self
 
     def _refresh_fast(self) -> None:
@@ -388,6 +348,8 @@ class NarxRegressor:
             raise ValueError(f"need at least {max(10 * self.n_params, md + 10)} training samples")
         rng = np.random.default_rng(self.random_state)
         t_start = time.perf_counter()
+        import torch
+
         old_threads = torch.get_num_threads()
         torch.set_num_threads(max(1, int(self.n_threads)))
         try:
@@ -455,9 +417,7 @@ class NarxRegressor:
                 stages[f"parallel_{length}"] = par
                 theta = par.theta
         self.stages_ = stages
-        self.module_ = NarxNet(self.n_regressors, h)
-        self.module_.set_flat(theta)
-        self._refresh_fast()
+        self._set_theta(theta)
         self.metrics_: dict[str, float] = {}
         if u_val is not None and y_val is not None and sp_val_fn is not None:
             assert fr_val_fn is not None
