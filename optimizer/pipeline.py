@@ -47,7 +47,8 @@ Details:
 - A tolerance below what the model predicts even for slow motion (a uniform
   feed override of the jerk-limited profile, :func:`slow_motion_probe`, asked
   by a pass that has not held after ``PROBE_ITERATIONS`` tries and has not come
-  within ``PROBE_HOPELESS`` times the target either) ends the pass
+  within ``PROBE_HOPELESS`` times the target either) ends the pass (and the
+  other filter widths' passes take its verdict)
   early, ``infeasible`` with the smallest predicted error seen
   (``min_achievable_contour_error_mm``).
 - A segment where every pass stalls (lowering the cap around a predicted
@@ -1157,12 +1158,19 @@ def _optimize_span(
     runs: list[tuple[float, FirstPass]] = []
     probes: list[dict[str, float]] = []
     jl_probe: dict[str, float] = {}  # the probe of jl_profile itself, if asked
+    verdicts: list[bool] = []  # the probes' "hopeless" so far
     for fraction, start, cap0 in candidates:
         if runs and _past(deadline):
             break
 
         def probe_hopeless(start: TimedProfile = start, fraction: float = fraction) -> bool:
-            """The slow-motion probe of this width's start, only if its pass is slow to hold."""
+            """The slow-motion probe of this width's start, only if its pass is slow to hold.
+
+            A width after one whose probe found the tolerance hopeless takes that verdict
+            without a probe of its own (slowed down 4..20x, the widths' starts are alike).
+            """
+            if any(verdicts):
+                return True
             start_max = (jl_pred if start is jl_profile
                          else check_profile(curve, start, None, model)).max_contour_error_mm
             probe = ({} if start_max <= target
@@ -1174,7 +1182,8 @@ def _optimize_span(
             if start is jl_profile:
                 jl_probe.update(probe)
             probes.append(probe)
-            return bool(probe) and min(probe.values()) > PROBE_HOPELESS * target
+            verdicts.append(bool(probe) and min(probe.values()) > PROBE_HOPELESS * target)
+            return verdicts[-1]
 
         runs.append((fraction, first_pass(
             curve, limits, base, model=model, target_mm=target, deadline=deadline,

@@ -123,9 +123,9 @@ def test_samples_checked_counts_every_check(model, tol, monkeypatch):
     assert res.stages["samples_checked"] == sum(counted)
     assert len(res.stages["limit_pass_iterations"]) == 3
     # one check per iteration, the jerk-limited profile's and the joined profile's; at
-    # 1e-6 mm every width's pass asks the probe: its start (the two not the jerk-limited
-    # profile) and three slowed copies
-    probes = 3 * 3 + 2 if tol < 1e-3 else 0
+    # 1e-6 mm the first width's pass asks the probe (three slowed copies of the jerk-limited
+    # profile), the other two take its verdict and stop as early
+    probes = 3 if tol < 1e-3 else 0
     if probes:
         assert res.stages["contour_pass_iterations"] == [PROBE_ITERATIONS] * 3
     assert len(counted) == (sum(res.stages["limit_pass_iterations"])
