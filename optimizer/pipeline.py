@@ -47,10 +47,9 @@ Details:
 - A tolerance below what the model predicts even for slow motion (a uniform
   feed override of the jerk-limited profile, :func:`slow_motion_probe`, asked
   by a pass that has not held after ``PROBE_ITERATIONS`` tries and has not come
-  within ``PROBE_HOPELESS`` times the target either) ends the pass (and the
-  other filter widths' passes take its verdict)
-  early, ``infeasible`` with the smallest predicted error seen
-  (``min_achievable_contour_error_mm``).
+  within ``PROBE_HOPELESS`` times the target either) ends the pass early (the
+  other filter widths' passes take its verdict), ``infeasible`` with the
+  smallest predicted error seen (``min_achievable_contour_error_mm``).
 - A segment where every pass stalls (lowering the cap around a predicted
   glitch does not remove it) but the jerk-limited profile slowed as a whole
   holds gets that uniform feed override, bisected on the model
