@@ -18,6 +18,7 @@ import logging
 import math
 import re
 import shutil
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -384,6 +385,28 @@ def export_result(request: dict[str, Any], result: dict[str, Any], fmt: str) -> 
     if fmt == "gcode":
         out.write("M2\n")
     return out.getvalue()
+
+
+def plot_result(request: dict[str, Any], result: dict[str, Any]) -> bytes:
+    """A finished optimize result as the PNG ``contourfeed optimize --plot`` writes.
+
+    :func:`service.plots.plot_optimization`: every segment run on the twin (its
+    default machine) and the baselines planned again under the request's limits,
+    so it takes about as long as the optimization did (in the API process, on a
+    worker thread).
+    """
+    plot_optimization = _require("service.plots", "plot_optimization")
+    program_result = _require("optimizer.result", "ProgramResult")
+    machine_limits = _require("optimizer.limits", "MachineLimits")
+    program = load_program(request["toolpath"])
+    parsed = program_result.from_dict(result)
+    if len(parsed.segments) != len(program.segments):
+        raise EngineUnavailable("result and toolpath disagree on the number of segments")
+    limits = machine_limits.from_dict(request.get("limits") or {}, source="limits")
+    with tempfile.TemporaryDirectory() as tmp:
+        png: Path = plot_optimization(program=program, result=parsed, limits=limits,
+                                      out_dir=Path(tmp), name="result.png")
+        return png.read_bytes()
 
 
 # --- training ----------------------------------------------------------------------------

@@ -139,7 +139,8 @@ def get_job(job_id: str, services: ServicesDep) -> JobStatus:
         200: {
             "description": "The results (JSON), or an export of one optimize item.",
             "content": {"text/csv": {"schema": {"type": "string"}},
-                        "text/plain": {"schema": {"type": "string"}}},
+                        "text/plain": {"schema": {"type": "string"}},
+                        "image/png": {"schema": {"type": "string", "format": "binary"}}},
         },
         **responses(401, 404, 409, 422, 501),
     },
@@ -148,13 +149,15 @@ def get_job(job_id: str, services: ServicesDep) -> JobStatus:
 def get_result(
     job_id: str,
     services: ServicesDep,
-    format: Annotated[Literal["json", "csv", "gcode"], Query()] = "json",
+    format: Annotated[Literal["json", "csv", "gcode", "png"], Query()] = "json",
     item: Annotated[int | None, Query(ge=0, le=1_000_000)] = None,
 ) -> Any:
-    """Every item's result or error; ``format=csv|gcode`` exports one optimize item.
+    """Every item's result or error; ``format=csv|gcode|png`` exports one optimize item.
 
     ``csv`` is the setpoint table at the sample period (what the CNC
-    interpolator sends every 250 us), ``gcode`` the path with F words.
+    interpolator sends every 250 us), ``gcode`` the path with F words, ``png``
+    the figure of ``contourfeed optimize --plot`` (the profile run on the twin
+    for it: about as long as the optimization took).
     """
     record = _get(services, job_id)
     if record.state not in (JobState.SUCCEEDED, JobState.FAILED) or record.result is None:
@@ -176,6 +179,10 @@ def get_result(
     if entry["status"] != "ok":
         raise HTTPException(status_code=409, detail=f"item {item} failed: "
                             f"{entry['error'].get('detail') or entry['error'].get('message')}")
+    if format == "png":
+        return Response(engine.plot_result(record.items[item], entry["result"]),
+                        media_type="image/png", headers={
+                            "Content-Disposition": f'attachment; filename="{job_id}-{item}.png"'})
     text = engine.export_result(record.items[item], entry["result"], format)
     media = "text/csv" if format == "csv" else "text/plain"
     suffix = "csv" if format == "csv" else "ngc"

@@ -150,6 +150,10 @@ def test_optimize_job_with_csv_and_gcode_exports(client: TestClient) -> None:
     gcode = client.get(f"/v1/jobs/{job['id']}/result", params={"format": "gcode", "item": 0})
     assert gcode.status_code == 200 and "G1 X40.00000 Y30.00000 F" in gcode.text
     assert gcode.text.rstrip().endswith("M2")
+    png = client.get(f"/v1/jobs/{job['id']}/result", params={"format": "png", "item": 0})
+    assert png.status_code == 200 and png.headers["content-type"] == "image/png"
+    assert png.content[:8] == b"\x89PNG\r\n\x1a\n" and len(png.content) > 50_000
+    assert f'{job["id"]}-0.png' in png.headers["content-disposition"]
     failed_item = client.get(f"/v1/jobs/{job['id']}/result", params={"format": "csv", "item": 1})
     assert failed_item.status_code == 409 and "item 1 failed" in failed_item.json()["detail"]
     ambiguous = client.get(f"/v1/jobs/{job['id']}/result", params={"format": "csv"})
