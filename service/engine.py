@@ -28,6 +28,7 @@ from models.errors import ContourfeedError, ModelFileError
 
 __all__ = [
     "EngineUnavailable",
+    "ResultMismatch",
     "toolpath_source",
     "load_program",
     "program_length_mm",
@@ -57,6 +58,10 @@ class EngineUnavailable(NotImplementedError):
 
 class UnknownModel(ContourfeedError):
     """No model with the requested id (the service answers 404)."""
+
+
+class ResultMismatch(RuntimeError):
+    """A stored result does not belong to its stored toolpath (the service answers 409)."""
 
 
 def _require(module: str, name: str) -> Any:
@@ -366,7 +371,7 @@ def export_result(request: dict[str, Any], result: dict[str, Any], fmt: str) -> 
     program = load_program(request["toolpath"])
     segments = result["segments"]
     if len(segments) != len(program.segments):
-        raise EngineUnavailable("result and toolpath disagree on the number of segments")
+        raise ResultMismatch("result and toolpath disagree on the number of segments")
     out = io.StringIO()
     if fmt == "csv":
         out.write("segment,t_s,x_mm,y_mm\n")
@@ -401,7 +406,7 @@ def plot_result(request: dict[str, Any], result: dict[str, Any]) -> bytes:
     program = load_program(request["toolpath"])
     parsed = program_result.from_dict(result)
     if len(parsed.segments) != len(program.segments):
-        raise EngineUnavailable("result and toolpath disagree on the number of segments")
+        raise ResultMismatch("result and toolpath disagree on the number of segments")
     limits = machine_limits.from_dict(request.get("limits") or {}, source="limits")
     with tempfile.TemporaryDirectory() as tmp:
         png: Path = plot_optimization(program=program, result=parsed, limits=limits,

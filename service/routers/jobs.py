@@ -142,7 +142,7 @@ def get_job(job_id: str, services: ServicesDep) -> JobStatus:
                         "text/plain": {"schema": {"type": "string"}},
                         "image/png": {"schema": {"type": "string", "format": "binary"}}},
         },
-        **responses(401, 404, 409, 422, 501),
+        **responses(401, 404, 409, 413, 422, 501, 503),
     },
     summary="Results of a finished job",
 )
@@ -180,16 +180,44 @@ def get_result(
         raise HTTPException(status_code=409, detail=f"item {item} failed: "
                             f"{entry['error'].get('detail') or entry['error'].get('message')}")
     if format == "png":
-        return Response(engine.plot_result(record.items[item], entry["result"]),
-                        media_type="image/png", headers={
-                            "Content-Disposition": f'attachment; filename="{job_id}-{item}.png"'})
-    text = engine.export_result(record.items[item], entry["result"], format)
+        return _plot(services, job_id, item, record.items[item], entry["result"])
+    try:
+        text = engine.export_result(record.items[item], entry["result"], format)
+    except engine.ResultMismatch as err:
+        raise HTTPException(status_code=409, detail=f"item {item}: {err}") from None
     media = "text/csv" if format == "csv" else "text/plain"
     suffix = "csv" if format == "csv" else "ngc"
     return PlainTextResponse(
         text, media_type=media,
         headers={"Content-Disposition": f'attachment; filename="{job_id}-{item}.{suffix}"'},
     )
+
+
+def _plot(services: Services, job_id: str, item: int, request: dict[str, Any],
+          result: dict[str, Any]) -> Response:
+    """The PNG of one optimize item, drawn here under the synchronous slots.
+
+    Drawing runs the profile on the twin and plans the baselines again (about
+    as long as the optimization took): results above ``sync_max_motion_s`` of
+    motion are refused (413), and a draw takes one of the ``max_sync_requests``
+    slots (503 when none is free).
+    """
+    settings = services.settings
+    motion_s = float(result.get("totals", {}).get("cycle_time_s") or 0.0)
+    if motion_s > settings.sync_max_motion_s:
+        raise TooLarge(f"item {item} has {motion_s:.0f} s of motion; figures are drawn for "
+                       f"at most {settings.sync_max_motion_s:g} s (use format=json or csv)")
+    if not services.sync_slots.acquire(blocking=False):
+        raise ServiceBusy("all synchronous solver slots are busy; retry later",
+                          retry_after_s=settings.retry_after_s)
+    try:
+        png = engine.plot_result(request, result)
+    except engine.ResultMismatch as err:
+        raise HTTPException(status_code=409, detail=f"item {item}: {err}") from None
+    finally:
+        services.sync_slots.release()
+    return Response(png, media_type="image/png", headers={
+        "Content-Disposition": f'attachment; filename="{job_id}-{item}.png"'})
 
 
 @router.delete("/{job_id}", response_model=JobStatus, responses=responses(401, 404, 409),

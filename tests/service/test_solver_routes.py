@@ -163,6 +163,24 @@ def test_optimize_job_with_csv_and_gcode_exports(client: TestClient) -> None:
     assert unknown_model.status_code == 404
 
 
+def test_png_of_a_long_result_is_refused_and_of_a_short_one_drawn(model_settings: Settings) -> None:
+    """Drawing runs the twin and the baselines again: results above sync_max_motion_s of
+    motion get a 413 naming the limit; below it, a PNG (threads here: a small server)."""
+    item = {"toolpath": {"format": "gcode", "text": "G21\nG0 X0 Y0\nG1 X40 Y30 F3000\nM2\n"},
+            "tolerance_mm": 0.1, "model": "arx-test"}
+    for limit_s, expected in ((0.01, 413), (60.0, 200)):
+        settings = model_settings.model_copy(update={"sync_max_motion_s": limit_s})
+        with TestClient(create_app(settings)) as client:
+            job = client.post("/v1/jobs", json={"kind": "optimize", "items": [item]}).json()
+            assert _wait(client, job["id"])["state"] == "succeeded"
+            png = client.get(f"/v1/jobs/{job['id']}/result", params={"format": "png"})
+            assert png.status_code == expected, png.text[:300]
+            if expected == 413:
+                assert "figures are drawn for at most 0.01 s" in png.json()["detail"]
+            else:
+                assert png.content[:8] == b"\x89PNG\r\n\x1a\n"
+
+
 def test_a_killed_solver_process_is_a_500_and_the_service_recovers(
     model_settings: Settings,
 ) -> None:
