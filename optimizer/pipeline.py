@@ -1156,7 +1156,7 @@ def _optimize_span(
                         key=lambda c: c[0] != jl.window_fraction)
     runs: list[tuple[float, FirstPass]] = []
     probes: list[dict[str, float]] = []
-    jl_probe: dict[str, float] = {}  # the probe of jl_profile itself, if asked
+    probed: list[tuple[TimedProfile, dict[str, float]]] = []  # (start, its probe)
     verdicts: list[bool] = []  # the probes' "hopeless" so far
     for fraction, start, cap0 in candidates:
         if runs and _past(deadline):
@@ -1178,8 +1178,7 @@ def _optimize_span(
                 scaled_samples(start, float(f)) for f in probe)
             if fraction == jl.window_fraction:
                 stages["slow_motion_probe_mm"] = probe
-            if start is jl_profile:
-                jl_probe.update(probe)
+            probed.append((start, probe))
             probes.append(probe)
             verdicts.append(bool(probe) and min(probe.values()) > PROBE_HOPELESS * target)
             return verdicts[-1]
@@ -1220,28 +1219,43 @@ def _optimize_span(
     stages["first_pass_iterations"] = fp.iterations
     stages["jerk_window_fraction"] = fraction
     if fp.profile is None and not _past(deadline):
-        slowed = _slowed_that_holds(curve, jl_profile, limits, model, target, stages,
-                                    known=jl_probe, deadline=deadline)
-        if slowed is not None:
+        # Slowed as a whole: the jerk-limited profile, then any other width's start whose
+        # probe found a factor within the target (a probe checks no limits, but a slowed
+        # copy keeps them).
+        known = {id(s): p for s, p in probed}
+        starts = [jl_profile, *(s for s, p in probed if s is not jl_profile
+                                and p and min(p.values()) <= target)]
+        for start in starts:
+            slowed = _slowed_that_holds(curve, start, limits, model, target, stages,
+                                        known=known.get(id(start)), deadline=deadline)
+            if slowed is None:
+                continue
             factor, profile = slowed
             stages["uniform_override"] = factor
             stages["first_pass_cycle_time_s"] = profile.duration_s
-            message = (f"no local slow-down held the tolerance; the jerk-limited profile at "
-                       f"{factor:.3g} of its speed does (a uniform feed override)")
+            what = ("the jerk-limited profile" if start is jl_profile
+                    else "a jerk-limited profile of another filter width")
+            message = (f"no local slow-down held the tolerance; {what} at {factor:.3g} of "
+                       f"its speed does (a uniform feed override)")
             return _SpanOutcome(profile, status, message, None, base.cycle_time_s,
                                 jl_profile.duration_s, stages)
     if fp.profile is None:
         timed_out = deadline is not None and time.perf_counter() > deadline
         stalled = all(r.stalled for _, r in runs)
-        status = ResultStatus.TIME_LIMIT if timed_out and not stalled \
-            else ResultStatus.INFEASIBLE
         min_achievable = min([*(r.best_max_contour_mm for _, r in runs), *probe_values])
+        # Infeasible only on the model's word: a probe within the target means a slowed
+        # copy holds, and the fallback above finds it unless the deadline cut it short.
+        reachable = min_achievable <= target
+        status = ResultStatus.TIME_LIMIT if (timed_out and not stalled) or reachable \
+            else ResultStatus.INFEASIBLE
         profile = fp.best_profile if fp.best_profile is not None else jl_profile
         message = (
             f"the model predicts at best {min_achievable:.4g} mm max contour error on "
             f"this segment; the tolerance minus margin is {target:.4g} mm"
             if status is ResultStatus.INFEASIBLE
             else "time limit reached before the first pass held the tolerance"
+            + (f" (the model predicts {min_achievable:.4g} mm reachable by slowing the "
+               f"whole segment)" if reachable else "")
         )
         return _SpanOutcome(profile, status, message, min_achievable, base.cycle_time_s,
                             jl_profile.duration_s, stages)

@@ -461,3 +461,20 @@ def test_corners_next_to_each_other_or_to_an_end_are_all_stops(model, points, co
     assert res.status is ResultStatus.OK, res.message
     assert res.cycle_time_s < 0.4  # 50 mm rest to rest plus short pieces (a crawl: > 1 s)
     assert_within_limits(curve, res.profile.timed, LIMITS)
+
+
+def test_a_fallback_cut_short_is_a_time_limit_not_infeasible(monkeypatch):
+    """Where the model predicts the target reachable by slowing the whole segment (its
+    probe says so) but the uniform-override search ran out of time, the status is
+    time_limit, never an infeasible whose message says the target is reachable. The deadline
+    hitting inside the search is not reproducible in a test: the search is made to return
+    what it returns then (None)."""
+    import optimizer.pipeline as pipeline
+    from optimizer.formats import load_toolpath
+
+    monkeypatch.setattr(pipeline, "_slowed_that_holds", lambda *a, **k: None)
+    curve = load_toolpath(str(LINUXCNC_FILES / "g6_homer_v1.ngc")).segments[8].curve
+    res = optimize_segment(curve, 0.02, LIMITS, pipeline.load_default_model(), use_nlp=False)
+    assert res.status is ResultStatus.TIME_LIMIT
+    assert res.min_achievable_contour_error_mm <= 0.02 - res.margin_mm
+    assert "reachable by slowing the whole segment" in res.message
