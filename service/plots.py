@@ -201,8 +201,10 @@ def plot_optimization(
     ValueError
         ``result`` has another number of segments than ``program``.
     """
+    from matplotlib.cm import ScalarMappable
     from matplotlib.collections import LineCollection
     from matplotlib.colors import Normalize
+    from matplotlib.figure import Figure
 
     from optimizer.baseline import BaselineFailed, kinematic_baseline
     from optimizer.pipeline import check_limits, jerk_limited_segment
@@ -262,7 +264,8 @@ def plot_optimization(
         offset += float(curve.length)
         boundaries.append(offset)
 
-    fig = plt.figure(figsize=(12, 11))
+    # a Figure of its own, not pyplot's: the service draws from several threads
+    fig = Figure(figsize=(12, 11))
     grid = fig.add_gridspec(3, 2, width_ratios=(1, 2.2), height_ratios=(1, 1, 1))
     ax_xy = fig.add_subplot(grid[0:2, 0])
     ax_d = fig.add_subplot(grid[2, 0])
@@ -284,7 +287,7 @@ def plot_optimization(
     ax_xy.set_xlabel("X [mm]")
     ax_xy.set_ylabel("Y [mm]")
     ax_xy.set_title("path, coloured by our feed")
-    fig.colorbar(plt.cm.ScalarMappable(norm=norm, cmap="viridis"), ax=ax_xy,
+    fig.colorbar(ScalarMappable(norm=norm, cmap="viridis"), ax=ax_xy,
                  orientation="horizontal", label="feed [mm/s]", pad=0.08)
 
     kin_t = result.kinematic_cycle_time_s
@@ -349,7 +352,10 @@ def plot_optimization(
         if len(boundaries) <= 40:
             for b in boundaries[:-1]:
                 ax.axvline(b, color="0.8", lw=0.6)
-    return _save(fig, out_dir, name)
+    path = Path(out_dir) / name
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    return path
 
 
 PLOTTERS: dict[str, Callable[..., Path]] = {
