@@ -247,6 +247,21 @@ class NarxRegressor:
         module = self.__dict__.get("_module")
         return self.theta_ if module is None else module.get_flat()
 
+    def __getstate__(self) -> dict[str, Any]:
+        # the weights as ``theta_`` (edits made through ``module_`` kept), no torch module:
+        # unpickling needs no torch
+        state = self.__dict__.copy()
+        module = state.pop("_module", None)
+        if module is not None:
+            state["theta_"] = module.get_flat()
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        old = state.pop("module_", None)  # a pickle from before ``module_`` was built lazily
+        if old is not None and "theta_" not in state:
+            state["theta_"] = old.get_flat()
+        self.__dict__.update(state)
+
     def _set_theta(self, theta: FloatArray) -> None:
         self.theta_ = np.array(theta, dtype=np.float64)
         self.__dict__.pop("_module", None)

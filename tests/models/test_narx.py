@@ -179,3 +179,26 @@ def test_linear_start_reproduces_the_least_squares_arx(servo_data) -> None:
     # the near-unit-root loop; measured max difference 3e-7 mm = 4e-6 of max |e|
     np.testing.assert_allclose(m.simulate(uv, ev[:4]), y_arx, rtol=0,
                                atol=3e-5 * np.abs(ev).max())
+
+
+def test_pickle_carries_the_weights_not_the_torch_module(fitted, servo_data) -> None:
+    """A fitted regressor whose torch module was built pickles as ``theta_`` (edits through
+    the module kept, no torch needed to unpickle); a pickle from before the module was built
+    lazily (``module_`` in its state, no ``theta_``) still loads and predicts the same."""
+    import copy
+    import pickle
+
+    u, y = servo_data[2], servo_data[3]
+    reference = fitted.simulate(u[:3000], y[:4])
+    assert fitted.module_ is not None  # built
+    blob = pickle.dumps(fitted)
+    assert b"torch" not in blob
+    again = pickle.loads(blob)
+    np.testing.assert_array_equal(again.simulate(u[:3000], y[:4]), reference)
+    np.testing.assert_array_equal(again.module_.get_flat(), fitted.module_.get_flat())
+    old_state = copy.copy(fitted.__getstate__())
+    old_state["module_"] = fitted.module_
+    del old_state["theta_"]
+    old = NarxRegressor.__new__(NarxRegressor)
+    old.__setstate__(old_state)
+    np.testing.assert_array_equal(old.simulate(u[:3000], y[:4]), reference)
