@@ -1155,7 +1155,6 @@ def _optimize_span(
                         or ((jl.window_fraction, jl_profile, jl.feed_cap_mm_s),),
                         key=lambda c: c[0] != jl.window_fraction)
     runs: list[tuple[float, FirstPass]] = []
-    probes: list[dict[str, float]] = []
     probed: list[tuple[TimedProfile, dict[str, float]]] = []  # (start, its probe)
     verdicts: list[bool] = []  # the probes' "hopeless" so far
     for fraction, start, cap0 in candidates:
@@ -1179,7 +1178,6 @@ def _optimize_span(
             if fraction == jl.window_fraction:
                 stages["slow_motion_probe_mm"] = probe
             probed.append((start, probe))
-            probes.append(probe)
             verdicts.append(bool(probe) and min(probe.values()) > PROBE_HOPELESS * target)
             return verdicts[-1]
 
@@ -1207,11 +1205,11 @@ def _optimize_span(
             runs.append((fraction, harder))
             if harder.profile is not None:
                 held.append((fraction, harder))
-    if not held and not probes and not _past(deadline):
+    if not held and not probed and not _past(deadline):
         # every pass ended (stalled) before it asked: what slow motion achieves still
         # belongs in the report
         probe_hopeless(jl_profile, jl.window_fraction)
-    probe_values = [v for probe in probes for v in probe.values()]
+    probe_values = [v for _, probe in probed for v in probe.values()]
     stages["contour_pass_iterations"] = [r.iterations for _, r in runs]
     stages["samples_checked"] += sum(r.samples_checked for _, r in runs)
     fraction, fp = (min(held, key=lambda fr: fr[1].profile.duration_s) if held  # type: ignore[union-attr]

@@ -350,6 +350,14 @@ def predict(request: dict[str, Any], models_dir: Path | None = None) -> dict[str
     }
 
 
+def _program_of(request: dict[str, Any], result: dict[str, Any]) -> Any:
+    """The request's program, checked to be the one ``result`` answers (segment count)."""
+    program = load_program(request["toolpath"])
+    if len(result["segments"]) != len(program.segments):
+        raise ResultMismatch("result and toolpath disagree on the number of segments")
+    return program
+
+
 def export_result(request: dict[str, Any], result: dict[str, Any], fmt: str) -> str:
     """A finished optimize result as setpoints CSV or G-code (what a CNC runs).
 
@@ -368,10 +376,8 @@ def export_result(request: dict[str, Any], result: dict[str, Any], fmt: str) -> 
     gcode_lines = _require("optimizer.export", "gcode_lines")
     axis_setpoints = _require("optimizer.profile", "axis_setpoints")
     timed_profile = _require("optimizer.profile", "TimedProfile")
-    program = load_program(request["toolpath"])
+    program = _program_of(request, result)
     segments = result["segments"]
-    if len(segments) != len(program.segments):
-        raise ResultMismatch("result and toolpath disagree on the number of segments")
     out = io.StringIO()
     if fmt == "csv":
         out.write("segment,t_s,x_mm,y_mm\n")
@@ -403,10 +409,8 @@ def plot_result(request: dict[str, Any], result: dict[str, Any]) -> bytes:
     plot_optimization = _require("service.plots", "plot_optimization")
     program_result = _require("optimizer.result", "ProgramResult")
     machine_limits = _require("optimizer.limits", "MachineLimits")
-    program = load_program(request["toolpath"])
+    program = _program_of(request, result)
     parsed = program_result.from_dict(result)
-    if len(parsed.segments) != len(program.segments):
-        raise ResultMismatch("result and toolpath disagree on the number of segments")
     limits = machine_limits.from_dict(request.get("limits") or {}, source="limits")
     with tempfile.TemporaryDirectory() as tmp:
         png: Path = plot_optimization(program=program, result=parsed, limits=limits,

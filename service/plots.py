@@ -207,7 +207,12 @@ def plot_optimization(
     from matplotlib.figure import Figure
 
     from optimizer.baseline import BaselineFailed, kinematic_baseline
-    from optimizer.pipeline import check_limits, jerk_limited_segment
+    from optimizer.pipeline import (
+        check_limits,
+        corner_arc_lengths,
+        jerk_limited_profile,
+        jerk_limited_segment,
+    )
     from optimizer.verify import verify_on_twin
 
     segments = list(result.segments)
@@ -232,7 +237,10 @@ def plot_optimization(
         feed["ours"].append((s, f))
         try:
             kin = kinematic_baseline(curve, limits)
-            jerk = jerk_limited_segment(curve, limits)
+            # without corners the segment is one piece: toppra's solve serves both
+            jerk = (jerk_limited_profile(curve, limits, kin).profile
+                    if corner_arc_lengths(curve).size == 0
+                    else jerk_limited_segment(curve, limits))
         except BaselineFailed:
             unplanned += 1
         else:
