@@ -160,6 +160,7 @@ def plot_optimization(
     out_dir: Path,
     twin: bool = True,
     name: str = "optimization.png",
+    machine: Any = None,
 ) -> Path:
     """An optimization result along the whole program, as a motion-control engineer reads it.
 
@@ -186,10 +187,12 @@ def plot_optimization(
     out_dir : Path
         Existing folder for the PNG.
     twin : bool
-        Run every segment's profile on the twin (its default machine) and plot
-        the actual contour error too.
+        Run every segment's profile on the twin and plot the actual contour
+        error too.
     name : str
         File name of the PNG.
+    machine : models.twin.MachineParams, optional
+        The twin's machine (default: the paper's, the default model's).
 
     Returns
     -------
@@ -249,7 +252,7 @@ def plot_optimization(
             feed["jerk"].append((jerk.s_mm + offset, jerk.feed_mm_s))
         contour["pred"].append((s, seg_result.predicted.contour_mm))
         if twin:
-            actual = verify_on_twin(curve, prof).contour_error_mm
+            actual = verify_on_twin(curve, prof, machine).contour_error_mm
             twin_max = max(twin_max, float(np.abs(actual).max()))
             contour["twin"].append((s, actual))
         lc = check_limits(curve, prof, limits)

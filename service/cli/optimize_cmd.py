@@ -10,6 +10,7 @@ from typing import Annotated, Any
 import typer
 
 from service.cli._app import ToolpathArg, app, echo_json, user_errors
+from service.cli.twin_cmd import machine_params
 
 __all__ = ["optimize"]
 
@@ -63,11 +64,17 @@ def optimize(
                      "contour error against the tolerance, twin minus predicted, the binding "
                      "axis limit."),
     ] = None,
+    machine: Annotated[
+        Path | None,
+        typer.Option("--machine", help="With --plot: JSON file overriding any subset of the "
+                     "twin's parameters (the machine the model was trained for; default the "
+                     "paper's)."),
+    ] = None,
 ) -> None:
     """Optimize the feedrate of every cutting segment of PATH; print the totals as JSON.
 
-    With --plot the result is also run on the machine twin (its default machine) for
-    the figure's actual contour error.
+    With --plot the result is also run on the machine twin (--machine, default the
+    paper's machine) for the figure's actual contour error.
     """
     from optimizer.errors import ProfileError
     from optimizer.export import export_csv, export_gcode
@@ -79,6 +86,10 @@ def optimize(
         raise ProfileError("--format and --export go together", field="--export")
     if not tolerance > 0:
         raise ProfileError(f"must be > 0, got {tolerance}", field="--tolerance")
+    if machine is not None and plot is None:
+        raise ProfileError("the twin's machine is only used for the figure: add --plot DIR",
+                           field="--machine")
+    params = None if machine is None else machine_params(machine)  # fails before the solve
     program = load_toolpath(path)
     limits = MachineLimits() if machine_limits is None else MachineLimits.from_json(machine_limits)
     result = optimize_program(program, tolerance, limits, _load_model(model), time_limit,
@@ -96,7 +107,7 @@ def optimize(
         plot.mkdir(parents=True, exist_ok=True)
         summary["plot"] = str(plot_optimization(
             program=program, result=result, limits=limits, out_dir=plot,
-            name=f"{Path(path).stem}_{tolerance:g}mm.png"))
+            name=f"{Path(path).stem}_{tolerance:g}mm.png", machine=params))
     summary["segments"] = [
         {k: s[k] for k in ("index", "status", "cycle_time_s", "solve_time_s", "margin_mm",
                            "min_achievable_contour_error_mm", "message")}

@@ -24,7 +24,7 @@ MachineOpt = Annotated[
 ]
 
 
-def _machine(path: Path | None) -> MachineParams:
+def machine_params(path: Path | None) -> MachineParams:
     from models.twin import MachineParams
 
     base = MachineParams.default()
@@ -46,7 +46,7 @@ def identify(
     from optimizer.excitation import identification_run
     from optimizer.verify import run_identification
 
-    params = _machine(machine)
+    params = machine_params(machine)
     run = identification_run(samples, seed=seed)
     trace = run_identification(run, params, seed=seed)
     write_trace(trace, out)
@@ -85,7 +85,7 @@ def simulate(
     program = load_toolpath(path)
     curve = pick_segment(program, segment, source=str(path))
     prof = load_profile(profile, segment=segment)
-    check = verify_on_twin(curve, prof, _machine(machine), seed=seed)
+    check = verify_on_twin(curve, prof, machine_params(machine), seed=seed)
     summary = check.summary()
     if out is not None:
         write_trace(check.trace, out)
@@ -117,7 +117,7 @@ def plot(
     identification path (fig. 9), velocity demand (fig. 10), following errors (fig. 11)."""
     from service import plots
 
-    params = _machine(machine)
+    params = machine_params(machine)
     out.mkdir(parents=True, exist_ok=True)
     written: list[str] = []
     kinds = [k for k in PlotKind if k is not PlotKind.all] if kind is PlotKind.all else [kind]

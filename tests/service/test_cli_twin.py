@@ -158,6 +158,32 @@ def test_optimize_writes_a_plot_of_the_result(tmp_path):
     assert png.stat().st_size > 50_000
 
 
+def test_optimize_plot_runs_the_twin_of_the_machine_given(tmp_path):
+    """``--machine`` is the twin of the figure: twice the static friction of X draws another
+    twin curve (the same result, another PNG); without ``--plot`` or with a bad file it is
+    a usage error naming the option or the field, before any solve."""
+    path = TOOLPATHS / "g5_leto-xy.ngc"
+    machine = tmp_path / "m.json"
+    machine.write_text(json.dumps({"x": {"static_friction_a": 1.2}}))
+    pngs = []
+    for extra, folder in (([], "default"), (["--machine", str(machine)], "heavier")):
+        summary = _ok(["optimize", str(path), "--tolerance", "0.1", "--out",
+                       str(tmp_path / f"{folder}.json"), "--plot", str(tmp_path / folder),
+                       *extra])
+        pngs.append(Path(summary["plot"]).read_bytes())
+    profiles = [json.loads((tmp_path / f"{f}.json").read_text())["segments"][0]["profile"]
+                for f in ("default", "heavier")]
+    assert profiles[0] == profiles[1]
+    assert pngs[0] != pngs[1]
+    _fails(["optimize", str(path), "--tolerance", "0.1", "--out", str(tmp_path / "r.json"),
+            "--machine", str(machine)], "--machine", "--plot")
+    machine.write_text(json.dumps({"x": {"static_friction_a": -1}}))
+    _fails(["optimize", str(path), "--tolerance", "0.1", "--out", str(tmp_path / "r.json"),
+            "--plot", str(tmp_path / "bad"), "--machine", str(machine)],
+           "x.static_friction_a")
+    assert not (tmp_path / "r.json").exists()
+
+
 def test_plot_optimization_of_a_two_segment_program_and_a_foreign_result(tmp_path):
     from optimizer.examples import arc_nurbs, line_nurbs
     from optimizer.limits import MachineLimits
