@@ -708,11 +708,14 @@ def first_pass(
                 2.0 * np.concatenate(backs), 2.0 * np.concatenate(aheads))
             if np.array_equal(new_cap, cap):
                 # The raise that did it lies outside the revert windows (it changed the
-                # feed further away, through a braking or an acceleration): the cap
-                # that held stands, and the refinement ends (raising the same places
-                # again breaks the same place again; freezing only those near it was
-                # tried and gained nothing on the rows tried).
-                break
+                # feed further away, through a braking or an acceleration): repair those
+                # places as before the profile held, below the cap that held there.
+                new_cap = _lower_cap(
+                    cap, grid, np.concatenate(flagged_s), np.concatenate(flagged_f),
+                    np.concatenate(factors), np.concatenate(backs), np.concatenate(aheads),
+                    floor)
+                if np.array_equal(new_cap, cap):
+                    break
         elif accepted[0] is not None and ac is not None:
             new_cap = _raise_cap(cap, ceiling, frozen, grid, s, ac, target_mm, m, T)
         elif flagged_s:
