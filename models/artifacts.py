@@ -386,10 +386,11 @@ def _load_axis(d: Path, cp: str, kind: str, ax: str, entry: Any) -> Regressor:
     fbd = _delays(cp, f"{base}.feedback_delays", entry.get("feedback_delays"), 1)
     hidden = 0
     if kind == "narx":
-        hidden = entry.get("hidden_size")
-        if not isinstance(hidden, int) or isinstance(hidden, bool) or hidden < 1:
+        size = entry.get("hidden_size")
+        if not isinstance(size, int) or isinstance(size, bool) or size < 1:
             raise ModelFileError("must be a positive integer", file=cp,
                                  field=f"{base}.hidden_size")
+        hidden = size
     fname = entry.get("file", f"{ax}.safetensors")
     if not isinstance(fname, str) or "/" in fname or "\\" in fname or fname.startswith("."):
         raise ModelFileError("must be a plain file name", file=cp, field=f"{base}.file")
@@ -421,6 +422,7 @@ def _load_axis(d: Path, cp: str, kind: str, ax: str, entry: Any) -> Regressor:
     if extra:
         raise ModelFileError(f"unexpected tensors {extra}", file=str(wpath), field=extra[0])
     hyper = entry.get("hyperparameters", {})
+    reg: Regressor
     if kind == "narx":
         norm = entry.get("normalization")
         if not isinstance(norm, dict):
@@ -428,8 +430,8 @@ def _load_axis(d: Path, cp: str, kind: str, ax: str, entry: Any) -> Regressor:
         vals = {}
         for key in ("u_mean_mm_s", "u_std_mm_s", "y_mean_mm", "y_std_mm"):
             v = norm.get(key)
-            ok = isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
-            if not ok or (key.endswith("std_mm_s") or key.endswith("std_mm")) and v <= 0:
+            if (not isinstance(v, int | float) or isinstance(v, bool) or not math.isfinite(v)
+                    or (key.endswith("std_mm_s") or key.endswith("std_mm")) and v <= 0):
                 raise ModelFileError("must be a finite number (std > 0)", file=cp,
                                      field=f"{base}.normalization.{key}")
             vals[key] = float(v)

@@ -77,7 +77,8 @@ def _tanh(z: float) -> float:
     About 2.5x faster than libm's ``tanh`` in the recursion; saturates cleanly to
     +-1 (``exp`` overflowing to ``inf`` gives exactly 1).
     """
-    return 1.0 - 2.0 / (np.exp(2.0 * z) + 1.0)
+    e2z: float = np.exp(2.0 * z)
+    return 1.0 - 2.0 / (e2z + 1.0)
 
 
 @numba.njit(cache=True, fastmath=False, nogil=True)

@@ -41,7 +41,8 @@ class NarxNet(nn.Module):
         )
 
     def forward(self, phi: torch.Tensor) -> torch.Tensor:
-        return self.net(phi).squeeze(-1)
+        out: torch.Tensor = self.net(phi)
+        return out.squeeze(-1)
 
     def get_flat(self) -> FloatArray:
         """All weights as one vector, torch's parameter order."""

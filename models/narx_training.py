@@ -201,7 +201,7 @@ def closed_loop_residual_fns(
     in_d = np.asarray(input_delays, dtype=np.int64)
     fb_d = np.asarray(feedback_delays, dtype=np.int64)
     n_reg = in_d.size + fb_d.size
-    target = np.concatenate([y[s : s + length] for s in starts])
+    target: FloatArray = np.concatenate([y[s : s + length] for s in starts])
     n_par = hidden_size * (n_reg + 2) + 1
 
     def rj(theta: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:

@@ -32,7 +32,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, TypedDict
 
 import numpy as np
 
@@ -118,7 +118,14 @@ def following_error(ref_mm: np.ndarray, actual_mm: np.ndarray) -> np.ndarray:
     return np.asarray(ref_mm, dtype=np.float64) - np.asarray(actual_mm, dtype=np.float64)
 
 
-def _where(file: str | None, row0: int | None, csv: bool) -> dict[str, object]:
+class _Where(TypedDict):
+    """``file`` and ``line`` keyword arguments of :class:`TraceError`."""
+
+    file: str | None
+    line: int | None
+
+
+def _where(file: str | None, row0: int | None, csv: bool) -> _Where:
     line = row0 + 2 if (csv and row0 is not None) else None
     return {"file": file, "line": line}
 

@@ -44,6 +44,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 from numba import njit
+from numpy.typing import ArrayLike
 
 from optimizer.nurbs import _binomials, _eval_point_on
 
@@ -64,10 +65,10 @@ _REC_B = _K / (_K + 1)
 
 
 @njit(cache=True, nogil=True)
-def _legendre_series(g, x):  # pragma: no cover - compiled
+def _legendre_series(g: np.ndarray, x: float) -> float:  # pragma: no cover - compiled
     """sum_k g[k] P_k(x) by the three-term recurrence."""
     p_prev = 1.0
-    total = g[0]
+    total: float = g[0]
     p_cur = x
     total += g[1] * p_cur
     for k in range(1, g.shape[0] - 1):
@@ -79,7 +80,8 @@ def _legendre_series(g, x):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def _legendre_pair(g, c, x):  # pragma: no cover - compiled
+def _legendre_pair(g: np.ndarray, c: np.ndarray,
+                   x: float) -> tuple[float, float]:  # pragma: no cover - compiled
     """(sum_k g[k] P_k(x), sum_k c[k] P_k(x)) in one recurrence (len(c) < len(g))."""
     p_prev = 1.0
     p_cur = x
@@ -97,9 +99,9 @@ def _legendre_pair(g, c, x):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def _bracket(brk, v):  # pragma: no cover - compiled
+def _bracket(brk: np.ndarray, v: float) -> int:  # pragma: no cover - compiled
     """Index j with brk[j] <= v < brk[j+1], clamped to [0, len(brk) - 2]."""
-    m = brk.shape[0] - 2
+    m: int = brk.shape[0] - 2
     if v >= brk[m]:
         return m
     lo = 0
@@ -114,7 +116,8 @@ def _bracket(brk, v):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def _s_of_u(u_brk, s_brk, anti, u, out):  # pragma: no cover - compiled
+def _s_of_u(u_brk: np.ndarray, s_brk: np.ndarray, anti: np.ndarray, u: np.ndarray,
+            out: np.ndarray) -> None:  # pragma: no cover - compiled
     u0 = u_brk[0]
     u1 = u_brk[u_brk.shape[0] - 1]
     for i in range(u.shape[0]):
@@ -131,7 +134,8 @@ def _s_of_u(u_brk, s_brk, anti, u, out):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def _u_of_s(u_brk, s_brk, anti, speed, s, out):  # pragma: no cover - compiled
+def _u_of_s(u_brk: np.ndarray, s_brk: np.ndarray, anti: np.ndarray, speed: np.ndarray,
+            s: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover - compiled
     m = s_brk.shape[0] - 1
     total = s_brk[m]
     for i in range(s.shape[0]):
@@ -167,7 +171,9 @@ def _u_of_s(u_brk, s_brk, anti, speed, s, out):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def _refine(brk, coef, nodes, transform, rel_tol, max_depth, out_lo, out_hi, out_c):
+def _refine(brk: np.ndarray, coef: np.ndarray, nodes: np.ndarray, transform: np.ndarray,
+            rel_tol: float, max_depth: int, out_lo: np.ndarray, out_hi: np.ndarray,
+            out_c: np.ndarray) -> int:
     """Adaptive Legendre pieces of the speed |C'| on every knot span (depth first).
 
     Writes sorted pieces into ``out_*`` and returns their count, or -1 when the
@@ -327,7 +333,7 @@ class ArcLengthTable:
         """Number of polynomial pieces after adaptive refinement."""
         return int(self.u_breaks.size - 1)
 
-    def s_of_u(self, u):
+    def s_of_u(self, u: ArrayLike) -> float | np.ndarray:
         """Arc length from the domain start to ``u``, mm.
 
         Parameters
@@ -346,7 +352,7 @@ class ArcLengthTable:
         _s_of_u(self.u_breaks, self.s_breaks_mm, self._anti, flat, out)
         return float(out[0]) if u_arr.ndim == 0 else out.reshape(u_arr.shape)
 
-    def u_of_s(self, s_mm):
+    def u_of_s(self, s_mm: ArrayLike) -> float | np.ndarray:
         """Parameter at arc length ``s_mm`` (the inverse of :meth:`s_of_u`).
 
         Parameters
@@ -365,7 +371,7 @@ class ArcLengthTable:
         _u_of_s(self.u_breaks, self.s_breaks_mm, self._anti, self._speed, flat, out)
         return float(out[0]) if s_arr.ndim == 0 else out.reshape(s_arr.shape)
 
-    def ds_du(self, u):
+    def ds_du(self, u: ArrayLike) -> np.ndarray:
         """Exact speed ds/du = |C'(u)|, mm per parameter unit (same shape as ``u``)."""
         return self._curve.speed(u)
 

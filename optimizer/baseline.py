@@ -102,11 +102,13 @@ class KinematicBaseline:
 
     def feed_at(self, s_mm: np.ndarray) -> np.ndarray:
         """Time-optimal feed interpolated at ``s_mm`` (``v^2`` linear between grid points)."""
-        return np.sqrt(np.interp(s_mm, self.s_grid_mm, self.feed_mm_s**2))
+        feed: np.ndarray = np.sqrt(np.interp(s_mm, self.s_grid_mm, self.feed_mm_s**2))
+        return feed
 
     def controllable_at(self, s_mm: np.ndarray) -> np.ndarray:
         """Upper bound of the controllable set at ``s_mm``, mm/s (``v^2`` interpolated)."""
-        return np.sqrt(np.interp(s_mm, self.s_grid_mm, self.controllable_mm_s**2))
+        cap: np.ndarray = np.sqrt(np.interp(s_mm, self.s_grid_mm, self.controllable_mm_s**2))
+        return cap
 
 
 def baseline_grid(length_mm: float, step_mm: float = DEFAULT_GRID_STEP_MM) -> np.ndarray:
@@ -117,7 +119,8 @@ def baseline_grid(length_mm: float, step_mm: float = DEFAULT_GRID_STEP_MM) -> np
     return np.linspace(0.0, length_mm, n + 1)
 
 
-class _NurbsArcLengthPath(toppra.interpolator.AbstractGeometricPath):
+# toppra ships no type information: its classes are Any to mypy (subclassing Any)
+class _NurbsArcLengthPath(toppra.interpolator.AbstractGeometricPath):  # type: ignore[misc]
     """A NURBS as a toppra path in normalized arc length ``sigma`` in [0, 1]."""
 
     def __init__(self, curve: Any) -> None:
@@ -152,7 +155,8 @@ class _NurbsArcLengthPath(toppra.interpolator.AbstractGeometricPath):
         return out[0] if scalar else out
 
 
-class _PathVelocityCap(LinearConstraint):
+# an untyped toppra base class again (Any to mypy)
+class _PathVelocityCap(LinearConstraint):  # type: ignore[misc]
     """Per-grid-point bound ``sigma_dot <= cap[i]`` (toppra's ``xbound`` form)."""
 
     def __init__(self, sd_cap: np.ndarray, dof: int = 2) -> None:

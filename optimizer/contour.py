@@ -119,7 +119,7 @@ def contour_error_estimate(
     finite = np.isfinite(k)
     kf = np.where(finite, k, 0.0)
     root = np.sqrt((1.0 + kf * e_n) ** 2 + (kf * e_t) ** 2)
-    eps = -(2.0 * e_n + kf * (e_t**2 + e_n**2)) / (1.0 + root)
+    eps: np.ndarray = -(2.0 * e_n + kf * (e_t**2 + e_n**2)) / (1.0 + root)
     if not np.all(finite):
         # A zero-speed cusp (kappa = +-inf): the osculating circle shrinks to the
         # point r, the limit of the formula is -sign(kappa) |e|.

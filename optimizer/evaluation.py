@@ -74,7 +74,7 @@ def limit_ratios(
 
 
 @numba.njit(cache=True, nogil=True)
-def _max_nan(a, b):  # pragma: no cover - compiled
+def _max_nan(a: float, b: float) -> float:  # pragma: no cover - compiled
     """``max(a, b)``, NaN if either is (as ``np.max``: a NaN setpoint fails the check)."""
     if a != a or b != b:
         return np.nan
@@ -82,7 +82,9 @@ def _max_nan(a, b):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, nogil=True)
-def _difference_kernel(pos, s, period_s, lim, feed_max, velocity, ratio, order):  # pragma: no cover
+def _difference_kernel(pos: np.ndarray, s: np.ndarray, period_s: float, lim: np.ndarray,
+                       feed_max: float, velocity: np.ndarray, ratio: np.ndarray,
+                       order: np.ndarray) -> None:  # pragma: no cover - compiled
     """Backward differences of ``pos`` (at rest before sample 0) and :func:`limit_ratios`.
 
     The same operations in the same order as ``optimizer.profile.backward_difference``
@@ -215,7 +217,8 @@ def check_profile(
 
 
 @numba.njit(cache=True, nogil=True)
-def _contour_kernel(e, d1, d2, out):  # pragma: no cover - compiled
+def _contour_kernel(e: np.ndarray, d1: np.ndarray, d2: np.ndarray,
+                    out: np.ndarray) -> None:  # pragma: no cover - compiled
     """:func:`optimizer.contour.contour_error_estimate` with the frame from C', C''.
 
     Tangent ``C'/|C'|``, normal the tangent turned +90 deg, signed curvature

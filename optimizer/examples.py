@@ -25,6 +25,7 @@ import logging
 import math
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy.interpolate import make_lsq_spline
 
 from optimizer.errors import ToolpathError
@@ -47,7 +48,7 @@ logger = logging.getLogger(__name__)
 WORK_AREA_MM = (0.0, 1200.0)
 
 
-def _point2(value, field: str) -> np.ndarray:
+def _point2(value: ArrayLike, field: str) -> np.ndarray:
     arr = np.asarray(value, dtype=float)
     if arr.shape != (2,) or not np.all(np.isfinite(arr)):
         raise ToolpathError(f"{field} must be a finite 2-D point (x, y), got {value!r}",
@@ -55,7 +56,7 @@ def _point2(value, field: str) -> np.ndarray:
     return arr
 
 
-def line_nurbs(p0, p1) -> Nurbs:
+def line_nurbs(p0: ArrayLike, p1: ArrayLike) -> Nurbs:
     """Straight line from ``p0`` to ``p1`` as a degree-1 NURBS on [0, 1].
 
     Parameters
@@ -82,7 +83,7 @@ def line_nurbs(p0, p1) -> Nurbs:
     return Nurbs.from_trusted(np.stack([a, b]), 1, np.ones(2), np.array([0.0, 0.0, 1.0, 1.0]))
 
 
-def polyline_nurbs(points) -> Nurbs:
+def polyline_nurbs(points: ArrayLike) -> Nurbs:
     """Polyline through ``points`` as a degree-1 NURBS, knots at chord-length fractions.
 
     Parameters
@@ -136,8 +137,8 @@ def _arc_pieces(center: np.ndarray, radius: float, theta0: float, sweep: float,
     return Nurbs.from_trusted(cp, 2, weights, knots)
 
 
-def arc_nurbs(start, end, center, clockwise: bool, *, radius_tolerance_mm: float = 0.01,
-              extra_turns: int = 0) -> Nurbs:
+def arc_nurbs(start: ArrayLike, end: ArrayLike, center: ArrayLike, clockwise: bool, *,
+              radius_tolerance_mm: float = 0.01, extra_turns: int = 0) -> Nurbs:
     """Circular arc (G2/G3 in the XY plane) as an exact rational quadratic NURBS.
 
     Parameters
@@ -192,7 +193,7 @@ def arc_nurbs(start, end, center, clockwise: bool, *, radius_tolerance_mm: float
     return _arc_pieces(c, r0, theta0, sweep, end=b)
 
 
-def circle(radius_mm: float, center_mm=(0.0, 0.0)) -> Nurbs:
+def circle(radius_mm: float, center_mm: ArrayLike = (0.0, 0.0)) -> Nurbs:
     """Exact circle as the classic 9-point rational quadratic NURBS.
 
     Parameters
@@ -260,10 +261,12 @@ def random_nurbs(n_control_points: int, seed: int, degree: int = 3,
     return Nurbs(cp, degree, weights)
 
 
-def butterfly_radius(t) -> np.ndarray:
+def butterfly_radius(t: ArrayLike) -> np.ndarray:
     """Temple Fay's butterfly in polar form, r(t) = e^sin t - 2 cos 4t + sin^5((2t - pi)/24)."""
-    t = np.asarray(t, dtype=float)
-    return np.exp(np.sin(t)) - 2.0 * np.cos(4.0 * t) + np.sin((2.0 * t - np.pi) / 24.0) ** 5
+    t_arr = np.asarray(t, dtype=float)
+    r: np.ndarray = (np.exp(np.sin(t_arr)) - 2.0 * np.cos(4.0 * t_arr)
+                     + np.sin((2.0 * t_arr - np.pi) / 24.0) ** 5)
+    return r
 
 
 def _butterfly_xy(t: np.ndarray) -> np.ndarray:
@@ -289,7 +292,8 @@ def _butterfly_map(t_max: float, lo_mm: float, hi_mm: float) -> tuple[float, tup
     return scale, (float(center[0]), float(center[1])), 0.5 * (lo_mm + hi_mm)
 
 
-def _check_butterfly_args(t_max: float, area_mm) -> tuple[float, float, float]:
+def _check_butterfly_args(t_max: float,
+                          area_mm: tuple[float, float]) -> tuple[float, float, float]:
     t_max = float(t_max)
     if not (0.0 < t_max <= 12 * math.pi + 1e-12):
         raise ValueError(f"t_max must be in (0, 12 pi], got {t_max!r}")
@@ -299,7 +303,7 @@ def _check_butterfly_args(t_max: float, area_mm) -> tuple[float, float, float]:
     return t_max, lo, hi
 
 
-def butterfly_points(t, t_max: float = 2 * math.pi,
+def butterfly_points(t: ArrayLike, t_max: float = 2 * math.pi,
                      area_mm: tuple[float, float] = (100.0, 1100.0)) -> np.ndarray:
     """Analytic butterfly points, scaled and shifted exactly like :func:`butterfly_curve`.
 
@@ -318,7 +322,8 @@ def butterfly_points(t, t_max: float = 2 * math.pi,
     t_max, lo, hi = _check_butterfly_args(t_max, area_mm)
     scale, center, mid = _butterfly_map(t_max, lo, hi)
     xy = _butterfly_xy(np.atleast_1d(np.asarray(t, dtype=float)))
-    return (xy - np.array(center)) * scale + mid
+    points: np.ndarray = (xy - np.array(center)) * scale + mid
+    return points
 
 
 @functools.lru_cache(maxsize=8)

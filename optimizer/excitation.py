@@ -33,6 +33,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numba import njit
@@ -40,6 +41,9 @@ from numba import njit
 from models.constants import COMMAND_PERIOD_S, IDENTIFICATION_SAMPLES
 from optimizer.limits import MachineLimits
 from optimizer.profile import Setpoints, TimedProfile, axis_setpoints, profile_from_feed_table
+
+if TYPE_CHECKING:
+    from optimizer.nurbs import Nurbs
 
 __all__ = ["ExcitationReport", "IdentificationRun", "identification_run", "range_coverage"]
 
@@ -126,7 +130,8 @@ def _smooth_rest_to_rest(s: np.ndarray, width: int) -> np.ndarray:
     return out
 
 
-def _arc_derivatives(curve, s_grid: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _arc_derivatives(curve: Nurbs,
+                     s_grid: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """|x'(s)|, |x''(s)|, |x'''(s)| per axis on ``s_grid`` (arc-length derivatives)."""
     u = curve.arc_length.u_of_s(s_grid)
     d = curve.derivatives(u, order=3)
@@ -179,7 +184,7 @@ def _random_target(rng: np.random.Generator, s_grid: np.ndarray, v_top: float,
     return target, a_t
 
 
-def _build(curve, s_end: float, rng_seed: int, limits: MachineLimits, T: float,
+def _build(curve: Nurbs, s_end: float, rng_seed: int, limits: MachineLimits, T: float,
            max_repairs: int, *, check: bool = True) -> tuple[TimedProfile, Setpoints | None, int]:
     ds = 0.25
     n_grid = max(3, int(math.ceil(s_end / ds)) + 1)
@@ -313,10 +318,14 @@ def identification_run(
     s_full = np.concatenate([profile.s_mm, rest])
     profile = TimedProfile(T, s_full)
     sp = axis_setpoints(curve, profile)
-    ax = limits.axes
-    lim_v = tuple(a.v_max_mm_s for a in ax)
-    lim_a = tuple(a.a_max_mm_s2 for a in ax)
-    lim_j = tuple(a.jerk_max_mm_s3 for a in ax)
+    ax_x, ax_y = limits.axes
+    lim_v = (ax_x.v_max_mm_s, ax_y.v_max_mm_s)
+    lim_a = (ax_x.a_max_mm_s2, ax_y.a_max_mm_s2)
+    lim_j = (ax_x.jerk_max_mm_s3, ax_y.jerk_max_mm_s3)
+
+    def coverage(values: np.ndarray, limit: tuple[float, float]) -> tuple[float, float]:
+        return range_coverage(values[:, 0], limit[0]), range_coverage(values[:, 1], limit[1])
+
     report = ExcitationReport(
         reached_v_mm_s=tuple(np.abs(sp.velocity_mm_s).max(axis=0).tolist()),
         reached_a_mm_s2=tuple(np.abs(sp.acceleration_mm_s2).max(axis=0).tolist()),
@@ -324,9 +333,9 @@ def identification_run(
         limit_v_mm_s=lim_v,
         limit_a_mm_s2=lim_a,
         limit_jerk_mm_s3=lim_j,
-        coverage_v=tuple(range_coverage(sp.velocity_mm_s[:, i], lim_v[i]) for i in range(2)),
-        coverage_a=tuple(range_coverage(sp.acceleration_mm_s2[:, i], lim_a[i]) for i in range(2)),
-        coverage_jerk=tuple(range_coverage(sp.jerk_mm_s3[:, i], lim_j[i]) for i in range(2)),
+        coverage_v=coverage(sp.velocity_mm_s, lim_v),
+        coverage_a=coverage(sp.acceleration_mm_s2, lim_a),
+        coverage_jerk=coverage(sp.jerk_mm_s3, lim_j),
         path_length_used_mm=float(profile.s_mm[-1]),
         moving_time_s=float(moving),
         repair_iterations=repairs,

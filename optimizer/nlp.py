@@ -73,6 +73,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from optimizer.limits import MachineLimits
 from optimizer.nlp_geometry import fit_window_geometry
@@ -364,7 +365,8 @@ class _Reference:
         self.pin_ok = (c[hi] - c[lo]) == 0
 
     def at(self, idx: np.ndarray) -> np.ndarray:
-        return self.s[np.clip(idx, 0, self.n - 1)]
+        s_at: np.ndarray = self.s[np.clip(idx, 0, self.n - 1)]
+        return s_at
 
     def ok(self, m: int) -> bool:
         return m >= self.n or bool(self.pin_ok[m])
@@ -664,8 +666,10 @@ def solve_feedrate(
     tail = np.empty((0, 3))
     tail_j = np.empty(0)
     m_tail = 0
-    contour_state = None
+    contour_state: list[np.ndarray] | None = None
     if contour_spec is not None:
+        # the window NLP has the contour block and bound_mm is set whenever contour_spec is
+        assert nlp.contour is not None
         # a run starts at rest with v[0] = 0 at sample 0 (predict_errors steps it too)
         contour_state, _ = nlp.contour.advance(nlp.contour.initial_state(), np.zeros((1, 2)))
     stats: list[WindowStats] = []
@@ -714,9 +718,10 @@ def solve_feedrate(
         table[:, 0] -= s_lo
         s_scale = max(s_hi - s0, 1e-3)
         sd_scale = max(s_scale / (N * T), 1.0)
-        params = {"hist": hist - s_lo, "z0": state[1:], "cx": geo.flat(0), "cy": geo.flat(1),
-                  "h": geo.h_mm, "lim": lim, "pin": table.ravel(),
-                  "scale": [s_scale, sd_scale, a_ref, j_ref]}
+        params: dict[str, ArrayLike] = {
+            "hist": hist - s_lo, "z0": state[1:], "cx": geo.flat(0), "cy": geo.flat(1),
+            "h": geo.h_mm, "lim": lim, "pin": table.ravel(),
+            "scale": [s_scale, sd_scale, a_ref, j_ref]}
         # warm start: the continuation (its own end is pin m_cand)
         st = ref.states(np.arange(m_tail + 1, m_cand + 1))
         rows = np.vstack([tail, st[:, :3]]) if n_t else st[:, :3]
@@ -733,6 +738,7 @@ def solve_feedrate(
         lbx[B:2 * B] = 0.0
         lbx[4 * B], ubx[4 * B] = 0.0, float(q_hi - q0)
         if contour_spec is not None:
+            assert nlp.contour is not None and contour_state is not None and bound_mm is not None
             u_guess = _demands(curve, np.r_[hist[-1], rows[:, 0]], T)
             cw0, clb, cub, cpar = nlp.contour.window_data(contour_state, bound_mm, u_guess)
             w0 = np.r_[w0, cw0]
@@ -842,11 +848,13 @@ def solve_feedrate(
             tail, tail_j, m_tail = new_tail, new_tail_j, new_m
             slack = 0.0
             if contour_spec is not None:
+                assert nlp.contour is not None
                 slack = nlp.contour.slack(w)
                 worst_slack = max(worst_slack, slack)
             stats.append(WindowStats(len(stats), s0, n_commit, it,
                                      time.perf_counter() - t_win, ret, slack))
         if contour_spec is not None:
+            assert nlp.contour is not None and contour_state is not None
             # the NARX state after the committed samples (their true-curve demands)
             u_c = _demands(curve, np.r_[hist[-1], committed[-1]], T)
             contour_state, _ = nlp.contour.advance(contour_state, u_c)
@@ -871,6 +879,7 @@ def solve_feedrate(
     if contour_spec is not None:
         from optimizer.contour import predict_errors
 
+        assert bound_mm is not None
         pred = predict_errors(curve, profile, model)
         out.update({"predicted_ex_mm": pred.ex_mm, "predicted_ey_mm": pred.ey_mm,
                     "predicted_contour_mm": pred.contour_mm,

@@ -177,7 +177,8 @@ class ContourBlock:
     # -- symbolic --------------------------------------------------------
     def _state_scale(self, a: int) -> np.ndarray:
         nx, du = self.spec.n_state[a], self.spec.n_u_state[a]
-        return np.r_[np.full(du, self.U_SCALE), np.full(nx - du, self.Y_SCALE)]
+        scale: np.ndarray = np.r_[np.full(du, self.U_SCALE), np.full(nx - du, self.Y_SCALE)]
+        return scale
 
     def constraints(self) -> list[tuple[Any, Any, Any, str]]:
         return self._cons
@@ -216,7 +217,7 @@ class ContourBlock:
         ``u_guess`` (N, 2): the warm start's velocity demands at samples 1..N.
         """
         B, M = self.B, self.M
-        w0 = []
+        parts: list[np.ndarray | list[float]] = []
         for a in range(2):
             x = np.asarray(state[a], dtype=float)
             nodes = []
@@ -226,13 +227,13 @@ class ContourBlock:
                 x = np.asarray(x).ravel()
                 if (k + 1) % M == 0:
                     nodes.append(x / self._state_scale(a))
-            w0.append(np.concatenate(nodes))
-        w0.append([0.0])
-        w0 = np.concatenate(w0)
+            parts.append(np.concatenate(nodes))
+        parts.append([0.0])
+        w0 = np.concatenate(parts)
         lb = np.full(w0.size, -np.inf)
         ub = np.full(w0.size, np.inf)
         lb[-1] = 0.0
-        par = np.r_[state[0], state[1], bound_mm]
+        par: np.ndarray = np.r_[state[0], state[1], bound_mm]
         return w0, lb, ub, par
 
     def slack(self, w: np.ndarray) -> float:

@@ -39,12 +39,14 @@ import hashlib
 import logging
 import threading
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import casadi as ca
 import numpy as np
+from numpy.typing import ArrayLike
 
 from optimizer.nlp_geometry import DEGREE, piecewise_poly
 
@@ -281,7 +283,7 @@ class WindowNlp:
         return ca.nlpsol("window", "ipopt", str(lib), opts)
 
     # -- parameter packing -------------------------------------------------
-    def pack(self, values: dict[str, np.ndarray]) -> np.ndarray:
+    def pack(self, values: Mapping[str, ArrayLike]) -> np.ndarray:
         p = np.zeros(self.n_params)
         for name, (start, n) in self._p_parts.items():
             if n == 0:
@@ -316,6 +318,8 @@ _FORMULATION_VERSION = 2
 
 _THREAD_CACHE = threading.local()
 _CACHE_SIZE = 8
+#: Key of the per-thread solver cache: the spec and the IPOPT options.
+_SolverKey = tuple[WindowSpec, tuple[tuple[str, Any], ...]]
 
 
 def window_nlp(spec: WindowSpec, ipopt_options: tuple[tuple[str, Any], ...]) -> WindowNlp:
@@ -325,7 +329,8 @@ def window_nlp(spec: WindowSpec, ipopt_options: tuple[tuple[str, Any], ...]) -> 
     not be called from two threads at once (it crashes the process): each
     thread of a pool gets its own solvers, built once and reused.
     """
-    cache: collections.OrderedDict = getattr(_THREAD_CACHE, "solvers", None)
+    cache: collections.OrderedDict[_SolverKey, WindowNlp] | None = getattr(
+        _THREAD_CACHE, "solvers", None)
     if cache is None:
         cache = _THREAD_CACHE.solvers = collections.OrderedDict()
     key = (spec, ipopt_options)

@@ -51,12 +51,14 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cached_property
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numba import njit
+from numpy.typing import ArrayLike
 
 from optimizer.errors import ToolpathError
 
@@ -83,7 +85,8 @@ MAX_DERIVATIVE_ORDER = 12
 
 
 @njit(cache=True, nogil=True)
-def _find_span(knots, u, first, last):  # pragma: no cover - compiled
+def _find_span(knots: np.ndarray, u: float, first: int,
+               last: int) -> int:  # pragma: no cover - compiled
     """Index k of the non-empty span with ``knots[k] <= u < knots[k+1]``.
 
     Clamped to ``[first, last]`` (the first and last non-empty spans of the
@@ -106,7 +109,9 @@ def _find_span(knots, u, first, last):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def _ders_basis(span, u, p, nd, knots, ndu, left, right, a, ders):  # pragma: no cover
+def _ders_basis(span: int, u: float, p: int, nd: int, knots: np.ndarray, ndu: np.ndarray,
+                left: np.ndarray, right: np.ndarray, a: np.ndarray,
+                ders: np.ndarray) -> None:  # pragma: no cover - compiled
     """Non-zero basis functions and derivatives (Piegl & Tiller A2.3).
 
     Fills ``ders[k, j]`` = k-th derivative of ``N_{span-p+j, p}(u)`` for
@@ -158,7 +163,8 @@ def _ders_basis(span, u, p, nd, knots, ndu, left, right, a, ders):  # pragma: no
 
 
 @njit(cache=True, nogil=True)
-def _make_scratch(p, nd):  # pragma: no cover - compiled
+def _make_scratch(p: int, nd: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                                            np.ndarray]:  # pragma: no cover - compiled
     ndu = np.empty((p + 1, p + 1))
     left = np.empty(p + 1)
     right = np.empty(p + 1)
@@ -168,7 +174,7 @@ def _make_scratch(p, nd):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def _binomials(n):  # pragma: no cover - compiled
+def _binomials(n: int) -> np.ndarray:  # pragma: no cover - compiled
     b = np.zeros((n + 1, n + 1))
     for k in range(n + 1):
         b[k, 0] = 1.0
@@ -178,9 +184,9 @@ def _binomials(n):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def _find_piece(brk, u):  # pragma: no cover - compiled
+def _find_piece(brk: np.ndarray, u: float) -> int:  # pragma: no cover - compiled
     """Index j of the polynomial piece with ``brk[j] <= u < brk[j+1]`` (clamped)."""
-    m = brk.shape[0] - 2
+    m: int = brk.shape[0] - 2
     if u >= brk[m]:
         return m
     if u < brk[1]:
@@ -197,7 +203,8 @@ def _find_piece(brk, u):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def _eval_point(brk, coef, u, nd, hom, binom, out):  # pragma: no cover - compiled
+def _eval_point(brk: np.ndarray, coef: np.ndarray, u: float, nd: int, hom: np.ndarray,
+                binom: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover - compiled
     """Derivatives 0..nd of the rational curve at one parameter (into ``out``).
 
     ``coef`` (m, p+1, D) holds, per non-empty knot span ``[brk[j], brk[j+1]]``,
@@ -209,7 +216,9 @@ def _eval_point(brk, coef, u, nd, hom, binom, out):  # pragma: no cover - compil
 
 
 @njit(cache=True, nogil=True)
-def _eval_point_on(brk, coef, j, u, nd, hom, binom, out):  # pragma: no cover - compiled
+def _eval_point_on(brk: np.ndarray, coef: np.ndarray, j: int, u: float, nd: int,
+                   hom: np.ndarray, binom: np.ndarray,
+                   out: np.ndarray) -> None:  # pragma: no cover - compiled
     """As :func:`_eval_point` with the polynomial piece ``j`` given (one-sided at knots)."""
     h = brk[j + 1] - brk[j]
     x = (u - brk[j]) / h
@@ -272,7 +281,8 @@ def _eval_point_on(brk, coef, j, u, nd, hom, binom, out):  # pragma: no cover - 
 
 
 @njit(cache=True, nogil=True)
-def _eval_many(brk, coef, u, nd, result):  # pragma: no cover - compiled
+def _eval_many(brk: np.ndarray, coef: np.ndarray, u: np.ndarray, nd: int,
+               result: np.ndarray) -> None:  # pragma: no cover - compiled
     """Rational derivatives 0..nd at every ``u[i]`` into ``result`` (nd+1, N, d)."""
     dim = coef.shape[2] - 1
     hom = np.empty((nd + 1, dim + 1))
@@ -286,7 +296,8 @@ def _eval_many(brk, coef, u, nd, result):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def _eval_many_order3(brk, coef, u, nd, result):  # pragma: no cover - compiled
+def _eval_many_order3(brk: np.ndarray, coef: np.ndarray, u: np.ndarray, nd: int,
+                      result: np.ndarray) -> None:  # pragma: no cover - compiled
     """Fast path of :func:`_eval_many` for ``nd <= 3``: Horner in scalar registers.
 
     For p(x) = sum_k a_k x^k the recurrences v3 = v3 x + v2, v2 = v2 x + v1,
@@ -339,7 +350,9 @@ def _eval_many_order3(brk, coef, u, nd, result):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def _eval_homogeneous_many(knots, cw, p, first, last, u, nd, result):  # pragma: no cover
+def _eval_homogeneous_many(knots: np.ndarray, cw: np.ndarray, p: int, first: int, last: int,
+                           u: np.ndarray, nd: int,
+                           result: np.ndarray) -> None:  # pragma: no cover - compiled
     """Homogeneous derivatives A^(k), w^(k) (k <= nd) at every ``u[i]`` into (nd+1, N, D)."""
     ndu, left, right, a, bders = _make_scratch(p, nd)
     dim_h = cw.shape[1]
@@ -379,7 +392,7 @@ def _check_finite(arr: np.ndarray, field: str) -> None:
     if bad.size:
         idx = ", ".join(str(int(i)) for i in bad[0])
         raise ToolpathError(
-            f"all values must be finite ({field}[{idx}] is {_fmt(arr[tuple(bad[0])])})",
+            f"all values must be finite ({field}[{idx}] is {_fmt(float(arr[tuple(bad[0])]))})",
             field=field,
         )
 
@@ -405,7 +418,8 @@ def clamped_uniform_knots(n_control_points: int, degree: int) -> np.ndarray:
     return np.concatenate([np.zeros(p + 1), interior, np.ones(p + 1)])
 
 
-def _validate(control_points, degree, weights, knots):
+def _validate(control_points: ArrayLike, degree: int, weights: ArrayLike | None,
+              knots: ArrayLike | None) -> tuple[np.ndarray, int, np.ndarray, np.ndarray]:
     if isinstance(degree, bool):
         raise ToolpathError(f"degree must be an integer >= 1, got {degree!r}", field="degree")
     try:
@@ -428,7 +442,7 @@ def _validate(control_points, degree, weights, knots):
             f"control_points must have shape (n, 2) or (n, 3), got {cp.shape}",
             field="control_points",
         )
-    n = cp.shape[0]
+    n: int = cp.shape[0]
     if n < p + 1:
         raise ToolpathError(
             f"at least degree+1 = {p + 1} control points needed, got {n}",
@@ -498,7 +512,8 @@ def _readonly(arr: np.ndarray) -> np.ndarray:
 
 
 def _cross2(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    cross: np.ndarray = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    return cross
 
 
 def _rot90(v: np.ndarray) -> np.ndarray:
@@ -594,12 +609,14 @@ class Nurbs:
 
     __slots__ = ("_cp", "_w", "_knots", "_p", "_cw", "_first", "_last", "__dict__")
 
-    def __init__(self, control_points, degree, weights=None, knots=None) -> None:
+    def __init__(self, control_points: ArrayLike, degree: int, weights: ArrayLike | None = None,
+                 knots: ArrayLike | None = None) -> None:
         cp, p, w, t = _validate(control_points, degree, weights, knots)
         self._setup(cp, p, w, t)
 
     @classmethod
-    def from_trusted(cls, control_points, degree, weights, knots) -> Nurbs:
+    def from_trusted(cls, control_points: ArrayLike, degree: int, weights: ArrayLike,
+                     knots: ArrayLike) -> Nurbs:
         """Build without validation (internal fast path for data already checked).
 
         Parameters are as for :class:`Nurbs`, but ``weights`` and ``knots`` are
@@ -610,7 +627,8 @@ class Nurbs:
                    np.asarray(weights, dtype=float), np.asarray(knots, dtype=float))
         return obj
 
-    def __reduce__(self):
+    def __reduce__(self) -> tuple[Callable[..., Nurbs],
+                                  tuple[np.ndarray, int, np.ndarray, np.ndarray]]:
         """Pickle the defining data only; the lazy tables are rebuilt on use."""
         return (Nurbs.from_trusted, (np.array(self._cp), self._p, np.array(self._w),
                                      np.array(self._knots)))
@@ -667,12 +685,12 @@ class Nurbs:
     @property
     def dim(self) -> int:
         """Space dimension d (2 or 3)."""
-        return self._cp.shape[1]
+        return int(self._cp.shape[1])
 
     @property
     def n_control_points(self) -> int:
         """Number of control points n."""
-        return self._cp.shape[0]
+        return int(self._cp.shape[0])
 
     @property
     def domain(self) -> tuple[float, float]:
@@ -703,7 +721,7 @@ class Nurbs:
                 f"dim={self.dim}, rational={self.is_rational}, domain=({u0:g}, {u1:g}))")
 
     # -- evaluation --------------------------------------------------------
-    def _eval(self, u, order: int) -> tuple[np.ndarray, bool, tuple[int, ...]]:
+    def _eval(self, u: ArrayLike, order: int) -> tuple[np.ndarray, bool, tuple[int, ...]]:
         order = int(order)
         if not 0 <= order <= MAX_DERIVATIVE_ORDER:
             raise ValueError(f"derivative order must be in 0..{MAX_DERIVATIVE_ORDER}, "
@@ -718,7 +736,7 @@ class Nurbs:
             _eval_many(brk, coef, flat, order, result)
         return result, u_arr.ndim == 0, u_arr.shape
 
-    def __call__(self, u, nu: int = 0) -> np.ndarray:
+    def __call__(self, u: ArrayLike, nu: int = 0) -> np.ndarray:
         """The curve (or its ``nu``-th derivative) at ``u``.
 
         Parameters
@@ -735,10 +753,10 @@ class Nurbs:
             Shape (d,) for a scalar ``u``, else ``u.shape + (d,)``.
         """
         result, scalar, shape = self._eval(u, nu)
-        out = result[int(nu)]
-        return out[0] if scalar else out.reshape(shape + (self.dim,))
+        out: np.ndarray = result[int(nu)]
+        return out[0, ...] if scalar else out.reshape(shape + (self.dim,))
 
-    def derivatives(self, u, order: int = 3) -> np.ndarray:
+    def derivatives(self, u: ArrayLike, order: int = 3) -> np.ndarray:
         """C, C', ..., C^(order) at ``u`` in one pass.
 
         Parameters
@@ -757,7 +775,7 @@ class Nurbs:
             return result[:, 0, :]
         return result.reshape((result.shape[0],) + shape + (self.dim,))
 
-    def homogeneous_derivatives(self, u, order: int = 1) -> np.ndarray:
+    def homogeneous_derivatives(self, u: ArrayLike, order: int = 1) -> np.ndarray:
         """Derivatives of the homogeneous curve (A, w) = sum N_i (w_i P_i, w_i).
 
         Returns
@@ -772,11 +790,12 @@ class Nurbs:
         return result
 
     # -- differential geometry --------------------------------------------
-    def speed(self, u) -> np.ndarray:
+    def speed(self, u: ArrayLike) -> np.ndarray:
         """ds/du = |C'(u)|, mm per parameter unit; shape (N,) or ()."""
-        return np.linalg.norm(self(u, 1), axis=-1)
+        speed: np.ndarray = np.linalg.norm(self(u, 1), axis=-1)
+        return speed
 
-    def _tangent_from(self, u, ders: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _tangent_from(self, u: ArrayLike, ders: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Unit tangent and speed from derivatives (order >= 3), zero-speed safe."""
         d1 = ders[1]
         speed = np.linalg.norm(d1, axis=-1)
@@ -798,7 +817,7 @@ class Nurbs:
             tangent[stopped] = fallback
         return tangent, speed
 
-    def geometry(self, u) -> DifferentialGeometry:
+    def geometry(self, u: ArrayLike) -> DifferentialGeometry:
         """Everything the feedrate optimizer needs at ``u`` from one evaluation.
 
         Parameters
@@ -864,22 +883,22 @@ class Nurbs:
             dnormal_ds_1_mm=dnormal,
         )
 
-    def tangent(self, u) -> np.ndarray:
+    def tangent(self, u: ArrayLike) -> np.ndarray:
         """Unit tangent C'/|C'|, shape (N, d) or (d,)."""
         u_arr = np.asarray(u, dtype=float)
         return self._tangent_from(u_arr, self.derivatives(u_arr, order=3))[0]
 
-    def normal(self, u) -> np.ndarray:
+    def normal(self, u: ArrayLike) -> np.ndarray:
         """Unit normal: tangent rotated +90 deg (2-D), principal normal (3-D)."""
         if self.dim == 2:
             return _rot90(self.tangent(u))
         return self.geometry(u).normal
 
-    def curvature(self, u) -> np.ndarray:
+    def curvature(self, u: ArrayLike) -> np.ndarray:
         """Curvature kappa, 1/mm: signed (x'y'' - y'x'')/|C'|^3 in 2-D; shape (N,) or ()."""
         return self.geometry(u).curvature_1_mm
 
-    def curvature_derivative(self, u) -> np.ndarray:
+    def curvature_derivative(self, u: ArrayLike) -> np.ndarray:
         """d kappa / du, 1/mm per parameter unit; shape (N,) or ()."""
         return self.geometry(u).dcurvature_du_1_mm
 
@@ -903,7 +922,8 @@ class Nurbs:
 
         return Projector(self)
 
-    def project(self, points, u_ref=None, **kwargs) -> Projection:
+    def project(self, points: ArrayLike, u_ref: ArrayLike | None = None,
+                **kwargs: Any) -> Projection:
         """Signed minimum distance from ``points`` to the curve, and the foot points.
 
         Parameters

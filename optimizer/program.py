@@ -203,7 +203,8 @@ class Program:
         mid, centre = 0.5 * (lo + hi), np.asarray(centre_mm, dtype=float)
 
         def move(xy: np.ndarray) -> np.ndarray:
-            return (xy - mid) * k + centre
+            moved: np.ndarray = (xy - mid) * k + centre
+            return moved
 
         segments = []
         for seg in self.segments:

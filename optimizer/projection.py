@@ -56,10 +56,11 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numba import njit
+from numpy.typing import ArrayLike
 
 from optimizer.nurbs import _binomials, _eval_point, _eval_point_on, _find_piece
 
@@ -86,9 +87,9 @@ class Projection:
         (2-D); unsigned in 3-D.
     """
 
-    u: np.ndarray
+    u: np.ndarray | float
     foot: np.ndarray
-    distance: np.ndarray
+    distance: np.ndarray | float
 
 
 # --------------------------------------------------------------------------
@@ -97,7 +98,8 @@ class Projection:
 
 
 @njit(cache=True, nogil=True)
-def _dist2(q, brk, coef, j, u, hom, binom, out):  # pragma: no cover - compiled
+def _dist2(q: np.ndarray, brk: np.ndarray, coef: np.ndarray, j: int, u: float, hom: np.ndarray,
+           binom: np.ndarray, out: np.ndarray) -> float:  # pragma: no cover - compiled
     if j < 0:
         _eval_point(brk, coef, u, 0, hom, binom, out)
     else:
@@ -110,7 +112,9 @@ def _dist2(q, brk, coef, j, u, hom, binom, out):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def _newton_terms(q, brk, coef, j, u, hom, binom, out):  # pragma: no cover - compiled
+def _newton_terms(q: np.ndarray, brk: np.ndarray, coef: np.ndarray, j: int, u: float,
+                  hom: np.ndarray, binom: np.ndarray,
+                  out: np.ndarray) -> tuple[float, float, float, float]:  # pragma: no cover
     """g = |C - q|^2 and the derivatives g'/2 = C'.(C - q), g''/2 = |C'|^2 + C''.(C - q).
 
     ``j >= 0`` evaluates polynomial piece j (one-sided derivatives at its ends),
@@ -134,7 +138,9 @@ def _newton_terms(q, brk, coef, j, u, hom, binom, out):  # pragma: no cover - co
 
 
 @njit(cache=True, nogil=True)
-def _minimize_on(q, a, b, nseed, brk, coef, span, hom, binom, out):  # pragma: no cover
+def _minimize_on(q: np.ndarray, a: float, b: float, nseed: int, brk: np.ndarray,
+                 coef: np.ndarray, span: int, hom: np.ndarray, binom: np.ndarray,
+                 out: np.ndarray) -> tuple[float, float, bool]:  # pragma: no cover
     """Local minimum of |C(u) - q|^2 on [a, b] from the best of ``nseed`` samples.
 
     ``span`` >= 0 pins the polynomial piece (for a leaf inside one knot span, so
@@ -201,7 +207,8 @@ def _minimize_on(q, a, b, nseed, brk, coef, span, hom, binom, out):  # pragma: n
 
 
 @njit(cache=True, nogil=True)
-def _capsule_lower_bound(q, p0, p1, rad):  # pragma: no cover - compiled
+def _capsule_lower_bound(q: np.ndarray, p0: np.ndarray, p1: np.ndarray,
+                         rad: float) -> float:  # pragma: no cover - compiled
     """dist(q, segment p0-p1) - rad: a lower bound of the distance to a capsule's content."""
     dim = q.shape[0]
     ee = 0.0
@@ -221,10 +228,14 @@ def _capsule_lower_bound(q, p0, p1, rad):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def _project_kernel(points, u_ref, has_ref, window, brk, coef, leaf_lo, leaf_hi,
-                    leaf_p0, leaf_p1, leaf_rad, node_center, node_radius, level_offset,
-                    level_size, out_u, out_foot, out_dist, bound_lo, bound_hi,
-                    has_bounds):  # pragma: no cover - compiled
+def _project_kernel(points: np.ndarray, u_ref: np.ndarray, has_ref: bool, window: float,
+                    brk: np.ndarray, coef: np.ndarray, leaf_lo: np.ndarray,
+                    leaf_hi: np.ndarray, leaf_p0: np.ndarray, leaf_p1: np.ndarray,
+                    leaf_rad: np.ndarray, node_center: np.ndarray, node_radius: np.ndarray,
+                    level_offset: np.ndarray, level_size: np.ndarray, out_u: np.ndarray,
+                    out_foot: np.ndarray, out_dist: np.ndarray, bound_lo: np.ndarray,
+                    bound_hi: np.ndarray,
+                    has_bounds: bool) -> None:  # pragma: no cover - compiled
     dim = points.shape[1]
     d_u0 = brk[0]
     d_u1 = brk[brk.shape[0] - 1]
@@ -246,7 +257,7 @@ def _project_kernel(points, u_ref, has_ref, window, brk, coef, leaf_lo, leaf_hi,
             u1 = min(d_u1, bound_hi[i])
         best_u = u0
         best_d = np.inf
-        skip_leaf = -1
+        skip_leaf: int | np.integer[Any] = -1
         if has_ref or has_bounds:
             ur = min(max(u_ref[i], u0), u1) if has_ref else 0.5 * (u0 + u1)
             a = max(u0, ur - window) if has_ref else u0
@@ -363,7 +374,8 @@ def _power_to_bezier(coef: np.ndarray) -> np.ndarray:
     for j in range(p + 1):
         for i in range(j + 1):
             conv[j, i] = math.comb(j, i) / math.comb(p, i)
-    return np.einsum("ji,kid->kjd", conv, coef)
+    bez: np.ndarray = np.einsum("ji,kid->kjd", conv, coef)
+    return bez
 
 
 def _split_half(bez: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -429,7 +441,8 @@ def _capsules(pts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return p0, p1, radius
 
 
-def _merge_circles(c1, r1, c2, r2):
+def _merge_circles(c1: np.ndarray, r1: np.ndarray, c2: np.ndarray,
+                   r2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Smallest circle containing two circles (vectorized)."""
     d = np.linalg.norm(c2 - c1, axis=1)
     r = 0.5 * (d + r1 + r2)
@@ -530,8 +543,9 @@ class Projector:
         self._default_window = (u1 - u0) / max(1, brk.size - 1)
         logger.debug("projector: %d pieces, %d tree levels", self.n_pieces, sizes.size)
 
-    def project(self, points, u_ref=None, *, window_u: float | None = None,
-                within_u=None) -> Projection:
+    def project(self, points: ArrayLike, u_ref: ArrayLike | None = None, *,
+                window_u: float | None = None,
+                within_u: tuple[ArrayLike, ArrayLike] | None = None) -> Projection:
         """Signed minimum distance and foot point for each point.
 
         Parameters
@@ -600,6 +614,7 @@ class Projector:
         return Projection(u=out_u, foot=out_foot, distance=out_dist)
 
 
-def project(curve: Nurbs, points, u_ref=None, **kwargs) -> Projection:
+def project(curve: Nurbs, points: ArrayLike, u_ref: ArrayLike | None = None,
+            **kwargs: Any) -> Projection:
     """Function form of :meth:`Projector.project` (uses the curve's cached projector)."""
     return curve.projector.project(points, u_ref=u_ref, **kwargs)

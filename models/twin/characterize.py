@@ -158,7 +158,7 @@ def friction_map(axis_params: AxisParams, velocities_mm_s: np.ndarray | None = N
     for n, v in enumerate(vels):
         speed = abs(v)
         window = max(min_window_s, period_mm / speed * math.ceil(min_window_s * speed / period_mm))
-        starts = (0.0,)
+        starts: tuple[float, ...] = (0.0,)
         if window > 2.5:
             # too slow to span a cogging period: average three runs started a
             # third of a period apart, which cancels the 12 mm and 6 mm ripple

@@ -57,18 +57,18 @@ def _check_number(name: str, value: Any, meta: Mapping[str, Any], where: str) ->
         raise MachineParamsError(
             f"must be a number, got {type(value).__name__} {value!r}", field=where + name
         )
-    value = float(value)
-    if not math.isfinite(value):
-        raise MachineParamsError(f"must be finite, got {value!r}", field=where + name)
+    number = float(value)
+    if not math.isfinite(number):
+        raise MachineParamsError(f"must be finite, got {number!r}", field=where + name)
     lo, hi = meta.get("lo"), meta.get("hi")
     if lo is not None:
-        if meta.get("lo_open") and value <= lo:
-            raise MachineParamsError(f"must be > {lo:g}, got {value:g}", field=where + name)
-        if value < lo:
-            raise MachineParamsError(f"must be >= {lo:g}, got {value:g}", field=where + name)
-    if hi is not None and value > hi:
-        raise MachineParamsError(f"must be <= {hi:g}, got {value:g}", field=where + name)
-    return value
+        if meta.get("lo_open") and number <= lo:
+            raise MachineParamsError(f"must be > {lo:g}, got {number:g}", field=where + name)
+        if number < lo:
+            raise MachineParamsError(f"must be >= {lo:g}, got {number:g}", field=where + name)
+    if hi is not None and number > hi:
+        raise MachineParamsError(f"must be <= {hi:g}, got {number:g}", field=where + name)
+    return number
 
 
 @dataclass(frozen=True)

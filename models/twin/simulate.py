@@ -120,8 +120,10 @@ def _pack(ax: AxisParams, command_period_s: float, servo_substeps: int,
 
 
 @njit(cache=True, nogil=True)
-def _axis_kernel(ref, current_mode, p, n_servo, n_phys, interp_linear, meas_noise,
-                 force_noise, x0):  # pragma: no cover - compiled
+def _axis_kernel(ref: np.ndarray, current_mode: bool, p: np.ndarray, n_servo: int, n_phys: int,
+                 interp_linear: bool, meas_noise: np.ndarray, force_noise: np.ndarray,
+                 x0: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                                     np.ndarray]:  # pragma: no cover - compiled
     n = ref.shape[0]
     out_meas = np.empty(n)
     out_true = np.empty(n)
