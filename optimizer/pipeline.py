@@ -78,7 +78,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.ndimage import maximum_filter1d
+from scipy.ndimage import maximum_filter1d, minimum_filter1d
 
 from models.constants import COMMAND_PERIOD_S
 from optimizer.baseline import (
@@ -256,6 +256,35 @@ def check_limits(curve: Any, profile: TimedProfile, limits: MachineLimits) -> Li
 def _holds(check: Check, target_mm: float) -> bool:
     """Within every axis limit and the predicted contour target."""
     return check.worst <= 1.0 + LIMIT_RTOL and check.max_contour_error_mm <= target_mm
+
+
+#: The feed cap of the first pass is entered and left at no more than this fraction of the
+#: smallest axis acceleration limit (:func:`sloped_cap`). Measured on the 45 rows of
+#: bench/bench_optimize.py: 0.5 is faster than 0.35 in 30 rows and than 0.65 in 42.
+CAP_SLOPE_FRACTION = 0.5
+
+
+def sloped_cap(grid_mm: np.ndarray, cap_mm_s: np.ndarray, accel_mm_s2: float) -> np.ndarray:
+    """The largest cap below ``cap_mm_s`` whose ``v**2`` changes by at most ``2 a`` per mm.
+
+    ``v(s)**2 = min_j (cap_j**2 + 2 a |s - s_j|)``, from two running minima. The
+    time-optimal feed under a cap lowered on a stretch (a repair) brakes into it
+    and accelerates out of it at the full axis acceleration, so a short lowered
+    stretch gives an acceleration pulse much shorter than the jerk filter, whose two
+    edges, a full ``+a -> -a`` swing within the filter window, break the jerk limit
+    again; each repair made the next. Under the sloped cap the feed follows the
+    slopes at ``a`` instead. With ``a`` half the axis limit
+    (:data:`CAP_SLOPE_FRACTION`) the limit-only pass on g6_unipa_v1 (scaled to
+    1000 mm) gave 3.056 s against 3.437 s (the NLP warm-started from each: 2.719 /
+    2.838 s), on g6_curva_farfalla_v1 4.555 against 5.509 s (NLP 4.256 / 4.913 s).
+    """
+    if not accel_mm_s2 > 0:
+        return cap_mm_s
+    c2 = np.minimum(np.asarray(cap_mm_s, dtype=float), 1e7) ** 2
+    slope = 2.0 * accel_mm_s2 * np.asarray(grid_mm, dtype=float)
+    ahead = slope + np.minimum.accumulate(c2 - slope)
+    behind = -slope + np.minimum.accumulate((c2 + slope)[::-1])[::-1]
+    return np.sqrt(np.minimum(ahead, behind))
 
 
 def smooth_profile(profile: TimedProfile, window_samples: int) -> TimedProfile:
@@ -447,6 +476,37 @@ def _raise_cap(
     return np.minimum(cap * factor, np.maximum(ceiling, cap))
 
 
+def _raise_cap_for_limits(
+    cap: np.ndarray,
+    ceiling: np.ndarray,
+    frozen: np.ndarray,
+    grid: np.ndarray,
+    s_mm: np.ndarray,
+    ratio: np.ndarray,
+    order: np.ndarray,
+    window_samples: int,
+) -> np.ndarray:
+    """Raise the cap where every sample the grid point shapes is below its axis limits.
+
+    The refinement of a limit-only pass (the jerk-limited profile): the feed at
+    grid point ``s_g`` shapes the filtered profile over the filter window around
+    the time the profile passes ``s_g``; over that span the smallest
+    ``ratio ** (-1 / order)`` (the feed factor that would bring the sample to
+    its binding limit if it scaled with the feed to the power of its order:
+    velocity 1, acceleration 2, jerk 3), ``q``, sets the raise ``min(RAISE_MAX,
+    q)`` where every ratio there is below ``RAISE_BELOW``; never above
+    ``ceiling``, not where ``frozen``.
+    """
+    with np.errstate(divide="ignore"):
+        room = np.where(ratio < RAISE_BELOW,
+                        np.minimum(RAISE_MAX, np.maximum(ratio, 1e-12) ** (-1.0 / order)), 1.0)
+    half = window_samples // 2 + 1
+    local = minimum_filter1d(room, size=2 * half + 1, mode="nearest")
+    k = np.clip(np.searchsorted(s_mm, grid), 0, s_mm.size - 1)
+    factor = np.where(frozen, 1.0, local[k])
+    return np.minimum(cap * factor, np.maximum(ceiling, cap))
+
+
 #: Along a run of flagged samples, the first pass lowers the cap around one sample per this
 #: many mm of arc length (and around the run's worst sample), each by its own factor.
 FLAG_SPACING_MM = 2.0
@@ -565,14 +625,16 @@ def first_pass(
     initial_cap_mm_s : ndarray, shape (M,), optional
         Start from this cap (e.g. the limit-only pass's final cap).
     refine_iterations : int, optional
-        Default :data:`REFINE_ITERATIONS`. With a model and a target: once a
-        profile holds, up to this many more
-        iterations raise the cap where the predicted error has slack
-        (:func:`_raise_cap`); where a raise breaks a limit or the tolerance, the
-        cap goes back to the one that held and stays there
-        (:func:`_revert_cap`). The fastest profile that holds is kept; they
-        stop after :data:`REFINE_PATIENCE` iterations without progress
-        (:data:`REFINE_MIN_GAIN`).
+        Default :data:`REFINE_ITERATIONS`. Once a profile holds, up to this many
+        more iterations raise the cap where the predicted error has slack
+        (:func:`_raise_cap`; without a model or target, where the axis-limit
+        ratios have slack, :func:`_raise_cap_for_limits`); where a raise breaks
+        a limit or the tolerance, the cap goes back to the one that held and
+        stays there (:func:`_revert_cap`), or, if that changes nothing, is
+        repaired below it. The fastest profile that holds is kept; they stop
+        after :data:`REFINE_PATIENCE` iterations without progress
+        (:data:`REFINE_MIN_GAIN`). Each profile is timed under
+        :func:`sloped_cap` of the cap.
     window_fraction : float
         Width of the jerk filter as a fraction of ``2 a_max / j_max``
         (:data:`JERK_WINDOW_FRACTIONS`).
@@ -604,14 +666,17 @@ def first_pass(
                      floor)
     derivs = PathDerivatives.of(curve, grid)
 
+    a_soft = CAP_SLOPE_FRACTION * min(ax.a_max_mm_s2 for ax in limits.axes)
+
     def timed(cap_mm_s: np.ndarray) -> TimedProfile:
-        feed_grid = fast_time_optimal(derivs, limits, cap_mm_s)
+        feed_grid = fast_time_optimal(derivs, limits, sloped_cap(grid, cap_mm_s, a_soft))
         return profile_from_feed_table(grid, feed_grid, sample_period_s=T)
 
     ceiling = cap.copy()
     refine_iterations = REFINE_ITERATIONS if refine_iterations is None else refine_iterations
     frozen = np.zeros(cap.shape, dtype=bool)
-    refine = model is not None and target_mm is not None and refine_iterations > 0
+    limits_only = model is None or target_mm is None
+    refine = refine_iterations > 0
     base_profile = timed(cap)
     best: tuple[float, TimedProfile | None, Check | None] = (math.inf, None, None)
     accepted: tuple[TimedProfile | None, Check | None] = (None, None)
@@ -718,6 +783,9 @@ def first_pass(
                     break
         elif accepted[0] is not None and ac is not None:
             new_cap = _raise_cap(cap, ceiling, frozen, grid, s, ac, target_mm, m, T)
+        elif accepted[0] is not None and limits_only:
+            new_cap = _raise_cap_for_limits(cap, ceiling, frozen, grid, s, lc.ratio,
+                                            lc.order.astype(float), m)
         elif flagged_s:
             new_cap = _lower_cap(
                 new_cap, grid, np.concatenate(flagged_s), np.concatenate(flagged_f),

@@ -429,7 +429,9 @@ def test_a_pass_that_creeps_to_its_hold_is_run_again_with_harder_cuts():
     the model predicts 16..19 um at 3..6 mm/s (friction) but < 6 um at 8..12 mm/s, so the
     pass cut the feed there 12 times by a few percent each and held at 24.4 s (23.5 s after
     its refinement), slower than its own result at 0.01 mm (20.1 s). The restart aims its
-    repairs at half the target, cuts past that band of feeds, and is kept: faster."""
+    repairs at half the target, cuts past that band of feeds, and is kept: faster (20.1 s;
+    since the sloped cap of stop 12 the pass still creeps, to 18.0 s, and the restart gives
+    17.7 s)."""
     from optimizer.formats import load_toolpath
     from optimizer.pipeline import CREEP_ITERATIONS, load_default_model
 
@@ -438,7 +440,7 @@ def test_a_pass_that_creeps_to_its_hold_is_run_again_with_harder_cuts():
     assert res.status is ResultStatus.OK
     creep = res.stages["creep_restart"]
     assert creep["held_after"] >= CREEP_ITERATIONS
-    assert res.cycle_time_s == creep["cycle_time_s"] < 0.9 * creep["crept_cycle_time_s"]
+    assert res.cycle_time_s == creep["cycle_time_s"] < 0.99 * creep["crept_cycle_time_s"]
     assert res.predicted.max_contour_error_mm <= 0.02 - res.margin_mm
     assert_within_limits(curve, res.profile.timed, LIMITS)
 
