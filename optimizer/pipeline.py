@@ -575,7 +575,8 @@ class FirstPass:
     ``samples_checked`` the samples of all its checks together (the pass's
     work: each costs one evaluation of the curve, the differences and, with a
     model, the NARX); ``held_after`` the iteration whose profile held first
-    (0: none did).
+    (0: none did); ``contour_repairs`` how many iterations before that lowered
+    the cap for the contour error.
     """
 
     profile: TimedProfile | None
@@ -588,6 +589,7 @@ class FirstPass:
     stalled: bool
     samples_checked: int = 0
     held_after: int = 0
+    contour_repairs: int = 0
     last_profile: TimedProfile | None = None
     last_limit_ratio: float = 0.0
     last_limit_s_mm: float = 0.0
@@ -687,6 +689,7 @@ def first_pass(
     no_gain = 0
     checked = 0
     held_after = 0
+    contour_repairs = 0
     it = 0
     for it in range(1, max_iterations + refine_iterations + 1):
         prof = smooth_profile(base_profile, m)
@@ -787,6 +790,7 @@ def first_pass(
             new_cap = _raise_cap_for_limits(cap, ceiling, frozen, grid, s, lc.ratio,
                                             lc.order.astype(float), m)
         elif flagged_s:
+            contour_repairs += not contour_ok
             new_cap = _lower_cap(
                 new_cap, grid, np.concatenate(flagged_s), np.concatenate(flagged_f),
                 np.concatenate(factors), np.concatenate(backs), np.concatenate(aheads),
@@ -818,6 +822,7 @@ def first_pass(
         stalled=stalled,
         samples_checked=checked,
         held_after=held_after,
+        contour_repairs=contour_repairs,
         last_profile=prof,
         last_limit_ratio=lc.worst,
         last_limit_s_mm=float(prof.s_mm[int(np.argmax(lc.ratio))]),
@@ -1100,11 +1105,14 @@ def _past(deadline: float | None) -> bool:
     return deadline is not None and time.perf_counter() > deadline
 
 
-#: A contour pass that first holds after this many iterations (it crept there: small cuts
-#: whose error barely fell, on the file below) is run once more with repairs aimed at
-#: ``CREEP_TARGET_FRACTION`` of the target (g6_ruota_dentata_v1 as it is, 0.02 mm: held after
-#: 13 iterations at 24.405 s, refined to 23.537 s, slower than its 20.096 s at 0.01 mm; the
-#: restart: 20.131 s).
+#: A contour pass that lowered its cap for the contour error in this many iterations before
+#: it held (it crept there: small cuts whose error barely fell, on the file below) is run
+#: once more with repairs aimed at ``CREEP_TARGET_FRACTION`` of the target
+#: (g6_ruota_dentata_v1 as it is, 0.02 mm: held after 13 iterations at 24.405 s, refined to
+#: 23.537 s, slower than its 20.096 s at 0.01 mm; the restart: 20.131 s; since stop 12
+#: 18.011 -> 17.672 s). Iterations that repaired only axis limits do not count: on the
+#: butterfly at 0.05 mm a pass held after 14, 11 of them jerk repairs of 1..3 % each, and the
+#: restart, aimed at the contour error, gave 24.2 against 12.7 s.
 CREEP_ITERATIONS = 8
 CREEP_TARGET_FRACTION = 0.5
 
@@ -1259,7 +1267,7 @@ def _optimize_span(
     held = [(f, r) for f, r in runs if r.profile is not None]
     if held and not _past(deadline):
         fraction, fp = min(held, key=lambda fr: fr[1].profile.duration_s)  # type: ignore[union-attr]
-        if fp.held_after >= CREEP_ITERATIONS:
+        if fp.contour_repairs >= CREEP_ITERATIONS:
             # The pass needed many iterations to hold: a sign that feed cut after feed cut
             # the error barely fell (on g6_ruota_dentata_v1 a band of feeds where friction
             # keeps it up; the trigger is the count alone). Repairs aimed at a fraction of
@@ -1270,7 +1278,7 @@ def _optimize_span(
                                 target_mm=CREEP_TARGET_FRACTION * target, deadline=deadline,
                                 initial_cap_mm_s=cap0, window_fraction=fraction)
             stages["creep_restart"] = {
-                "held_after": fp.held_after,
+                "contour_repairs": fp.contour_repairs,
                 "crept_cycle_time_s": fp.profile.duration_s,  # type: ignore[union-attr]
                 "cycle_time_s": None if harder.profile is None else harder.profile.duration_s}
             runs.append((fraction, harder))

@@ -439,7 +439,7 @@ def test_a_pass_that_creeps_to_its_hold_is_run_again_with_harder_cuts():
     res = optimize_segment(curve, 0.02, LIMITS, load_default_model(), use_nlp=False)
     assert res.status is ResultStatus.OK
     creep = res.stages["creep_restart"]
-    assert creep["held_after"] >= CREEP_ITERATIONS
+    assert creep["contour_repairs"] >= CREEP_ITERATIONS
     assert res.cycle_time_s == creep["cycle_time_s"] < 0.99 * creep["crept_cycle_time_s"]
     assert res.predicted.max_contour_error_mm <= 0.02 - res.margin_mm
     assert_within_limits(curve, res.profile.timed, LIMITS)
