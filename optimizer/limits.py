@@ -100,9 +100,13 @@ class MachineLimits:
     def from_json(cls, path: str | Path) -> MachineLimits:
         path = Path(path)
         try:
-            data = json.loads(path.read_text())
+            data = json.loads(path.read_text(encoding="utf-8"))
         except json.JSONDecodeError as err:
             raise ProfileError(
                 f"invalid JSON: {err.msg}", file=str(path), line=err.lineno
             ) from None
+        except UnicodeDecodeError as err:
+            raise ProfileError(
+                f"not a UTF-8 text (JSON) file: byte {err.start} is 0x{err.object[err.start]:02x}",
+                file=str(path)) from None
         return cls.from_dict(data, source=str(path))

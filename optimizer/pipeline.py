@@ -19,11 +19,14 @@ For each cutting segment, rest to rest:
    that slower is safer: it only accepts a profile the model has checked, and
    declares the tolerance infeasible when lowering the cap no longer helps.
    Once a profile holds, a refinement raises the cap wherever the predicted
-   error over the grid point's window of influence has slack, puts it back
-   (and leaves it) wherever a raise broke a limit or the tolerance, and keeps
-   the fastest profile that holds (``REFINE_ITERATIONS``): lowering alone
-   overshoots by its step, and the refinement takes that back (on the
-   butterfly at 0.02 mm: 39.5 s -> 35.0 s).
+   error (without a model: every axis-limit ratio) over the grid point's
+   window of influence has slack, puts it back (and leaves it) wherever a raise
+   broke a limit or the tolerance, repairs below the cap that held where that
+   changes nothing, and keeps the fastest profile that holds
+   (``REFINE_ITERATIONS``): lowering alone overshoots by its step, and the
+   refinement takes that back (on the butterfly at 0.02 mm: 39.5 s -> 35.0 s
+   at stop 8). Each try is timed under :func:`sloped_cap` of the cap, so that
+   a lowered stretch is braked into and left at half the axis acceleration.
 3. **NLP polish** (:func:`optimizer.nlp.solve_feedrate`, when that module is
    available): warm-started from the first pass, with the toppra controllable
    set as terminal condition and the contour constraint. Its answer is
@@ -280,11 +283,16 @@ def sloped_cap(grid_mm: np.ndarray, cap_mm_s: np.ndarray, accel_mm_s2: float) ->
     """
     if not accel_mm_s2 > 0:
         return cap_mm_s
-    c2 = np.minimum(np.asarray(cap_mm_s, dtype=float), 1e7) ** 2
+    c2 = np.minimum(np.asarray(cap_mm_s, dtype=float), 1e7) ** 2  # 10 m/s: no cap
     slope = 2.0 * accel_mm_s2 * np.asarray(grid_mm, dtype=float)
-    ahead = slope + np.minimum.accumulate(c2 - slope)
-    behind = -slope + np.minimum.accumulate((c2 + slope)[::-1])[::-1]
-    return np.sqrt(np.minimum(ahead, behind))
+    ahead = slope + np.fmin.accumulate(c2 - slope)  # fmin: a NaN stays where it is
+    behind = -slope + np.fmin.accumulate((c2 + slope)[::-1])[::-1]
+    # The differences round by ulp(2 a s): off by ~1e-7 of the cap at the default limits
+    # (a cap below sqrt(ulp(2 a s)) would round to 0: 0.02 mm/s at 1e6 mm and 1e6 mm/s^2).
+    # Left unclipped: clipping to [least cap, cap] changed the iterations' path, as any
+    # perturbation of that size may (g5_curva_delfino_v1_g5, scaled, 0.1 mm: 7.361 ->
+    # 7.742 s, g6_curva_stella_v1 0.05 mm: 7.543 -> 7.391 s).
+    return np.sqrt(np.fmin(ahead, behind))
 
 
 def smooth_profile(profile: TimedProfile, window_samples: int) -> TimedProfile:
@@ -872,7 +880,8 @@ def jerk_limited_profile(
     ``use_nlp`` (method ``"nlp"``), accepted if it passes :func:`check_limits`
     and beats the first pass; otherwise the fastest limit-only first pass over
     :data:`JERK_WINDOW_FRACTIONS` (method ``"first_pass"``, an upper bound on the
-    jerk-limited optimum).
+    jerk-limited optimum). ``time_limit_s`` bounds the widths after the first
+    that holds (their refinement stops, later widths are skipped) and the NLP.
     """
     if baseline is None:
         baseline = kinematic_baseline(curve, limits)
@@ -880,8 +889,13 @@ def jerk_limited_profile(
     failed: FirstPass | None = None
     iterations = []
     checked = 0
+    deadline = None if time_limit_s is None else time.perf_counter() + time_limit_s
     for fraction in JERK_WINDOW_FRACTIONS:
-        fp = first_pass(curve, limits, baseline, window_fraction=fraction)
+        if passes and _past(deadline):
+            break
+        # the first width that holds is the profile the rest needs: no deadline before it
+        fp = first_pass(curve, limits, baseline, window_fraction=fraction,
+                        deadline=deadline if passes else None)
         iterations.append(fp.iterations)
         checked += fp.samples_checked
         if fp.profile is None:
@@ -900,7 +914,8 @@ def jerk_limited_profile(
     fraction, best, cap = min(passes, key=lambda p: p[1].duration_s)
     nlp = _nlp_module() if use_nlp else None
     if nlp is not None:
-        budget = nlp_budget_s(best) if time_limit_s is None else time_limit_s
+        budget = (nlp_budget_s(best) if deadline is None
+                  else max(0.0, deadline - time.perf_counter()))
         sol = _solve_nlp(nlp, curve, limits, best, baseline, None, None, 0.0, budget)
         if sol is not None and check_limits(curve, sol, limits).ok \
                 and sol.duration_s < best.duration_s:

@@ -369,6 +369,11 @@ class MachineParams:
             except OSError as exc:
                 raise MachineParamsError(f"cannot read machine file: {exc.strerror or exc}",
                                          file=file) from exc
+            except UnicodeDecodeError as exc:
+                bad = exc.object[exc.start]
+                raise MachineParamsError(
+                    f"not a UTF-8 text (JSON) file: byte {exc.start} is 0x{bad:02x}",
+                    file=file) from exc
             try:
                 data = json.loads(text)
             except json.JSONDecodeError as exc:

@@ -118,6 +118,10 @@ def test_file_errors_name_the_file_and_line(tmp_path: Path) -> None:
     top.write_text("[1, 2]")
     with pytest.raises(MachineParamsError, match="object"):
         MachineParams.from_json(top)
+    binary = tmp_path / "latin1.json"
+    binary.write_bytes('{"x": {"static_friction_a": 0.5}} # r\xe9glage'.encode("latin-1"))
+    with pytest.raises(MachineParamsError, match="not a UTF-8 text .JSON. file: byte 37 is 0xe9"):
+        MachineParams.from_json(binary)
 
 
 def test_friction_curve_of_the_model() -> None:

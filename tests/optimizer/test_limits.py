@@ -49,5 +49,9 @@ def test_from_json_file(tmp_path):
     with pytest.raises(ProfileError) as err:
         MachineLimits.from_json(bad)
     assert str(bad) in str(err.value) and err.value.line == 1
+    latin = tmp_path / "latin1.json"  # a comment typed in another encoding: not a traceback
+    latin.write_bytes('{"x": {"v_max_mm_s": 100}} # r\xe9glage'.encode("latin-1"))
+    with pytest.raises(ProfileError, match="not a UTF-8 text .JSON. file: byte 30 is 0xe9"):
+        MachineLimits.from_json(latin)
     with pytest.raises(ProfileError):
         AxisLimits(v_max_mm_s=float("nan"))

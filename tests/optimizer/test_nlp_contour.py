@@ -87,8 +87,8 @@ def test_contour_nlp_holds_the_bound_and_the_limits():
     limits = MachineLimits()
     base = kinematic_baseline(curve, limits)
     tol = 0.004
-    # the limit-only first pass breaks the bound (0.0145 mm predicted), the
-    # contour-checked first pass holds it (measured 0.0037 mm, 0.454 s)
+    # the limit-only first pass breaks the bound (0.0149 mm predicted), the
+    # contour-checked first pass holds it (measured 0.0040 mm, 0.438 s)
     assert predict_errors(curve, first_pass(curve, limits, base).profile,
                           model).max_contour_error_mm > tol
     fp = first_pass(curve, limits, base, model=model, target_mm=tol).profile

@@ -30,6 +30,7 @@ from optimizer.pipeline import (
     optimize_program,
     optimize_segment,
     predict_program,
+    sloped_cap,
     smooth_profile,
     time_scaled,
 )
@@ -337,8 +338,51 @@ def test_long_stretches_at_the_velocity_limit_are_repaired_in_a_few_iterations()
     lim = LIMITS.scaled(0.03)
     fp = first_pass(c, lim, kinematic_baseline(c, lim), max_iterations=8)
     assert fp.profile is not None
-    assert fp.iterations <= 8
+    assert 0 < fp.held_after <= 8  # (iterations counts the refinement after it)
     assert_within_limits(c, fp.profile, lim)
+
+
+def test_sloped_cap_is_the_largest_cap_below_with_the_slope():
+    rng = np.random.default_rng(3)
+    grid = np.concatenate([[0.0], np.cumsum(rng.uniform(0.01, 2.0, 400))])
+    cap = rng.uniform(5.0, 800.0, grid.size)
+    cap[::37] = 1e9  # "no cap" (the toppra maximum-velocity curve where nothing binds)
+    a = 12_500.0
+    out = sloped_cap(grid, cap, a)
+    c2 = np.minimum(cap, 1e7) ** 2
+    brute = np.sqrt((c2[None, :] + 2 * a * np.abs(grid[:, None] - grid[None, :])).min(axis=1))
+    np.testing.assert_allclose(out, brute, rtol=1e-9)
+    assert np.all(out <= np.minimum(cap, 1e7) * (1 + 1e-9))
+    assert np.all(np.abs(np.diff(out**2)) <= 2 * a * np.diff(grid) * (1 + 1e-9))
+    holed = cap.copy()
+    holed[100] = np.nan  # no cap there: bounded by its neighbours' slopes, not NaN everywhere
+    keep = np.arange(grid.size) != 100
+    gap = np.abs(grid[:, None] - grid[None, keep])
+    expect = np.sqrt((c2[None, keep] + 2 * a * gap).min(axis=1))
+    np.testing.assert_allclose(sloped_cap(grid, holed, a), expect, rtol=1e-9)
+    np.testing.assert_array_equal(sloped_cap(grid, cap, 0.0), cap)
+
+
+@pytest.mark.parametrize("seed", [1, 4])
+def test_limit_only_pass_refines_towards_the_limits(seed, monkeypatch):
+    """The jerk-limited profile: its refinement raises the cap where every limit has slack
+    (seed 4, width 1.0: 2.849 -> 2.220 s), and the sloped cap and the refinement together
+    beat the pass as it was before stop 12 (plain cap, no refinement) at every width."""
+    import optimizer.pipeline as pipeline
+
+    c = random_nurbs(8, seed=seed, area_mm=(100.0, 1100.0))
+    base = kinematic_baseline(c, LIMITS)
+    for fraction in pipeline.JERK_WINDOW_FRACTIONS:
+        refined = first_pass(c, LIMITS, base, window_fraction=fraction)
+        plain = first_pass(c, LIMITS, base, window_fraction=fraction, refine_iterations=0)
+        assert refined.profile is not None and plain.profile is not None
+        assert refined.profile.duration_s < plain.profile.duration_s
+        assert_within_limits(c, refined.profile, LIMITS)
+        with monkeypatch.context() as m:
+            m.setattr(pipeline, "CAP_SLOPE_FRACTION", 0.0)
+            before = first_pass(c, LIMITS, base, window_fraction=fraction, refine_iterations=0)
+        assert before.profile is not None
+        assert refined.profile.duration_s < before.profile.duration_s
 
 
 def test_refinement_raises_the_cap_where_the_prediction_has_slack(model):
