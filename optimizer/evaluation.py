@@ -84,11 +84,13 @@ def _max_nan(a: float, b: float) -> float:  # pragma: no cover - compiled
 @numba.njit(cache=True, nogil=True)
 def _difference_kernel(pos: np.ndarray, s: np.ndarray, period_s: float, lim: np.ndarray,
                        feed_max: float, velocity: np.ndarray, ratio: np.ndarray,
-                       order: np.ndarray) -> None:  # pragma: no cover - compiled
+                       order: np.ndarray, room: np.ndarray) -> None:  # pragma: no cover
     """Backward differences of ``pos`` (at rest before sample 0) and :func:`limit_ratios`.
 
     The same operations in the same order as ``optimizer.profile.backward_difference``
-    chained three times, so the same floating-point values.
+    chained three times, so the same floating-point values. ``room``: the smallest of
+    ``r_v ** -1``, ``r_a ** -1/2``, ``r_j ** -1/3`` (each limit's ratio to the power of
+    how it scales with a uniform speed-up; inf at rest, NaN with a NaN setpoint).
     """
     n, d = pos.shape
     v_prev = np.zeros(d)
@@ -125,6 +127,17 @@ def _difference_kernel(pos: np.ndarray, s: np.ndarray, period_s: float, lim: np.
             which = 3
         ratio[k] = best
         order[k] = which
+        q = np.inf
+        if rv != rv or ra != ra or rj != rj:
+            q = np.nan
+        else:
+            if rv > 0.0:
+                q = min(q, 1.0 / rv)
+            if ra > 0.0:
+                q = min(q, ra ** -0.5)
+            if rj > 0.0:
+                q = min(q, rj ** (-1.0 / 3.0))
+        room[k] = q
 
 
 @dataclass(frozen=True, eq=False)
@@ -133,13 +146,16 @@ class Check:
 
     ``ratio`` / ``order`` as in :func:`limit_ratios`; ``errors_mm`` (N, 2) the
     predicted following errors and ``contour_mm`` (N,) the contour error
-    estimate (``None`` without a model).
+    estimate (``None`` without a model); ``room`` (N,) the uniform speed-up each
+    sample's limits leave (the smallest of ``r ** (-1 / p)`` over velocity,
+    acceleration and jerk, p = 1, 2, 3).
     """
 
     ratio: np.ndarray
     order: np.ndarray
     errors_mm: np.ndarray | None = None
     contour_mm: np.ndarray | None = None
+    room: np.ndarray | None = None
 
     @property
     def worst(self) -> float:
@@ -198,10 +214,11 @@ def check_profile(
     velocity = np.empty((n, d))
     ratio = np.empty(n)
     order = np.empty(n, dtype=np.int64)
+    room = np.empty(n)
     _difference_kernel(pos, np.ascontiguousarray(profile.s_mm), float(profile.sample_period_s),
-                       lim, feed_max, velocity, ratio, order)
+                       lim, feed_max, velocity, ratio, order, room)
     if model is None:
-        return Check(ratio, order)
+        return Check(ratio, order, room=room)
     if d != 2:
         raise ValueError(f"the contour error estimate needs a planar curve, got {d} axes")
     e = predict_axis_errors(model, velocity)
@@ -213,7 +230,7 @@ def check_profile(
         g = curve.geometry(u[stopped])
         contour[stopped] = contour_error_estimate(e[stopped], g.tangent, g.normal,
                                                   g.curvature_1_mm)
-    return Check(ratio, order, e, contour)
+    return Check(ratio, order, e, contour, room)
 
 
 @numba.njit(cache=True, nogil=True)

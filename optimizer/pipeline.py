@@ -491,25 +491,23 @@ def _raise_cap_for_limits(
     grid: np.ndarray,
     s_mm: np.ndarray,
     ratio: np.ndarray,
-    order: np.ndarray,
+    room: np.ndarray,
     window_samples: int,
 ) -> np.ndarray:
     """Raise the cap where every sample the grid point shapes is below its axis limits.
 
     The refinement of a limit-only pass (the jerk-limited profile): the feed at
     grid point ``s_g`` shapes the filtered profile over the filter window around
-    the time the profile passes ``s_g``; over that span the smallest
-    ``ratio ** (-1 / order)`` (the feed factor that would bring the sample to
-    its binding limit if it scaled with the feed to the power of its order:
-    velocity 1, acceleration 2, jerk 3), ``q``, sets the raise ``min(RAISE_MAX,
-    q)`` where every ratio there is below ``RAISE_BELOW``; never above
-    ``ceiling``, not where ``frozen``.
+    the time the profile passes ``s_g``; over that span the smallest ``room``
+    (:class:`optimizer.evaluation.Check`: the speed-up that would bring a sample
+    to its first limit if velocity, acceleration and jerk scaled with it to the
+    powers 1, 2, 3), ``q``, sets the raise ``min(RAISE_MAX, q)`` where every
+    ratio there is below ``RAISE_BELOW``; never above ``ceiling``, not where
+    ``frozen``.
     """
-    with np.errstate(divide="ignore"):
-        room = np.where(ratio < RAISE_BELOW,
-                        np.minimum(RAISE_MAX, np.maximum(ratio, 1e-12) ** (-1.0 / order)), 1.0)
+    q = np.where(ratio < RAISE_BELOW, np.minimum(RAISE_MAX, np.nan_to_num(room, nan=1.0)), 1.0)
     half = window_samples // 2 + 1
-    local = minimum_filter1d(room, size=2 * half + 1, mode="nearest")
+    local = minimum_filter1d(q, size=2 * half + 1, mode="nearest")
     k = np.clip(np.searchsorted(s_mm, grid), 0, s_mm.size - 1)
     factor = np.where(frozen, 1.0, local[k])
     return np.minimum(cap * factor, np.maximum(ceiling, cap))
@@ -795,8 +793,8 @@ def first_pass(
         elif accepted[0] is not None and ac is not None:
             new_cap = _raise_cap(cap, ceiling, frozen, grid, s, ac, target_mm, m, T)
         elif accepted[0] is not None and limits_only:
-            new_cap = _raise_cap_for_limits(cap, ceiling, frozen, grid, s, lc.ratio,
-                                            lc.order.astype(float), m)
+            assert lc.room is not None
+            new_cap = _raise_cap_for_limits(cap, ceiling, frozen, grid, s, lc.ratio, lc.room, m)
         elif flagged_s:
             contour_repairs += not contour_ok
             new_cap = _lower_cap(

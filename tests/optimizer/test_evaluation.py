@@ -18,10 +18,10 @@ from models.linear_arx import ArxRegressor
 from optimizer.baseline import kinematic_baseline
 from optimizer.contour import predict_errors
 from optimizer.evaluation import check_profile
-from optimizer.examples import butterfly_curve
+from optimizer.examples import butterfly_curve, random_nurbs
 from optimizer.limits import MachineLimits
 from optimizer.nurbs import Nurbs
-from optimizer.pipeline import check_limits, first_pass, time_scaled
+from optimizer.pipeline import check_limits, first_pass, jerk_limited_profile, time_scaled
 from optimizer.profile import TimedProfile, axis_setpoints
 
 
@@ -128,7 +128,21 @@ def test_a_nan_setpoint_fails_the_limit_check():
     pos[4, 1] = np.nan
     lim = np.array([[2500.0, 25_000.0, 500_000.0]] * 2)
     velocity, ratio = np.empty((8, 2)), np.empty(8)
-    order = np.empty(8, dtype=np.int64)
-    _difference_kernel(pos, np.linspace(0.0, 1.0, 8), 2.5e-4, lim, 0.0, velocity, ratio, order)
+    order, room = np.empty(8, dtype=np.int64), np.empty(8)
+    _difference_kernel(pos, np.linspace(0.0, 1.0, 8), 2.5e-4, lim, 0.0, velocity, ratio, order,
+                       room)
     assert np.isnan(ratio[4:]).all() and not np.isnan(ratio[:4]).any()
     assert not (ratio.max() <= 1.0)
+    assert np.isnan(room[4:]).all() and room[0] == np.inf
+
+
+def test_room_is_the_speed_up_to_the_first_limit():
+    """``Check.room``: time-scaling a profile by its smallest room brings it to its limits."""
+    c = random_nurbs(6, seed=2, area_mm=(100.0, 600.0))
+    prof = jerk_limited_profile(c, MachineLimits().scaled(0.3)).profile
+    chk = check_profile(c, prof, MachineLimits(), None)
+    assert chk.room is not None and chk.worst < 1.0
+    q = float(np.min(chk.room))
+    sped = check_profile(c, time_scaled(prof, q), MachineLimits(), None)
+    assert 0.97 < sped.worst < 1.03  # (resampled at the new speed)
+
