@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, model_validator
 from pydantic_core import PydanticCustomError
 
 __all__ = [
@@ -178,7 +178,36 @@ class SingleSegmentToolpath(NurbsSegment):
     units: Literal["mm", "inch"] = Field(default="mm", description="Units of the coordinates.")
 
 
-Toolpath = ToolpathDocument | SingleSegmentToolpath | ToolpathText
+def _toolpath_kind(value: Any) -> str | None:
+    """Which toolpath shape a request body holds, so that errors name only that shape's fields.
+
+    ``segments``: the JSON document; ``text`` or ``format``: a file's text; any other
+    object: one bare segment (missing fields are that shape's); not an object: none.
+    """
+    if isinstance(value, dict):
+        if "segments" in value:
+            return "document"
+        if "text" in value or "format" in value:
+            return "text"
+        return "segment"
+    for kind, model in (("document", ToolpathDocument), ("text", ToolpathText),
+                        ("segment", SingleSegmentToolpath)):
+        if isinstance(value, model):
+            return kind
+    return None
+
+
+Toolpath = Annotated[
+    Annotated[ToolpathDocument, Tag("document")]
+    | Annotated[SingleSegmentToolpath, Tag("segment")]
+    | Annotated[ToolpathText, Tag("text")],
+    Discriminator(
+        _toolpath_kind,
+        custom_error_type="toolpath_shape",
+        custom_error_message="a toolpath is an object: {units, segments: [...]}, one segment "
+        "{degree, control_points, ...} or a file's text {format, text}",
+    ),
+]
 
 
 class PathInfoRequest(_Body):

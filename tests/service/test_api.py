@@ -237,6 +237,25 @@ def test_malformed_gcode_is_422_with_the_line(client: TestClient) -> None:
     assert response.json()["detail"].startswith("part.ngc:3:")
 
 
+@pytest.mark.parametrize(("toolpath", "loc", "message"), [
+    ({"degree": 2, "control_points": [[0, 0], [50, "x"], [100, 0]]},
+     ["body", "toolpath", "segment", "control_points", 1, 1], "valid number"),
+    ({"segments": [{"degree": 1, "control_points": [[0, 0], [1, 1]]}], "degree": 3},
+     ["body", "toolpath", "document", "degree"], "Extra inputs"),
+    ({"format": "svg", "text": "<svg/>"}, ["body", "toolpath", "text", "format"], "'gcode'"),
+    (5, ["body", "toolpath"], "a toolpath is an object"),
+])
+def test_a_bad_toolpath_gets_the_errors_of_its_own_shape(
+    client: TestClient, toolpath: Any, loc: list[Any], message: str
+) -> None:
+    """The shape is chosen by its keys (segments / text, format / a bare segment), so the
+    errors are that shape's only, not the other two shapes' complaints as well."""
+    response = _optimize(client, toolpath)
+    assert response.status_code == 422
+    detail = response.json()["detail"]
+    assert [d["loc"] for d in detail] == [loc] and message in detail[0]["msg"]
+
+
 def test_malformed_dxf_is_422(client: TestClient) -> None:
     response = _optimize(client, {"format": "dxf", "text": "0\nSECTION\n2\nBROKEN\n"})
     assert response.status_code == 422 and response.json()["error"]["message"]
