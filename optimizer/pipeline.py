@@ -204,7 +204,8 @@ def model_margin_mm(model: Any, *, n_sigma: float = MARGIN_SIGMAS) -> float:
         value = axes.get(ax, {}).get("metrics", {}).get(key)
         return float(value) if isinstance(value, int | float) and math.isfinite(value) else None
 
-    metrics = card.get("metrics") if isinstance(card.get("metrics"), dict) else {}
+    raw_metrics = card.get("metrics")
+    metrics: dict[str, Any] = raw_metrics if isinstance(raw_metrics, dict) else {}
     contour = metrics.get("contour_mse_mm2")
     if isinstance(contour, int | float) and math.isfinite(contour):
         rms_margin = float(n_sigma * math.sqrt(contour))
@@ -214,8 +215,8 @@ def model_margin_mm(model: Any, *, n_sigma: float = MARGIN_SIGMAS) -> float:
             per_axis = {ax: axis_metric(ax, "free_run_mse_mm2") for ax in ("x", "y")}
         vals = [float(v) for v in per_axis.values() if isinstance(v, int | float)]
         rms_margin = float(n_sigma * math.sqrt(float(np.mean(vals)))) if vals else 0.0
-    worst = [axis_metric(ax, "free_run_max_abs_error_mm") for ax in ("x", "y")]
-    worst_margin = math.hypot(*worst) if all(w is not None for w in worst) else 0.0
+    wx, wy = (axis_metric(ax, "free_run_max_abs_error_mm") for ax in ("x", "y"))
+    worst_margin = math.hypot(wx, wy) if wx is not None and wy is not None else 0.0
     if rms_margin == 0.0 and worst_margin == 0.0:
         logger.warning("model card has no validation metrics: margin 0")
     return max(rms_margin, worst_margin)
@@ -481,7 +482,8 @@ def _raise_cap(
     with np.errstate(divide="ignore"):
         factor = np.where((e < RAISE_BELOW * target_mm) & ~frozen,
                           np.minimum(RAISE_MAX, np.sqrt(target_mm / np.maximum(e, 1e-12))), 1.0)
-    return np.minimum(cap * factor, np.maximum(ceiling, cap))
+    raised: np.ndarray = np.minimum(cap * factor, np.maximum(ceiling, cap))
+    return raised
 
 
 def _raise_cap_for_limits(
@@ -510,7 +512,8 @@ def _raise_cap_for_limits(
     local = minimum_filter1d(q, size=2 * half + 1, mode="nearest")
     k = np.clip(np.searchsorted(s_mm, grid), 0, s_mm.size - 1)
     factor = np.where(frozen, 1.0, local[k])
-    return np.minimum(cap * factor, np.maximum(ceiling, cap))
+    raised: np.ndarray = np.minimum(cap * factor, np.maximum(ceiling, cap))
+    return raised
 
 
 #: Along a run of flagged samples, the first pass lowers the cap around one sample per this
@@ -567,7 +570,8 @@ def geometric_jerk_cap_mm_s(curve: Any, s_mm: np.ndarray, limits: MachineLimits)
     j = np.array([ax.jerk_max_mm_s3 for ax in limits.axes])
     with np.errstate(divide="ignore"):
         cap = np.cbrt(j[None, :] / np.abs(q3))
-    return np.minimum(cap.min(axis=1), 1e9)
+    out: np.ndarray = np.minimum(cap.min(axis=1), 1e9)
+    return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -722,6 +726,7 @@ def first_pass(
         contour_ok = True
         ac = None
         if pred is not None and target_mm is not None:
+            assert pred.contour_mm is not None  # checked with a model
             ac = np.abs(pred.contour_mm)
             if limits_ok:
                 if pred.max_contour_error_mm < best[0]:
@@ -790,7 +795,7 @@ def first_pass(
                     floor)
                 if np.array_equal(new_cap, cap):
                     break
-        elif accepted[0] is not None and ac is not None:
+        elif accepted[0] is not None and ac is not None and target_mm is not None:
             new_cap = _raise_cap(cap, ceiling, frozen, grid, s, ac, target_mm, m, T)
         elif accepted[0] is not None and limits_only:
             assert lc.room is not None
@@ -883,7 +888,7 @@ def jerk_limited_profile(
     """
     if baseline is None:
         baseline = kinematic_baseline(curve, limits)
-    passes = []
+    passes: list[tuple[float, TimedProfile, np.ndarray]] = []
     failed: FirstPass | None = None
     iterations = []
     checked = 0
@@ -973,7 +978,7 @@ def _solve_nlp(
         return None
     status = getattr(getattr(sol, "status", None), "value", getattr(sol, "status", None))
     prof = getattr(sol, "profile", None)
-    if prof is None or str(status) not in {"ok", "time_limit"}:
+    if not isinstance(prof, TimedProfile) or str(status) not in {"ok", "time_limit"}:
         logger.info("NLP status %s: keeping the first pass", status)
         return None
     return prof
@@ -1089,7 +1094,8 @@ def corner_arc_lengths(curve: Any, *, angle_deg: float = 2.0, step_mm: float = 0
         if at_knots.size and np.min(np.abs(at_knots - s[k])) <= CORNER_SKIP_MM:
             continue  # a corner at a knot is exact; the samples only saw it
         # refine to the parameter of least speed |C'(u)| between the neighbours
-        lo_u, hi_u = curve.arc_length.u_of_s(np.array([s[max(k - 1, 0)], s[min(k + 2, n - 1)]]))
+        lo_u, hi_u = curve.arc_length.u_of_s(np.array([s[max(int(k) - 1, 0)],
+                                                       s[min(int(k) + 2, n - 1)]]))
         out.append(float(curve.arc_length.s_of_u(_least_speed_u(curve, lo_u, hi_u))))
     out = sorted(x for x in out if CORNER_END_MM < x < L - CORNER_END_MM)
     merged: list[float] = []
