@@ -1522,16 +1522,22 @@ def optimize_program(
     model : models.narx.MachineModel, optional
         Default: the shipped default model.
     time_limit_s : float, optional
-        Wall-clock budget for the whole program, shared among the segments in
-        proportion to their length.
+        Wall-clock budget for the whole program: each segment gets the time left
+        in proportion to its share of the length left, so what a segment leaves
+        unused goes to the ones after it.
     """
+    t0 = time.perf_counter()
     model = load_default_model() if model is None else model
     segments = tuple(program.segments)
     lengths = np.array([seg.curve.length for seg in segments], dtype=float)
-    total = float(lengths.sum()) or 1.0
+    length_left = float(lengths.sum())
     results = []
     for i, seg in enumerate(segments):
-        budget = None if time_limit_s is None else time_limit_s * lengths[i] / total
+        budget = None
+        if time_limit_s is not None:
+            time_left = max(0.0, time_limit_s - (time.perf_counter() - t0))
+            budget = time_left * float(lengths[i]) / max(length_left, 1e-12)
+        length_left -= float(lengths[i])
         results.append(
             optimize_segment(
                 seg.curve, tolerance_mm, limits, model, margin_mm=margin_mm,

@@ -524,3 +524,27 @@ def test_a_fallback_cut_short_is_a_time_limit_not_infeasible(monkeypatch):
     assert res.status is ResultStatus.TIME_LIMIT
     assert res.min_achievable_contour_error_mm <= 0.02 - res.margin_mm
     assert "reachable by slowing the whole segment" in res.message
+
+
+def test_a_program_time_limit_passes_unused_time_on(monkeypatch):
+    """Each segment gets the time left in proportion to its share of the length left: the
+    first two lines of three equal ones finish well inside their thirds, so the last gets
+    more than a third of the whole budget (g6_homer_v1 at 0.02 mm with 3 s: 16 / 16 ok; with
+    fixed shares one segment ended time_limit after 0.98 s of solving)."""
+    import optimizer.pipeline as pipeline
+
+    budgets: list[float | None] = []
+    real = pipeline.optimize_segment
+
+    def recording(*args: Any, **kwargs: Any) -> Any:
+        budgets.append(kwargs["time_limit_s"])
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(pipeline, "optimize_segment", recording)
+    lines = [line_nurbs((0.0, 100.0 * k), (300.0, 100.0 * k + 50.0)) for k in range(3)]
+    program = Program(tuple(Segment(c, kind="line") for c in lines))
+    result = pipeline.optimize_program(program, 0.05, LIMITS, time_limit_s=60.0)
+    assert result.status is ResultStatus.OK
+    assert budgets[0] == pytest.approx(20.0, rel=0.05)  # (the model load comes first)
+    assert budgets[1] > 20.0 and budgets[2] > budgets[1] > budgets[0]
+    assert budgets[2] < 60.0 - sum(s.solve_time_s for s in result.segments[:2]) + 1e-6
