@@ -88,9 +88,10 @@ def _difference_kernel(pos: np.ndarray, s: np.ndarray, period_s: float, lim: np.
     """Backward differences of ``pos`` (at rest before sample 0) and :func:`limit_ratios`.
 
     The same operations in the same order as ``optimizer.profile.backward_difference``
-    chained three times, so the same floating-point values. ``room``: the smallest of
-    ``r_v ** -1``, ``r_a ** -1/2``, ``r_j ** -1/3`` (each limit's ratio to the power of
-    how it scales with a uniform speed-up; inf at rest, NaN with a NaN setpoint).
+    chained three times, so the same floating-point values. ``room`` (left alone when
+    empty: its three powers cost a third of the kernel): the smallest of ``r_v ** -1``,
+    ``r_a ** -1/2``, ``r_j ** -1/3`` (each limit's ratio to the power of how it scales
+    with a uniform speed-up; inf at rest, NaN with a NaN setpoint).
     """
     n, d = pos.shape
     v_prev = np.zeros(d)
@@ -127,6 +128,8 @@ def _difference_kernel(pos: np.ndarray, s: np.ndarray, period_s: float, lim: np.
             which = 3
         ratio[k] = best
         order[k] = which
+        if room.size == 0:
+            continue
         q = np.inf
         if rv != rv or ra != ra or rj != rj:
             q = np.nan
@@ -148,7 +151,7 @@ class Check:
     predicted following errors and ``contour_mm`` (N,) the contour error
     estimate (``None`` without a model); ``room`` (N,) the uniform speed-up each
     sample's limits leave (the smallest of ``r ** (-1 / p)`` over velocity,
-    acceleration and jerk, p = 1, 2, 3).
+    acceleration and jerk, p = 1, 2, 3; only when asked for).
     """
 
     ratio: np.ndarray
@@ -178,7 +181,7 @@ class Check:
 
 def check_profile(
     curve: Any, profile: TimedProfile, limits: MachineLimits | None,
-    model: ErrorModel | None = None,
+    model: ErrorModel | None = None, *, room: bool = False,
 ) -> Check:
     """Axis-limit ratios and (with ``model``) predicted errors of every sample of ``profile``.
 
@@ -195,6 +198,8 @@ def check_profile(
     limits : MachineLimits or None
         ``None``: the predicted errors only (every ratio 0).
     model : models.narx.MachineModel, optional
+    room : bool
+        Also ``Check.room`` (the limit-only refinement's; else ``None``).
     """
     profile.check_within(curve.length)
     s = np.clip(profile.s_mm, 0.0, curve.length)
@@ -214,11 +219,12 @@ def check_profile(
     velocity = np.empty((n, d))
     ratio = np.empty(n)
     order = np.empty(n, dtype=np.int64)
-    room = np.empty(n)
+    room_out = np.empty(n if room else 0)
     _difference_kernel(pos, np.ascontiguousarray(profile.s_mm), float(profile.sample_period_s),
-                       lim, feed_max, velocity, ratio, order, room)
+                       lim, feed_max, velocity, ratio, order, room_out)
+    rooms = room_out if room else None
     if model is None:
-        return Check(ratio, order, room=room)
+        return Check(ratio, order, room=rooms)
     if d != 2:
         raise ValueError(f"the contour error estimate needs a planar curve, got {d} axes")
     e = predict_axis_errors(model, velocity)
@@ -230,7 +236,7 @@ def check_profile(
         g = curve.geometry(u[stopped])
         contour[stopped] = contour_error_estimate(e[stopped], g.tangent, g.normal,
                                                   g.curvature_1_mm)
-    return Check(ratio, order, e, contour, room)
+    return Check(ratio, order, e, contour, rooms)
 
 
 @numba.njit(cache=True, nogil=True)

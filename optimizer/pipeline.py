@@ -703,7 +703,7 @@ def first_pass(
     it = 0
     for it in range(1, max_iterations + refine_iterations + 1):
         prof = smooth_profile(base_profile, m)
-        lc = check_profile(curve, prof, limits, model)
+        lc = check_profile(curve, prof, limits, model, room=limits_only)
         checked += prof.s_mm.size
         limits_ok = lc.worst <= 1.0 + LIMIT_RTOL
         pred = lc if model is not None else None
@@ -1287,11 +1287,12 @@ def _optimize_span(
     if held and not _past(deadline):
         fraction, fp = min(held, key=lambda fr: fr[1].profile.duration_s)  # type: ignore[union-attr]
         if fp.contour_repairs >= CREEP_ITERATIONS:
-            # The pass needed many iterations to hold: a sign that feed cut after feed cut
-            # the error barely fell (on g6_ruota_dentata_v1 a band of feeds where friction
-            # keeps it up; the trigger is the count alone). Repairs aimed at a fraction of
-            # the target cut past such a band; the refinement raises back where there is
-            # slack. Its profile holds the real target a fortiori; the faster one is kept.
+            # The pass cut for the contour error many times before it held: a sign that
+            # feed cut after feed cut the error barely fell (on g6_ruota_dentata_v1 a band
+            # of feeds where friction keeps it up; the trigger is the count alone). Repairs
+            # aimed at a fraction of the target cut past such a band; the refinement raises
+            # back where there is slack. Its profile holds the real target a fortiori; the
+            # faster one is kept.
             cap0 = next(c for f, _, c in candidates if f == fraction)
             harder = first_pass(curve, limits, base, model=model,
                                 target_mm=CREEP_TARGET_FRACTION * target, deadline=deadline,

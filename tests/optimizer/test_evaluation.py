@@ -140,7 +140,8 @@ def test_room_is_the_speed_up_to_the_first_limit():
     """``Check.room``: time-scaling a profile by its smallest room brings it to its limits."""
     c = random_nurbs(6, seed=2, area_mm=(100.0, 600.0))
     prof = jerk_limited_profile(c, MachineLimits().scaled(0.3)).profile
-    chk = check_profile(c, prof, MachineLimits(), None)
+    assert check_profile(c, prof, MachineLimits(), None).room is None  # only when asked
+    chk = check_profile(c, prof, MachineLimits(), None, room=True)
     assert chk.room is not None and chk.worst < 1.0
     q = float(np.min(chk.room))
     sped = check_profile(c, time_scaled(prof, q), MachineLimits(), None)

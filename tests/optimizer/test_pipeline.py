@@ -113,9 +113,9 @@ def test_samples_checked_counts_every_check(model, tol, monkeypatch):
     counted = []
     real = pipeline.check_profile
 
-    def counting(curve, profile, limits, model_=None):
+    def counting(curve, profile, limits, model_=None, **kwargs):
         counted.append(profile.s_mm.size)
-        return real(curve, profile, limits, model_)
+        return real(curve, profile, limits, model_, **kwargs)
 
     monkeypatch.setattr(pipeline, "check_profile", counting)
     c = random_nurbs(6, seed=7, area_mm=(300.0, 600.0))
