@@ -7,7 +7,8 @@ the command line prints it and exits 2, the service answers 422 with it.
 
 from __future__ import annotations
 
-__all__ = ["ContourfeedError", "TraceError", "ModelFileError", "MachineParamsError"]
+__all__ = ["ContourfeedError", "TraceError", "ModelFileError", "MachineParamsError",
+           "not_utf8_message"]
 
 
 class ContourfeedError(Exception):
@@ -72,3 +73,8 @@ class ModelFileError(ContourfeedError):
 
 class MachineParamsError(ContourfeedError):
     """A machine description (JSON) has unknown keys or bad values."""
+
+
+def not_utf8_message(exc: UnicodeDecodeError) -> str:
+    """What to tell a user whose JSON file is not UTF-8: the first byte that is not."""
+    return f"not a UTF-8 text (JSON) file: byte {exc.start} is 0x{exc.object[exc.start]:02x}"

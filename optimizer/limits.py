@@ -8,6 +8,7 @@ from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
+from models.errors import not_utf8_message
 from optimizer.errors import ProfileError
 
 __all__ = ["AxisLimits", "MachineLimits"]
@@ -106,7 +107,5 @@ class MachineLimits:
                 f"invalid JSON: {err.msg}", file=str(path), line=err.lineno
             ) from None
         except UnicodeDecodeError as err:
-            raise ProfileError(
-                f"not a UTF-8 text (JSON) file: byte {err.start} is 0x{err.object[err.start]:02x}",
-                file=str(path)) from None
+            raise ProfileError(not_utf8_message(err), file=str(path)) from None
         return cls.from_dict(data, source=str(path))

@@ -34,7 +34,7 @@ from pathlib import Path
 from typing import Any
 
 from models.constants import COMMAND_PERIOD_S
-from models.errors import MachineParamsError
+from models.errors import MachineParamsError, not_utf8_message
 
 __all__ = ["AxisParams", "MachineParams", "INTERPOLATION_MODES"]
 
@@ -370,10 +370,7 @@ class MachineParams:
                 raise MachineParamsError(f"cannot read machine file: {exc.strerror or exc}",
                                          file=file) from exc
             except UnicodeDecodeError as exc:
-                bad = exc.object[exc.start]
-                raise MachineParamsError(
-                    f"not a UTF-8 text (JSON) file: byte {exc.start} is 0x{bad:02x}",
-                    file=file) from exc
+                raise MachineParamsError(not_utf8_message(exc), file=file) from exc
             try:
                 data = json.loads(text)
             except json.JSONDecodeError as exc:
