@@ -477,11 +477,19 @@ def _raise_cap(
     centred = maximum_filter1d(abs_contour_mm, size=size, mode="nearest")
     shift = (ahead - behind) // 2
     local = centred[np.clip(np.arange(centred.size) + shift, 0, centred.size - 1)]
-    k = np.clip(np.searchsorted(s_mm, grid), 0, s_mm.size - 1)
-    e = local[k]
     with np.errstate(divide="ignore"):
-        factor = np.where((e < RAISE_BELOW * target_mm) & ~frozen,
-                          np.minimum(RAISE_MAX, np.sqrt(target_mm / np.maximum(e, 1e-12))), 1.0)
+        factor = np.where(local < RAISE_BELOW * target_mm,
+                          np.minimum(RAISE_MAX, np.sqrt(target_mm / np.maximum(local, 1e-12))),
+                          1.0)
+    return _raised(cap, ceiling, frozen, grid, s_mm, factor)
+
+
+def _raised(cap: np.ndarray, ceiling: np.ndarray, frozen: np.ndarray, grid: np.ndarray,
+            s_mm: np.ndarray, factor_at: np.ndarray) -> np.ndarray:
+    """``cap`` times the raise ``factor_at`` of the sample where the profile passes each
+    grid point, not where ``frozen``, never above ``ceiling`` (nor below ``cap``)."""
+    k = np.clip(np.searchsorted(s_mm, grid), 0, s_mm.size - 1)
+    factor = np.where(frozen, 1.0, factor_at[k])
     raised: np.ndarray = np.minimum(cap * factor, np.maximum(ceiling, cap))
     return raised
 
@@ -510,10 +518,7 @@ def _raise_cap_for_limits(
     q = np.where(ratio < RAISE_BELOW, np.minimum(RAISE_MAX, np.nan_to_num(room, nan=1.0)), 1.0)
     half = window_samples // 2 + 1
     local = minimum_filter1d(q, size=2 * half + 1, mode="nearest")
-    k = np.clip(np.searchsorted(s_mm, grid), 0, s_mm.size - 1)
-    factor = np.where(frozen, 1.0, local[k])
-    raised: np.ndarray = np.minimum(cap * factor, np.maximum(ceiling, cap))
-    return raised
+    return _raised(cap, ceiling, frozen, grid, s_mm, local)
 
 
 #: Along a run of flagged samples, the first pass lowers the cap around one sample per this
