@@ -1,0 +1,63 @@
+"""The shared LinuxCNC programs as they are (not scaled), at tight tolerances, on the twin.
+
+For every program in ../shared/toolpaths/linuxcnc and every tolerance: the
+jerk-limited and our cycle time (summed over cutting segments), our predicted
+and the twin's actual max contour error, the solve time, and the status; one
+Markdown row per program (the README's table).
+
+    .venv/bin/python bench/bench_programs.py                        # 0.01 and 0.02 mm
+    .venv/bin/python bench/bench_programs.py --tolerances 0.005 0.01
+
+The programs are 6..130 mm across, so feeds are low and the friction the model
+has learnt weighs more than on the scaled table of ``bench_optimize.py``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+from optimizer.formats import load_toolpath
+from optimizer.limits import MachineLimits
+from optimizer.pipeline import load_default_model, optimize_program
+from optimizer.verify import verify_on_twin
+
+LINUXCNC = Path(__file__).resolve().parents[2] / "shared" / "toolpaths" / "linuxcnc"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--tolerances", nargs="*", type=float, default=[0.01, 0.02])
+    ap.add_argument("--files", nargs="*", default=None, help="file names in the folder")
+    args = ap.parse_args()
+    model = load_default_model()
+    files = (sorted(LINUXCNC.glob("*.ngc")) if args.files is None
+             else [LINUXCNC / f for f in args.files])
+    tols = " | ".join(f"ours {t:g} mm s | predicted / twin um" for t in args.tolerances)
+    print(f"| program | segments | jerk-limited s | {tols} | solve s "
+          + " / ".join(f"{t:g}" for t in args.tolerances) + " | status |")
+    print("|---" * (5 + 2 * len(args.tolerances)) + "|")
+    for path in files:
+        program = load_toolpath(path)
+        cells, solves, statuses, jerk = [], [], [], float("nan")
+        for tol in args.tolerances:
+            t0 = time.perf_counter()
+            result = optimize_program(program, tol, MachineLimits(), model)
+            solves.append(time.perf_counter() - t0)
+            twin = max(float(np.abs(verify_on_twin(seg.curve, res.profile.timed)
+                                    .contour_error_mm).max())
+                       for seg, res in zip(program.segments, result.segments, strict=True))
+            jerk = result.jerk_limited_cycle_time_s
+            cells.append(f"{result.cycle_time_s:.3f} | {result.max_contour_error_mm * 1e3:.2f} / "
+                         f"{twin * 1e3:.2f}")
+            statuses.append(result.status.value)
+        print(f"| {path.stem} | {len(program.segments)} | {jerk:.3f} | " + " | ".join(cells)
+              + " | " + " / ".join(f"{s:.2f}" for s in solves) + " | "
+              + " / ".join(statuses) + " |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
