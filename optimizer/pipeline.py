@@ -1,4 +1,4 @@
-"""Optimize a whole program: toppra baseline -> first pass -> NLP polish, per segment.
+"""Optimize a whole program: toppra baseline -> first pass -> retime -> NLP polish, per segment.
 
 For each cutting segment, rest to rest:
 
@@ -27,7 +27,14 @@ For each cutting segment, rest to rest:
    refinement takes that back (on the butterfly at 0.02 mm: 39.5 s -> 35.0 s
    at stop 8). Each try is timed under :func:`sloped_cap` of the cap, so that
    a lowered stretch is braked into and left at half the axis acceleration.
-3. **NLP polish** (:func:`optimizer.nlp.solve_feedrate`, when that module is
+3. **Retime** (:func:`optimizer.retime.speed_up`): the moving average has one
+   width for the whole path, set by the largest acceleration swing, so every
+   smaller transition (the ramps from and to rest above all) is slower than
+   the jerk limit allows, and no cap raise helps there. The profile that held
+   is played faster by a smooth time warp wherever its limits and its
+   predicted error leave room, checked again like every try. The
+   jerk-limited profile (the limit-only pass) gets the same.
+4. **NLP polish** (:func:`optimizer.nlp.solve_feedrate`, when that module is
    available): warm-started from the first pass, with the toppra controllable
    set as terminal condition and the contour constraint. Its answer is
    accepted only if it passes the same checks (axis limits by finite
@@ -103,6 +110,7 @@ from optimizer.result import (
     ResultStatus,
     SegmentResult,
 )
+from optimizer.retime import Retimed, speed_up
 
 __all__ = [
     "CurveSpan",
@@ -872,6 +880,7 @@ class JerkLimited:
     first_passes: tuple[tuple[float, TimedProfile, np.ndarray], ...] = ()
     pass_iterations: tuple[int, ...] = ()
     samples_checked: int = 0
+    retimed: Retimed | None = None
 
 
 def jerk_limited_profile(
@@ -920,6 +929,12 @@ def jerk_limited_profile(
         err.samples_checked = checked
         raise err
     fraction, best, cap = min(passes, key=lambda p: p[1].duration_s)
+    # the moving average is slower than the jerk limit wherever the acceleration swings
+    # by less than the most: play it faster there (optimizer.retime)
+    retimed = speed_up(curve, best, limits, deadline=deadline)
+    checked += retimed.samples_checked
+    passes = [(f, retimed.profile if p is best else p, c) for f, p, c in passes]
+    best = retimed.profile
     nlp = _nlp_module() if use_nlp else None
     if nlp is not None:
         budget = (nlp_budget_s(best) if deadline is None
@@ -928,9 +943,9 @@ def jerk_limited_profile(
         if sol is not None and check_limits(curve, sol, limits).ok \
                 and sol.duration_s < best.duration_s:
             return JerkLimited(sol, "nlp", cap, fraction, tuple(passes), tuple(iterations),
-                               checked)
+                               checked, retimed)
     return JerkLimited(best, "first_pass", cap, fraction, tuple(passes), tuple(iterations),
-                       checked)
+                       checked, retimed)
 
 
 # ---------------------------------------------------------------------------
@@ -1198,6 +1213,11 @@ def _slowed_that_holds(
     return None
 
 
+def _retime_stage(retimed: Retimed) -> dict[str, Any]:
+    return {"rounds": retimed.rounds, "checks": retimed.checks,
+            "cycle_time_before_s": retimed.before_s}
+
+
 def _optimize_span(
     curve: Any, tolerance_mm: float, limits: MachineLimits, model: Any, margin: float,
     deadline: float | None, use_nlp: bool,
@@ -1221,6 +1241,8 @@ def _optimize_span(
     stages["jerk_limited_method"] = jl.method
     stages["limit_pass_iterations"] = list(jl.pass_iterations)
     stages["samples_checked"] = jl.samples_checked
+    if jl.retimed is not None:
+        stages["retime"] = {"jerk_limited": _retime_stage(jl.retimed)}
     status = ResultStatus.OK
     message = ""
     min_achievable: float | None = None
@@ -1363,6 +1385,10 @@ def _optimize_span(
                             jl_profile.duration_s, stages)
     profile = fp.profile
     stages["first_pass_cycle_time_s"] = profile.duration_s
+    retimed = speed_up(curve, profile, limits, model=model, target_mm=target, deadline=deadline)
+    stages["samples_checked"] += retimed.samples_checked
+    stages.setdefault("retime", {})["contour"] = _retime_stage(retimed)
+    profile = retimed.profile
     nlp = _nlp_module() if use_nlp else None
     stages["nlp"] = "unavailable" if nlp is None else "rejected"
     if nlp is not None:

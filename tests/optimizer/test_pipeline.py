@@ -109,6 +109,7 @@ def test_samples_checked_counts_every_check(model, tol, monkeypatch):
     number of samples of every check_profile call of the segment, probes included
     (1e-6 mm asks the slow-motion probe, 0.05 mm does not)."""
     import optimizer.pipeline as pipeline
+    import optimizer.retime as retime
 
     counted = []
     real = pipeline.check_profile
@@ -118,6 +119,7 @@ def test_samples_checked_counts_every_check(model, tol, monkeypatch):
         return real(curve, profile, limits, model_, **kwargs)
 
     monkeypatch.setattr(pipeline, "check_profile", counting)
+    monkeypatch.setattr(retime, "check_profile", counting)
     c = random_nurbs(6, seed=7, area_mm=(300.0, 600.0))
     res = optimize_segment(c, tol, LIMITS, model, margin_mm=0.0, use_nlp=False)
     assert ("slow_motion_probe_mm" in res.stages) == (tol < 1e-3)
@@ -129,8 +131,11 @@ def test_samples_checked_counts_every_check(model, tol, monkeypatch):
     probes = 3 if tol < 1e-3 else 0
     if probes:
         assert res.stages["contour_pass_iterations"] == [PROBE_ITERATIONS] * 3
+    retime_checks = sum(r["checks"] for r in res.stages["retime"].values())
+    assert retime_checks >= 1
     assert len(counted) == (sum(res.stages["limit_pass_iterations"])
-                            + sum(res.stages["contour_pass_iterations"]) + 2 + probes)
+                            + sum(res.stages["contour_pass_iterations"]) + 2 + probes
+                            + retime_checks)
 
 
 def test_tolerance_below_what_slow_motion_holds_is_infeasible(model):
@@ -468,17 +473,24 @@ def test_a_cusp_just_before_the_end_is_a_corner(model):
     assert_within_limits(curve, res.profile.timed, LIMITS)
 
 
-def test_a_pass_that_creeps_to_its_hold_is_run_again_with_harder_cuts():
+def test_a_pass_that_creeps_to_its_hold_is_run_again_with_harder_cuts(monkeypatch):
     """g6_ruota_dentata_v1.ngc as it is, 0.02 mm, shipped model: at s ~ 112 mm and ~ 381 mm
     the model predicts 16..19 um at 3..6 mm/s (friction) but < 6 um at 8..12 mm/s, so the
     pass cut the feed there 12 times by a few percent each and held at 24.4 s (23.5 s after
     its refinement), slower than its own result at 0.01 mm (20.1 s). The restart aims its
     repairs at half the target, cuts past that band of feeds, and is kept: faster (20.1 s;
     since the sloped cap of stop 12 the pass still creeps, to 18.0 s, and the restart gives
-    17.7 s)."""
+    17.7 s). Since the retime of stop 13 the jerk-limited profile holds 0.02 mm there
+    (10.0 s): the first pass is tested here without the retime."""
+    import optimizer.pipeline as pipeline
     from optimizer.formats import load_toolpath
     from optimizer.pipeline import CREEP_ITERATIONS, load_default_model
+    from optimizer.retime import Retimed
 
+    def unchanged(curve, profile, limits, **kwargs):
+        return Retimed(profile, 0, 0, 0, profile.duration_s)
+
+    monkeypatch.setattr(pipeline, "speed_up", unchanged)
     curve = load_toolpath(str(LINUXCNC_FILES / "g6_ruota_dentata_v1.ngc")).segments[0].curve
     res = optimize_segment(curve, 0.02, LIMITS, load_default_model(), use_nlp=False)
     assert res.status is ResultStatus.OK
