@@ -79,6 +79,7 @@ Details:
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 import logging
 import math
@@ -1258,8 +1259,14 @@ def _optimize_span(
         message = (f"tolerance {tolerance_mm} mm is not larger than the model margin "
                    f"{margin:.4g} mm")
         profile = jl_profile
-        min_achievable = check_profile(curve, profile, None, model).max_contour_error_mm
-        stages["samples_checked"] += profile.s_mm.size
+        # what the model predicts slow motion achieves (the jerk-limited profile and its
+        # slowed copies): the smallest of them, not a lower bound
+        probe = slow_motion_probe(curve, profile, model)
+        stages["slow_motion_probe_mm"] = probe
+        min_achievable = min(check_profile(curve, profile, None, model).max_contour_error_mm,
+                             *probe.values())
+        stages["samples_checked"] += profile.s_mm.size + sum(
+            scaled_samples(profile, float(f)) for f in probe)
         return _SpanOutcome(profile, status, message, min_achievable, base.cycle_time_s,
                             jl_profile.duration_s, stages)
     jl_pred = check_profile(curve, jl_profile, limits, model)
@@ -1542,6 +1549,7 @@ def optimize_program(
     *,
     margin_mm: float | None = None,
     use_nlp: bool = USE_NLP_DEFAULT,
+    programmed_feed: bool = False,
 ) -> ProgramResult:
     """Optimize every cutting segment of ``program`` (rest to rest) within ``tolerance_mm``.
 
@@ -1557,6 +1565,11 @@ def optimize_program(
         Wall-clock budget for the whole program: each segment gets the time left
         in proportion to its share of the length left, so what a segment leaves
         unused goes to the ones after it.
+    programmed_feed : bool
+        Cap each segment's feed at its programmed feed (``Segment.feed_mm_min``, the
+        ``F`` word in effect), where it has one, as well as at ``limits.feed_max_mm_s``.
+        Off by default: the optimizer's feed is limited by the machine and the
+        tolerance, not by a feed chosen without them.
     """
     t0 = time.perf_counter()
     model = load_default_model() if model is None else model
@@ -1570,9 +1583,15 @@ def optimize_program(
             time_left = max(0.0, time_limit_s - (time.perf_counter() - t0))
             budget = time_left * float(lengths[i]) / max(length_left, 1e-12)
         length_left -= float(lengths[i])
+        seg_limits = limits
+        if programmed_feed and seg.feed_mm_min is not None and seg.feed_mm_min > 0:
+            cap = seg.feed_mm_min / 60.0
+            if limits.feed_max_mm_s is not None:
+                cap = min(cap, limits.feed_max_mm_s)
+            seg_limits = dataclasses.replace(limits, feed_max_mm_s=cap)
         results.append(
             optimize_segment(
-                seg.curve, tolerance_mm, limits, model, margin_mm=margin_mm,
+                seg.curve, tolerance_mm, seg_limits, model, margin_mm=margin_mm,
                 time_limit_s=budget, index=i, source_line=seg.source_line, use_nlp=use_nlp,
             )
         )

@@ -13,9 +13,13 @@ import threading
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
+import swagger_ui_bundle
 from fastapi import Depends, FastAPI
 from fastapi.middleware.cors import CORSMiddleware
+from fastapi.openapi.docs import get_swagger_ui_html, get_swagger_ui_oauth2_redirect_html
+from fastapi.responses import HTMLResponse
 from fastapi.routing import APIRoute
+from fastapi.staticfiles import StaticFiles
 
 from service import engine
 from service.auth import require_api_key
@@ -46,6 +50,33 @@ Errors: 422 carries the file/line/field of a bad toolpath; 413 a body or path
 beyond the caps; 503 with `Retry-After` when busy; 401 without a valid API key
 (when the server has keys).
 """
+
+
+#: Where the interactive docs' JavaScript and CSS are served from (the swagger-ui-bundle
+#: package): a shop-floor machine often has no internet, and FastAPI's default pages
+#: load Swagger UI and ReDoc from cdn.jsdelivr.net (a blank page offline).
+DOCS_STATIC = "/docs/static"
+
+
+def _install_docs(app: FastAPI) -> None:
+    """``GET /docs``: Swagger UI from the installed package, no network needed."""
+    app.mount(DOCS_STATIC, StaticFiles(directory=swagger_ui_bundle.swagger_ui_path),
+              name="docs-static")
+
+    @app.get("/docs", include_in_schema=False)
+    def swagger_ui() -> HTMLResponse:
+        return get_swagger_ui_html(
+            openapi_url=app.openapi_url or "/openapi.json",
+            title=f"{app.title} - API docs",
+            swagger_js_url=f"{DOCS_STATIC}/swagger-ui-bundle.js",
+            swagger_css_url=f"{DOCS_STATIC}/swagger-ui.css",
+            swagger_favicon_url=f"{DOCS_STATIC}/favicon-32x32.png",
+            oauth2_redirect_url="/docs/oauth2-redirect",
+        )
+
+    @app.get("/docs/oauth2-redirect", include_in_schema=False)
+    def swagger_ui_redirect() -> HTMLResponse:
+        return get_swagger_ui_oauth2_redirect_html()
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -111,7 +142,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         version=health._VERSION,
         description=_DESCRIPTION,
         lifespan=lifespan,
+        docs_url=None,  # served below from the installed Swagger UI, not from a CDN
+        redoc_url=None,
     )
+    _install_docs(app)
     app.state.services = services
     app.dependency_overrides[get_settings] = lambda: settings
     install_error_handlers(app)

@@ -21,6 +21,7 @@ import pytest
 from models.linear_arx import ArxRegressor
 from models.twin import MachineParams, simulate_machine
 from optimizer.baseline import PathDerivatives, fast_time_optimal, kinematic_baseline
+from optimizer.evaluation import check_profile
 from optimizer.examples import arc_nurbs, line_nurbs, random_nurbs
 from optimizer.limits import MachineLimits
 from optimizer.pipeline import (
@@ -136,6 +137,21 @@ def test_samples_checked_counts_every_check(model, tol, monkeypatch):
     assert len(counted) == (sum(res.stages["limit_pass_iterations"])
                             + sum(res.stages["contour_pass_iterations"]) + 2 + probes
                             + retime_checks)
+
+
+def test_tolerance_below_the_margin_reports_what_slow_motion_achieves(model):
+    """A tolerance not above the model margin is infeasible before any pass; the smallest
+    error reported is that of the slowest probe, not the jerk-limited profile's (a user
+    read 9 um there, and then got 0.8 um at a 5 um tolerance)."""
+    c = random_nurbs(6, seed=7, area_mm=(300.0, 600.0))
+    res = optimize_segment(c, 0.001, LIMITS, model, margin_mm=0.002, use_nlp=False)
+    assert res.status is ResultStatus.INFEASIBLE
+    assert "not larger than the model margin" in res.message
+    probe = res.stages["slow_motion_probe_mm"]
+    assert set(probe) == {"0.25", "0.1", "0.05"}
+    jl_error = check_profile(c, res.profile.timed, LIMITS, model).max_contour_error_mm
+    assert res.min_achievable_contour_error_mm == min(*probe.values(), jl_error)
+    assert res.min_achievable_contour_error_mm < jl_error
 
 
 def test_tolerance_below_what_slow_motion_holds_is_infeasible(model):
@@ -560,3 +576,20 @@ def test_a_program_time_limit_passes_unused_time_on(monkeypatch):
     assert budgets[0] == pytest.approx(20.0, rel=0.05)  # (the model load comes first)
     assert budgets[1] > 20.0 and budgets[2] > budgets[1] > budgets[0]
     assert budgets[2] < 60.0 - sum(s.solve_time_s for s in result.segments[:2]) + 1e-6
+
+
+def test_programmed_feed_caps_each_segment_at_its_f_word(model):
+    """``programmed_feed=True``: a segment with an F word runs no faster than it, one
+    without runs at the machine's limits; off (the default) the F word is ignored."""
+    line = line_nurbs((100.0, 100.0), (160.0, 130.0))
+    program = Program((Segment(line, feed_mm_min=600.0), Segment(line)))
+    capped = optimize_program(program, 0.05, LIMITS, model, programmed_feed=True,
+                              use_nlp=False)
+    free = optimize_program(program, 0.05, LIMITS, model, use_nlp=False)
+    first, second = capped.segments
+    assert first.limits.feed_max_mm_s == 10.0 and second.limits.feed_max_mm_s is None
+    assert first.profile.timed.feed_mm_s.max() <= 10.0 * (1 + 1e-9)
+    assert_within_limits(line, first.profile.timed, first.limits)
+    assert second.cycle_time_s == free.segments[1].cycle_time_s
+    assert free.segments[0].profile.timed.feed_mm_s.max() > 100.0
+    assert first.cycle_time_s > 5.0 * free.segments[0].cycle_time_s

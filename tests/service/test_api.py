@@ -100,6 +100,20 @@ def test_openapi_has_every_route_with_examples(client: TestClient) -> None:
 
 
 # --- auth and CORS ------------------------------------------------------------------------------
+def test_docs_are_served_without_the_internet(client: TestClient) -> None:
+    """/docs loads Swagger UI from the service itself (FastAPI's default page takes it
+    from cdn.jsdelivr.net: blank on a machine without internet)."""
+    page = client.get("/docs")
+    assert page.status_code == 200 and "text/html" in page.headers["content-type"]
+    assert "cdn.jsdelivr.net" not in page.text and "://" not in page.text
+    for asset in ("swagger-ui-bundle.js", "swagger-ui.css"):
+        assert f"/docs/static/{asset}" in page.text
+        got = client.get(f"/docs/static/{asset}")
+        assert got.status_code == 200 and len(got.content) > 10_000
+    assert "/openapi.json" in page.text
+    assert client.get("/docs/oauth2-redirect").status_code == 200
+
+
 def test_api_keys_guard_every_v1_route(settings: Settings) -> None:
     keyed = settings.model_copy(update={"api_keys": ["s3cret", "other"], "run_worker": False})
     with make_client(keyed) as client:
