@@ -18,6 +18,15 @@
   the profile: the path within ``chord_tolerance_mm`` plus the coordinate
   rounding (``decimals``), the feed per piece, the accelerations up to the
   CNC's own planner. Use the setpoints CSV for the exact profile.
+- **Whole results** (:func:`export_csv`, :func:`export_gcode`): what the
+  command line (``contourfeed optimize --format csv|gcode``) and the service
+  (``GET /v1/jobs/{id}/result?format=csv|gcode``) write. Given the program,
+  the G-code reproduces its non-cutting moves (:attr:`Program.rapids`: ``G0``
+  rapids and ``G1`` Z moves with their own ``F``) in order between the
+  optimized cutting segments; what the readers do not keep (M, S, T words:
+  spindle, coolant, tool changes; dwells, work and tool offsets) is named in
+  the header. A result whose status is not ``ok`` gets a warning header in
+  both exports (:func:`not_ok_reason`).
 """
 
 from __future__ import annotations
@@ -25,17 +34,21 @@ from __future__ import annotations
 import io
 import math
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from optimizer.profile import TimedProfile, axis_setpoints
+
+if TYPE_CHECKING:
+    from optimizer.program import Program, RapidMove
 
 __all__ = [
     "export_csv",
     "export_gcode",
     "gcode_lines",
     "gcode_piece_breaks",
+    "not_ok_reason",
     "write_feed_table_csv",
     "write_gcode",
     "write_setpoints_csv",
@@ -118,6 +131,24 @@ def gcode_piece_breaks(
     return np.asarray(breaks)
 
 
+def _cut_pieces(
+    curve: Any, profile: TimedProfile, chord_tolerance_mm: float, max_piece_mm: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Piece ends (M, 2) along ``curve`` (the first is the start) and the F word of
+    each piece (M - 1,), mm/min: piece length over the time the profile takes for it."""
+    breaks = gcode_piece_breaks(curve, chord_tolerance_mm=chord_tolerance_mm,
+                                max_piece_mm=max_piece_mm)
+    pts = np.asarray(curve(curve.arc_length.u_of_s(breaks)), dtype=float)
+    # time at each break from the profile (s(t) is monotone; interpolate t(s))
+    s = profile.s_mm
+    t = profile.t_s
+    keep = np.concatenate([[True], np.diff(s) > 0])
+    t_b = np.interp(breaks, s[keep], t[keep])
+    t_b[-1] = max(t_b[-1], profile.duration_s)
+    dt = np.maximum(np.diff(t_b), 1e-9)
+    return pts, np.maximum(np.diff(breaks) / dt * 60.0, 1e-3)
+
+
 def gcode_lines(
     curve: Any,
     profile: TimedProfile,
@@ -132,20 +163,10 @@ def gcode_lines(
     Starts with ``G21 G90 G17 G94``, a ``G0`` to the first point, then one
     ``G1 X.. Y.. F..`` per piece (F in mm/min, at least 0.001).
     """
-    breaks = gcode_piece_breaks(curve, chord_tolerance_mm=chord_tolerance_mm,
-                                max_piece_mm=max_piece_mm)
-    pts = np.asarray(curve(curve.arc_length.u_of_s(breaks)), dtype=float)
-    # time at each break from the profile (s(t) is monotone; interpolate t(s))
-    s = profile.s_mm
-    t = profile.t_s
-    keep = np.concatenate([[True], np.diff(s) > 0])
-    t_b = np.interp(breaks, s[keep], t[keep])
-    t_b[-1] = max(t_b[-1], profile.duration_s)
-    dt = np.maximum(np.diff(t_b), 1e-9)
-    feed_mm_min = np.maximum(np.diff(breaks) / dt * 60.0, 1e-3)
+    pts, feed_mm_min = _cut_pieces(curve, profile, chord_tolerance_mm, max_piece_mm)
     fmt = f"{{:.{decimals}f}}"
     lines = [
-        f"({program_name}: {len(breaks) - 1} G1 pieces, chord tolerance "
+        f"({program_name}: {len(pts) - 1} G1 pieces, chord tolerance "
         f"{chord_tolerance_mm} mm, cycle time {profile.duration_s:.4f} s)",
         "G21 G90 G17 G94",
         f"G0 X{fmt.format(pts[0, 0])} Y{fmt.format(pts[0, 1])}",
@@ -165,14 +186,50 @@ def _as_result_dict(result: Any) -> dict[str, Any]:
     return result if isinstance(result, dict) else result.to_dict()
 
 
+def not_ok_reason(result: Any) -> str | None:
+    """Why a result must not be run as it is, in one line; ``None`` for an ``ok`` result.
+
+    The status and the message of the first segment with the worst status
+    (``"time_limit: segment 2: time limit reached ..."``), and how many other
+    segments are not ``ok``.
+    """
+    data = _as_result_dict(result)
+    status = str(data.get("status") or data.get("totals", {}).get("status", "ok"))
+    if status == "ok":
+        return None
+    bad = [seg for seg in data.get("segments", []) if seg.get("status", "ok") != "ok"]
+    worst = next((seg for seg in bad if seg.get("status") == status), bad[0] if bad else None)
+    reason = status
+    if worst is not None:
+        message = " ".join(str(worst.get("message") or "no message").split())
+        reason += f": segment {worst.get('index', 0)}: {message}"
+    if len(bad) > 1:
+        reason += f" (and {len(bad) - 1} more segment(s) not ok)"
+    return reason
+
+
+def _warning_lines(result: dict[str, Any]) -> list[str]:
+    """The loud header of an export of a result that is not ``ok`` (no parentheses)."""
+    reason = not_ok_reason(result)
+    if reason is None:
+        return []
+    reason = reason.replace("(", "[").replace(")", "]")
+    return [f"WARNING: THIS RESULT IS NOT OK, DO NOT RUN IT UNCHECKED: status {reason}",
+            "WARNING: the optimizer did not accept this result; it was exported on request, "
+            "check it on the twin before it goes near a machine"]
+
+
 def export_csv(result: Any) -> str:
     """Setpoints of a whole result (``ProgramResult`` or its dict) as CSV text.
 
     Columns ``segment,t_s,x_mm,y_mm``, one row per command sample of each
-    cutting segment (each segment's ``t_s`` starts at 0).
+    cutting segment (each segment's ``t_s`` starts at 0). A result that is not
+    ``ok`` starts with ``# WARNING`` comment lines (:func:`not_ok_reason`).
     """
     data = _as_result_dict(result)
     buf = io.StringIO()
+    for line in _warning_lines(data):
+        buf.write(f"# {line}\n")
     buf.write("segment,t_s,x_mm,y_mm\n")
     for seg in data["segments"]:
         prof = seg["profile"]
@@ -216,33 +273,138 @@ def _polyline_breaks(pts: np.ndarray, tol_mm: float, max_piece_mm: float) -> np.
     return np.asarray(keep)
 
 
-def export_gcode(result: Any, *, chord_tolerance_mm: float = CHORD_TOLERANCE_MM,
+def export_gcode(result: Any, program: Program | None = None, *,
+                 chord_tolerance_mm: float = CHORD_TOLERANCE_MM,
                  max_piece_mm: float = MAX_PIECE_MM, decimals: int = 5) -> str:
-    """G-code of a whole result from its sampled setpoints (``G94`` F words per piece).
+    """G-code of a whole result (``G21 G90 G17 G94``, ``G1`` pieces with F words, ``M2``).
 
-    Without the curve, the pieces are chords between kept setpoint samples:
-    every skipped sample lies within ``chord_tolerance_mm`` of its chord
-    (the setpoints themselves lie on the path). Each cutting segment starts
-    with a ``G0`` to its first point.
+    Parameters
+    ----------
+    result : ProgramResult or dict
+    program : Program, optional
+        The toolpath the result answers. With it, the cutting pieces are chords
+        of the curves (as :func:`gcode_lines`) and the program's non-cutting
+        moves are written in order between the cutting segments: each ``G0``
+        rapid and each ``G1`` Z move (with its own ``F``) with the axes it
+        moves, so the retracts and plunges of the source are kept. What the
+        readers do not keep (M, S, T words, dwells, offsets) is named in a
+        header comment. Without it, the pieces are chords between kept setpoint
+        samples (every skipped sample within ``chord_tolerance_mm`` of its
+        chord) and each cutting segment starts with a ``G0`` to its first point
+        at whatever Z the machine is: no retracts.
+    chord_tolerance_mm, max_piece_mm, decimals
+        Piece deviation and length, digits of the coordinates.
+
+    A result that is not ``ok`` starts with ``WARNING`` comments (:func:`not_ok_reason`).
+
+    Raises
+    ------
+    ValueError
+        ``program`` has another number of cutting segments than ``result``.
     """
     data = _as_result_dict(result)
-    fmt = f"{{:.{decimals}f}}"
-    lines = [f"(contourfeed: {len(data['segments'])} segments, chord tolerance "
-             f"{chord_tolerance_mm} mm)", "G21 G90 G17 G94"]
-    for seg in data["segments"]:
+    segments = data["segments"]
+    if program is not None and len(program.segments) != len(segments):
+        raise ValueError(f"the result has {len(segments)} segments, the toolpath "
+                         f"{len(program.segments)}")
+    writer = _GcodeWriter(decimals)
+    lines = [f"({line})" for line in _warning_lines(data)]
+    cycle = sum(float(seg.get("cycle_time_s", 0.0)) for seg in segments)
+    lines.append(f"(contourfeed: {len(segments)} cutting segments, chord tolerance "
+                 f"{chord_tolerance_mm} mm, cutting time {cycle:.4f} s)")
+    if program is None:
+        lines.append("(no toolpath given: no retracts, plunges or rapids between the "
+                     "segments, each starts with a G0 at the current Z)")
+    else:
+        name = str(program.source or "the toolpath").replace("(", "[").replace(")", "]")
+        lines.append(f"(non-cutting moves of {name} kept: "
+                     f"{len(program.rapids)} G0 rapids and G1 Z moves; not reproduced: "
+                     "M, S and T words - spindle, coolant, tool changes -, dwells, work "
+                     "and tool length offsets: add them before running)")
+    lines.append("G21 G90 G17 G94")
+    for i, seg in enumerate(segments):
         prof = seg["profile"]
-        T = float(prof["sample_period_s"])
-        pts = np.column_stack([prof["x_mm"], prof["y_mm"]]).astype(float)
-        moving = np.concatenate([[True], np.hypot(*np.diff(pts, axis=0).T) > 1e-9])
-        idx_all = np.flatnonzero(moving)
-        if idx_all[-1] != len(pts) - 1:
-            idx_all = np.append(idx_all, len(pts) - 1)
-        kept = idx_all[_polyline_breaks(pts[idx_all], chord_tolerance_mm, max_piece_mm)]
-        lines.append(f"(segment {seg.get('index', 0)}: {len(kept) - 1} pieces)")
-        lines.append(f"G0 X{fmt.format(pts[0, 0])} Y{fmt.format(pts[0, 1])}")
-        for a, b in zip(kept[:-1], kept[1:], strict=True):
-            length = float(np.hypot(*(pts[b] - pts[a])))
-            f = max(length / max((b - a) * T, 1e-9) * 60.0, 1e-3)
-            lines.append(f"G1 X{fmt.format(pts[b, 0])} Y{fmt.format(pts[b, 1])} F{f:.3f}")
+        if program is None:
+            pts = np.column_stack([prof["x_mm"], prof["y_mm"]]).astype(float)
+            T = float(prof["sample_period_s"])
+            moving = np.concatenate([[True], np.hypot(*np.diff(pts, axis=0).T) > 1e-9])
+            idx_all = np.flatnonzero(moving)
+            if idx_all[-1] != len(pts) - 1:
+                idx_all = np.append(idx_all, len(pts) - 1)
+            kept = idx_all[_polyline_breaks(pts[idx_all], chord_tolerance_mm, max_piece_mm)]
+            ends = pts[kept]
+            lengths = np.hypot(*np.diff(ends, axis=0).T)
+            feeds = np.maximum(lengths / np.maximum(np.diff(kept) * T, 1e-9) * 60.0, 1e-3)
+            lines.append(f"(segment {seg.get('index', i)}: {len(kept) - 1} pieces)")
+            lines.append(writer.move("G0", (float(ends[0, 0]), float(ends[0, 1]), None)))
+        else:
+            curve = program.segments[i].curve
+            timed = TimedProfile.from_dict(prof, source=f"segments[{i}].profile", strict=False)
+            ends, feeds = _cut_pieces(curve, timed, chord_tolerance_mm, max_piece_mm)
+            lines.extend(writer.moves_before(program.rapids_before(i), first=i == 0,
+                                             start=(float(ends[0, 0]), float(ends[0, 1]))))
+            lines.append(f"(segment {seg.get('index', i)}: {len(ends) - 1} pieces, "
+                         f"{float(seg.get('cycle_time_s', timed.duration_s)):.4f} s)")
+            start = writer.move("G0", (float(ends[0, 0]), float(ends[0, 1]), None))
+            if start:
+                lines.append(start)
+        for p, f in zip(ends[1:], feeds, strict=True):
+            lines.append(writer.move("G1", (float(p[0]), float(p[1]), None), feed_mm_min=f,
+                                     always=True))
+    if program is not None:
+        lines.extend(writer.moves_before(program.rapids_before(len(segments)), first=False,
+                                         start=None))
     lines.append("M2")
-    return "\n".join(lines) + "\n"
+    return "\n".join(line for line in lines if line) + "\n"
+
+
+class _GcodeWriter:
+    """Absolute ``G0``/``G1`` words with the axes a move changes, from a tracked position.
+
+    An axis the program has not set yet is unknown (``None``): a move writes it
+    only when the source's move changed it (the readers start at 0, 0, 0 and
+    do not say which words a line had).
+    """
+
+    def __init__(self, decimals: int) -> None:
+        self.fmt = f"{{:.{decimals}f}}"
+        self.pos: list[str | None] = [None, None, None]
+
+    def move(self, code: str, end: tuple[float | None, ...], *, feed_mm_min: float | None = None,
+             changed: tuple[bool, ...] = (True, True, True), always: bool = False) -> str:
+        words = []
+        for k, (axis, value) in enumerate(zip("XYZ", end, strict=False)):
+            if value is None:
+                continue
+            text = self.fmt.format(value)
+            if text == self.pos[k] or (self.pos[k] is None and not changed[k]):
+                continue
+            words.append(f"{axis}{text}")
+            self.pos[k] = text
+        if not words and not always:
+            return ""
+        if not words:  # a piece shorter than the rounding: keep its time with the last point
+            words = [f"X{self.pos[0]}", f"Y{self.pos[1]}"]
+        feed = "" if feed_mm_min is None else f" F{feed_mm_min:.3f}"
+        return f"{code} {' '.join(words)}{feed}"
+
+    def rapid(self, r: RapidMove) -> str:
+        code = "G0" if r.kind == "rapid" else "G1"
+        end = tuple(r.end) + (0.0,) * (3 - len(r.end))
+        start = tuple(r.start) + (0.0,) * (3 - len(r.start))
+        changed = tuple(abs(a - b) > 1e-12 for a, b in zip(start, end, strict=True))
+        feed = r.feed_mm_min if r.kind == "plunge" else None
+        return self.move(code, end, feed_mm_min=feed, changed=changed)
+
+    def moves_before(self, rapids: tuple[RapidMove, ...], *, first: bool,
+                     start: tuple[float, float] | None) -> list[str]:
+        """The lines of ``rapids``; before the first cut, a ``G0`` to ``start`` if the
+        program never set X/Y, placed after the move to the highest Z (a safe height)."""
+        lines = [self.rapid(r) for r in rapids]
+        if first and start is not None and None in self.pos[:2]:
+            zs = [r.end[2] if len(r.end) > 2 else 0.0 for r in rapids]
+            at = int(np.argmax(zs)) + 1 if zs else 0
+            xy = self.move("G0", (*start, None), changed=(True, True, False))
+            lines.insert(at, f"{xy} (start of the first cut: the toolpath does not say where "
+                         "the tool is before it)")
+        return lines

@@ -21,14 +21,17 @@ from typing import Any
 import numpy as np
 
 from models.constants import COMMAND_PERIOD_S
+from models.errors import not_utf8_message
 from optimizer.errors import ProfileError
 
 __all__ = [
+    "ProfileFile",
     "Setpoints",
     "TimedProfile",
     "axis_setpoints",
     "backward_difference",
     "load_profile",
+    "load_profiles",
     "profile_from_feed_table",
 ]
 
@@ -119,38 +122,91 @@ class TimedProfile:
         return {"sample_period_s": self.sample_period_s, "s_mm": self.s_mm.tolist()}
 
     @classmethod
-    def from_dict(cls, data: Any, *, source: str = "profile") -> TimedProfile:
+    def from_dict(
+        cls,
+        data: Any,
+        *,
+        source: str = "profile",
+        sample_period_s: float | None = None,
+        period_of: str = "the machine",
+        strict: bool = True,
+    ) -> TimedProfile:
         """Read the JSON form (see :meth:`to_dict`); ``feed_table`` forms are accepted too.
 
         Accepted shapes: ``{"sample_period_s": T, "s_mm": [...]}``; or a
         feed-vs-arc-length table ``{"feed_table": {"s_mm": [...], "feed_mm_s":
         [...]}, "sample_period_s": T}`` (converted by :func:`profile_from_feed_table`).
+        ``sample_period_s`` may be left out: the command period (250 us).
+
+        Parameters
+        ----------
+        data : dict
+        source : str
+            File (or request part) named in errors.
+        sample_period_s : float, optional
+            The period the profile is used at (a model's or the twin's). A
+            profile stating another period is refused, naming both: a feed table
+            is timed at this period, the samples of ``s_mm`` are not resampled.
+        period_of : str
+            What works at ``sample_period_s``, for the message ("the model").
+        strict : bool
+            Refuse keys other than those above (False: the profile of a result
+            file, which also carries ``t_s``, ``feed_mm_s``, ``x_mm``, ``y_mm``).
         """
         if not isinstance(data, dict):
             raise ProfileError("a profile must be a JSON object", file=source)
-        T = data.get("sample_period_s", COMMAND_PERIOD_S)
-        if "feed_table" in data:
-            table = data["feed_table"]
-            if not isinstance(table, dict) or "s_mm" not in table or "feed_mm_s" not in table:
-                raise ProfileError(
-                    "feed_table needs 's_mm' and 'feed_mm_s' lists", file=source, field="feed_table"
-                )
-            return profile_from_feed_table(
-                _float_array(table["s_mm"], "feed_table.s_mm", source),
-                _float_array(table["feed_mm_s"], "feed_table.feed_mm_s", source),
-                sample_period_s=T,
-            )
-        if "s_mm" not in data:
+        shape = "feed_table" if "feed_table" in data else "s_mm"
+        if shape not in data:
             raise ProfileError(
                 "missing 's_mm' (or 'feed_table'); a profile is "
                 '{"sample_period_s": 0.00025, "s_mm": [...]}',
                 file=source,
             )
+        if strict:
+            unknown = sorted(set(data) - {"sample_period_s", shape})
+            if unknown:
+                raise ProfileError(
+                    f"unknown key(s) {unknown}, a profile has {sorted({'sample_period_s', shape})}",
+                    file=source, field=unknown[0],
+                )
+        default = COMMAND_PERIOD_S if sample_period_s is None else sample_period_s
+        T = data.get("sample_period_s", default)
+        if isinstance(T, bool) or not isinstance(T, int | float):
+            raise ProfileError(f"must be a number, got {T!r}", file=source,
+                               field="sample_period_s")
+        if sample_period_s is not None and not math.isclose(T, sample_period_s, rel_tol=1e-9):
+            P = sample_period_s
+            hint = (f"leave sample_period_s out (the table is timed every {P:g} s)"
+                    if shape == "feed_table" else
+                    f"resample it every {P:g} s (or give a feed table)")
+            raise ProfileError(f"is {T:g} s, but {period_of} works at {P:g} s: {hint}",
+                               file=source, field="sample_period_s")
+        if shape == "feed_table":
+            table = data["feed_table"]
+            if not isinstance(table, dict) or "s_mm" not in table or "feed_mm_s" not in table:
+                raise ProfileError(
+                    "feed_table needs 's_mm' and 'feed_mm_s' lists", file=source, field="feed_table"
+                )
+            extra = sorted(set(table) - {"s_mm", "feed_mm_s"})
+            if strict and extra:
+                raise ProfileError(f"unknown key(s) {extra}, a feed table has "
+                                   "['feed_mm_s', 's_mm']", file=source,
+                                   field=f"feed_table.{extra[0]}")
+            try:
+                return profile_from_feed_table(
+                    _float_array(table["s_mm"], "feed_table.s_mm", source),
+                    _float_array(table["feed_mm_s"], "feed_table.feed_mm_s", source),
+                    sample_period_s=float(T),
+                )
+            except ProfileError as err:
+                if err.file is not None:
+                    raise
+                raise ProfileError(err.message, file=source, field=err.field) from None
         try:
             return cls(float(T), _float_array(data["s_mm"], "s_mm", source))
-        except (TypeError, ValueError):
-            raise ProfileError("must be a number", file=source, field="sample_period_s") from None
         except ProfileError as err:
+            if err.file is not None:
+                raise
             raise ProfileError(err.message, file=source, field=err.field) from None
 
 
@@ -217,36 +273,94 @@ def profile_from_feed_table(
     return TimedProfile(sample_period_s, s_t)
 
 
-def load_profile(path: str | Path, *, segment: int | None = None) -> TimedProfile:
-    """Read a profile from a JSON file.
+@dataclass(frozen=True)
+class ProfileFile:
+    """The profiles of a profile file (:func:`load_profiles`).
 
-    The file may hold a bare profile (:meth:`TimedProfile.to_dict`), a feed
-    table, or a whole optimization result (``{"profile": {...}}``, or a
-    multi-segment result ``{"segments": [{"profile": {...}}, ...]}`` with
-    ``segment`` choosing one; the first by default).
+    Attributes
+    ----------
+    path : str
+    profiles : tuple of TimedProfile
+        One per cutting segment of a result file (``{"segments": [...]}``),
+        else the one profile the file holds.
+    from_result : bool
+        Whether the file is a whole (multi-segment) result, whose profiles
+        belong to the segments in order; else a bare profile, a feed table, or
+        one segment's result ``{"profile": {...}}``.
     """
-    path = Path(path)
+
+    path: str
+    profiles: tuple[TimedProfile, ...]
+    from_result: bool
+
+    @property
+    def n_profiles(self) -> int:
+        return len(self.profiles)
+
+
+def _read_json(path: Path) -> Any:
     try:
-        data = json.loads(path.read_text())
+        return json.loads(path.read_text(encoding="utf-8"))
     except json.JSONDecodeError as err:
         raise ProfileError(
             f"invalid JSON: {err.msg} (column {err.colno})", file=str(path), line=err.lineno
         ) from None
-    except UnicodeDecodeError:
-        raise ProfileError("not a text (JSON) file", file=str(path)) from None
+    except UnicodeDecodeError as err:
+        raise ProfileError(not_utf8_message(err), file=str(path)) from None
+
+
+def load_profiles(
+    path: str | Path, *, sample_period_s: float | None = None, period_of: str = "the machine"
+) -> ProfileFile:
+    """Read every profile of a JSON file (see :class:`ProfileFile`).
+
+    The file may hold a bare profile (:meth:`TimedProfile.to_dict`, unknown keys
+    refused), a feed table, one segment's result (``{"profile": {...}}``) or a
+    whole optimization result (``{"segments": [{"profile": {...}}, ...]}``).
+    ``sample_period_s`` and ``period_of``: as in :meth:`TimedProfile.from_dict`.
+    """
+    path = Path(path)
+    data = _read_json(path)
+    name = str(path)
     if isinstance(data, dict) and "segments" in data and "s_mm" not in data:
         segments = data["segments"]
         if not isinstance(segments, list) or not segments:
-            raise ProfileError("'segments' must be a non-empty list", file=str(path))
-        k = 0 if segment is None else segment
-        if not 0 <= k < len(segments):
-            raise ProfileError(
-                f"segment {k} does not exist (the file has {len(segments)})", file=str(path)
-            )
-        data = segments[k]
-    if isinstance(data, dict) and "profile" in data and "s_mm" not in data:
-        data = data["profile"]
-    return TimedProfile.from_dict(data, source=str(path))
+            raise ProfileError("'segments' must be a non-empty list", file=name)
+        profiles = []
+        for k, seg in enumerate(segments):
+            if not isinstance(seg, dict) or not isinstance(seg.get("profile"), dict):
+                raise ProfileError("must be an object with a 'profile'", file=name,
+                                   field=f"segments[{k}]")
+            profiles.append(TimedProfile.from_dict(
+                seg["profile"], source=f"{name}: segments[{k}].profile",
+                sample_period_s=sample_period_s, period_of=period_of, strict=False))
+        return ProfileFile(name, tuple(profiles), True)
+    in_result = isinstance(data, dict) and "profile" in data and "s_mm" not in data
+    profile = TimedProfile.from_dict(data["profile"] if in_result else data, source=name,
+                                     sample_period_s=sample_period_s, period_of=period_of,
+                                     strict=not in_result)
+    return ProfileFile(name, (profile,), False)
+
+
+def load_profile(path: str | Path, *, segment: int | None = None) -> TimedProfile:
+    """Read one profile from a JSON file (the forms of :func:`load_profiles`).
+
+    ``segment`` chooses the profile of a multi-segment result; it must be
+    given when the result has more than one segment.
+    """
+    found = load_profiles(path)
+    if not found.from_result:
+        return found.profiles[0]
+    n = found.n_profiles
+    if segment is None:
+        if n == 1:
+            return found.profiles[0]
+        raise ProfileError(f"the result has {n} segments: choose one (segment=0..{n - 1})",
+                           file=found.path, field="segment")
+    if not 0 <= segment < n:
+        raise ProfileError(f"segment {segment} does not exist (the file has {n})",
+                           file=found.path, field="segment")
+    return found.profiles[segment]
 
 
 @dataclass(frozen=True)

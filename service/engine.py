@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import functools
 import importlib
-import io
 import json
 import logging
 import math
@@ -36,6 +35,8 @@ __all__ = [
     "path_info",
     "optimize",
     "predict",
+    "limit_report",
+    "limit_warning",
     "warm_up_routes",
     "export_result",
     "validate_trace",
@@ -124,17 +125,13 @@ def min_motion_time_s(length_mm: float, limits: dict[str, Any] | None) -> float:
     """Lower bound of the motion time of a path, s: length over the fastest allowed feed.
 
     The path feed cannot exceed the tangential limit nor ``sqrt(vx^2 + vy^2)``
-    with both axes at their velocity limits (defaults 2500 mm/s per axis).
+    with both axes at their velocity limits (defaults 2500 mm/s per axis):
+    :attr:`optimizer.limits.MachineLimits.fastest_feed_mm_s`, the bound
+    ``contourfeed optimize`` checks too.
     """
-    limits = limits or {}
-    default_v_mm_s = 2500.0
-    base = (limits.get("all") or {}).get("v_max_mm_s", default_v_mm_s)
-    vx = (limits.get("x") or {}).get("v_max_mm_s", base)
-    vy = (limits.get("y") or {}).get("v_max_mm_s", base)
-    fastest = float(np.hypot(vx, vy))
-    if limits.get("feed_max_mm_s") is not None:
-        fastest = min(fastest, float(limits["feed_max_mm_s"]))
-    return float(length_mm) / fastest
+    machine_limits = _require("optimizer.limits", "MachineLimits")
+    parsed = machine_limits.from_dict(limits or {}, source="limits")
+    return float(length_mm) / float(parsed.fastest_feed_mm_s)
 
 
 def _segment_info(segment: Any, samples: int = 2001) -> dict[str, Any]:
@@ -268,8 +265,9 @@ def optimize(request: dict[str, Any], models_dir: Path | None = None) -> dict[st
     ----------
     request : dict
         A validated ``OptimizeRequest``: ``toolpath``, ``tolerance_mm``,
-        optional ``limits`` (``{"all"|"x"|"y": {...}, "feed_max_mm_s"}``),
-        ``model`` and ``time_limit_s``.
+        optional ``limits`` (``{"all"|"x"|"y": {...}, "feed_max_mm_s"}``, within
+        :data:`optimizer.limits.LIMIT_RANGES`), ``model``, ``time_limit_s`` and
+        ``programmed_feed`` (cap each segment's feed at its F word).
 
     Returns
     -------
@@ -279,15 +277,18 @@ def optimize(request: dict[str, Any], models_dir: Path | None = None) -> dict[st
     """
     optimize_program = _require("optimizer.pipeline", "optimize_program")
     machine_limits = _require("optimizer.limits", "MachineLimits")
+    check_tolerance_mm = _require("optimizer.limits", "check_tolerance_mm")
     program = load_program(request["toolpath"])
-    limits = machine_limits.from_dict(request.get("limits") or {}, source="limits")
+    limits = machine_limits.from_dict(request.get("limits") or {}, source="limits", checked=True)
+    tolerance_mm = check_tolerance_mm(request["tolerance_mm"])
     model = _load_model(request.get("model") or "default", models_dir)
     result = optimize_program(
         program,
-        float(request["tolerance_mm"]),
+        tolerance_mm,
         limits,
         model,
         request.get("time_limit_s"),
+        programmed_feed=bool(request.get("programmed_feed", False)),
     )
     out: dict[str, Any] = result.to_dict()
     return out
@@ -311,21 +312,73 @@ def warm_up_routes(model_id: str, models_dir: Path | None = None) -> None:
         logger.warning("route warm-up with model %r failed: %s", model_id, err)
 
 
+def _model_period_s(model: Any) -> float:
+    """The sample period a model works at, s (its card's; 250 us if it says none)."""
+    from models.constants import COMMAND_PERIOD_S
+
+    return float(getattr(model, "sample_period_s", COMMAND_PERIOD_S))
+
+
+def limit_report(curve: Any, profile: Any, limits: Any) -> dict[str, Any]:
+    """Whether ``profile`` keeps within ``limits`` along ``curve``: the largest limit ratio
+    and where (:func:`optimizer.pipeline.check_limits`).
+
+    A profile above the limits (a jump of the arc length, a feed no machine
+    reaches) drives the model far outside its training data: its prediction
+    means nothing. ``which`` is the limit of the largest ratio (``velocity``
+    includes the tangential ``feed_max_mm_s``).
+    """
+    check_limits = _require("optimizer.pipeline", "check_limits")
+    check = check_limits(curve, profile, limits)
+    k = int(np.argmax(check.ratio))
+    which = {1: "velocity", 2: "acceleration", 3: "jerk"}[int(check.order[k])]
+    return {
+        "within_limits": bool(check.ok),
+        "max_limit_ratio": float(check.worst),
+        "limit": which,
+        "at_sample": k,
+        "at_s": float(profile.t_s[k]),
+        "at_s_mm": float(profile.s_mm[k]),
+        "reached": check.reached,
+    }
+
+
+def limit_warning(index: int, report: dict[str, Any]) -> str | None:
+    """One line for a segment whose profile breaks the limits (None when it does not)."""
+    if report["within_limits"]:
+        return None
+    return (f"segment {index}: the profile reaches {report['max_limit_ratio']:.3g} times the "
+            f"{report['limit']} limit at t = {report['at_s']:.6g} s (s = "
+            f"{report['at_s_mm']:.6g} mm): the prediction is outside anything the model "
+            "was trained on")
+
+
 def predict(request: dict[str, Any], models_dir: Path | None = None) -> dict[str, Any]:
     """Predicted following and contour errors of one profile per cutting segment.
+
+    Profiles are read at the model's sample period (a profile stating another
+    one is refused, naming both) and checked against the axis limits (the
+    request's ``limits`` if it has them, else the defaults): a profile beyond
+    them is outside anything the model knows.
 
     Returns
     -------
     dict
-        ``max_contour_error_mm`` over the program and, per segment, the
-        predicted ``ex_mm``, ``ey_mm``, ``contour_mm`` (one value per sample)
-        and their maximum.
+        ``max_contour_error_mm`` over the program, ``within_limits`` (every
+        segment), ``warnings`` and, per segment, the predicted ``ex_mm``,
+        ``ey_mm``, ``contour_mm`` (one value per sample), their maximum and
+        ``limits`` (:func:`limit_report`).
     """
     predict_program = _require("optimizer.pipeline", "predict_program")
     timed_profile = _require("optimizer.profile", "TimedProfile")
+    machine_limits = _require("optimizer.limits", "MachineLimits")
     program = load_program(request["toolpath"])
+    limits = machine_limits.from_dict(request.get("limits") or {}, source="limits", checked=True)
+    model = _load_model(request.get("model") or "default", models_dir)
     profiles = [
-        timed_profile.from_dict(profile, source=f"profiles[{index}]")
+        timed_profile.from_dict(profile, source=f"profiles[{index}]",
+                                sample_period_s=_model_period_s(model),
+                                period_of=f"the model {request.get('model') or 'default'!r}")
         for index, profile in enumerate(request["profiles"])
     ]
     for index, (segment, profile) in enumerate(zip(program.segments, profiles, strict=False)):
@@ -333,19 +386,27 @@ def predict(request: dict[str, Any], models_dir: Path | None = None) -> dict[str
             profile.check_within(float(segment.curve.length))
         except ContourfeedError as err:
             raise type(err)(err.message, file=f"profiles[{index}]", field=err.field) from None
-    model = _load_model(request.get("model") or "default", models_dir)
     predicted = predict_program(program, profiles, model)
     segments = []
-    for index, (errors, profile) in enumerate(zip(predicted, profiles, strict=True)):
+    warnings = []
+    for index, (errors, profile, segment) in enumerate(
+            zip(predicted, profiles, program.segments, strict=True)):
+        report = limit_report(segment.curve, profile, limits)
+        warning = limit_warning(index, report)
+        if warning is not None:
+            warnings.append(warning)
         segments.append({
             "index": index,
             "sample_period_s": float(profile.sample_period_s),
             "n_samples": int(profile.n_samples),
             "duration_s": float(profile.duration_s),
             **errors.to_dict(),
+            "limits": report,
         })
     return {
         "max_contour_error_mm": max((s["max_contour_error_mm"] for s in segments), default=0.0),
+        "within_limits": not warnings,
+        "warnings": warnings,
         "segments": segments,
     }
 
@@ -361,41 +422,30 @@ def _program_of(request: dict[str, Any], result: dict[str, Any]) -> Any:
 def export_result(request: dict[str, Any], result: dict[str, Any], fmt: str) -> str:
     """A finished optimize result as setpoints CSV or G-code (what a CNC runs).
 
+    The same text as ``contourfeed optimize --format csv|gcode`` writes for the
+    same result (:func:`optimizer.export.export_csv`, :func:`optimizer.export.export_gcode`
+    with the request's program: its retracts, plunges and rapids between the
+    cutting segments). A result that is not ``ok`` starts with a WARNING comment.
+
     Parameters
     ----------
     request : dict
-        The optimize request the result answers (its toolpath gives the curves).
+        The optimize request the result answers (its toolpath gives the curves
+        and the non-cutting moves).
     result : dict
         :meth:`ProgramResult.to_dict` output.
     fmt : {"csv", "gcode"}
         ``csv``: ``segment,t_s,x_mm,y_mm`` at every sample of every cutting
-        segment (positions to 1e-9 mm); ``gcode``: per segment a ``G0`` to its
-        start and ``G1`` pieces with F words (:func:`optimizer.export.gcode_lines`),
-        one program ending in ``M2``.
+        segment; ``gcode``: one program ending in ``M2``.
     """
-    gcode_lines = _require("optimizer.export", "gcode_lines")
-    axis_setpoints = _require("optimizer.profile", "axis_setpoints")
-    timed_profile = _require("optimizer.profile", "TimedProfile")
+    export_csv = _require("optimizer.export", "export_csv")
+    export_gcode = _require("optimizer.export", "export_gcode")
     program = _program_of(request, result)
-    segments = result["segments"]
-    out = io.StringIO()
     if fmt == "csv":
-        out.write("segment,t_s,x_mm,y_mm\n")
-    for index, (segment, seg_result) in enumerate(zip(program.segments, segments, strict=True)):
-        profile = timed_profile.from_dict(seg_result["profile"], source=f"segments[{index}]")
-        if fmt == "csv":
-            setpoints = axis_setpoints(segment.curve, profile)
-            table = np.column_stack([np.full(profile.n_samples, index), setpoints.t_s,
-                                     setpoints.x_mm, setpoints.y_mm])
-            np.savetxt(out, table, delimiter=",", fmt=["%d", "%.9f", "%.9f", "%.9f"])
-        else:
-            lines = gcode_lines(segment.curve, profile, program_name=f"segment {index}")
-            if lines and lines[-1] == "M2":
-                lines = lines[:-1]
-            out.write("\n".join(lines) + "\n")
-    if fmt == "gcode":
-        out.write("M2\n")
-    return out.getvalue()
+        text: str = export_csv(result)
+    else:
+        text = export_gcode(result, program)
+    return text
 
 
 def plot_result(request: dict[str, Any], result: dict[str, Any]) -> bytes:

@@ -85,7 +85,9 @@ class Settings(BaseSettings):
         default=600.0,
         gt=0,
         description="Lower bound of the motion time above which an optimize request is "
-        "refused outright (413): the profile would exceed the sample caps.",
+        "refused outright (413; `CONTOURFEED_MAX_MOTION_S` raises it): the "
+        "profile would exceed the sample caps. `contourfeed optimize` has its own, larger "
+        "bound (`--max-motion`, 3600 s).",
     )
     oversize_policy: Literal["refuse", "job"] = Field(
         default="refuse",

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated
+from typing import TYPE_CHECKING, Annotated, Any
 
 import numpy as np
 import typer
@@ -55,31 +55,59 @@ def predict(
     model: Annotated[
         Path | None, typer.Option("--model", help="Model folder (default: the shipped model).")
     ] = None,
-    segment: Annotated[int, typer.Option(help="Cutting segment the profile belongs to.")] = 0,
+    segment: Annotated[
+        int | None,
+        typer.Option(help="Cutting segment the profile belongs to (a whole result: predict "
+                     "only this one; default every segment)."),
+    ] = None,
+    machine_limits: Annotated[
+        Path | None,
+        typer.Option("--machine-limits", help="limits.json the profile is checked against "
+                     "(default 2500 mm/s, 25000 mm/s^2, 500000 mm/s^3 per axis)."),
+    ] = None,
     out: Annotated[
         Path | None,
-        typer.Option("--out", help="Per-sample errors (.csv or .parquet); default PATH.errors.csv"),
+        typer.Option("--out", help="Per-sample errors (.csv or .parquet); default "
+                     "PATH.errors.csv (several segments: a first column 'segment')."),
     ] = None,
 ) -> None:
-    """Predict the following and contour errors of a timed profile with a NARX model."""
+    """Predict the following and contour errors of a timed profile with a NARX model.
+
+    A whole optimization result predicts every segment, each on its own curve (one
+    entry per segment and the totals), unless --segment picks one. Profiles are
+    read at the model's sample period. Each profile is checked against the axis
+    limits (--machine-limits): beyond them the prediction is outside anything the
+    model was trained on, which is said in the output and on stderr.
+    """
     from models.artifacts import get_model, load_model
     from optimizer.contour import predict_errors
     from optimizer.formats import load_toolpath
-    from optimizer.profile import load_profile
-    from optimizer.verify import pick_segment
+    from optimizer.limits import MachineLimits
+    from service.cli._profiles import segment_runs
+    from service.engine import limit_report, limit_warning
 
-    program = load_toolpath(path)
-    curve = pick_segment(program, segment, source=str(path))
-    prof = load_profile(profile, segment=segment)
+    limits = MachineLimits() if machine_limits is None else MachineLimits.from_json(machine_limits)
     mdl = get_model() if model is None else load_model(model)
-    pred = predict_errors(curve, prof, mdl)
-    out = out or path.with_suffix(".errors.csv")
-    _write_errors(out, prof.t_s, pred)
-    k = pred.argmax_sample
-    echo_json(
-        {
-            "model": mdl.card.get("name"),
+    program = load_toolpath(path)
+    runs = segment_runs(program, path, profile, segment,
+                        sample_period_s=float(mdl.sample_period_s),
+                        period_of=f"the model {mdl.card.get('name')!r}")
+    summaries: list[dict[str, Any]] = []
+    predictions = []
+    warnings = []
+    for run in runs:
+        prof = run.profile
+        pred = predict_errors(run.curve, prof, mdl)
+        predictions.append((run.index, prof.t_s, pred))
+        report = limit_report(run.curve, prof, limits)
+        warning = limit_warning(run.index, report)
+        if warning is not None:
+            warnings.append(warning)
+        k = pred.argmax_sample
+        summaries.append({
+            "segment": run.index,
             "samples": int(prof.n_samples),
+            "duration_s": float(prof.duration_s),
             "max_contour_error_mm": pred.max_contour_error_mm,
             "rms_contour_error_mm": float(np.sqrt(np.mean(pred.contour_mm**2))),
             "max_contour_error_at_s": float(prof.t_s[k]),
@@ -87,17 +115,44 @@ def predict(
                 "x": float(np.abs(pred.ex_mm).max()),
                 "y": float(np.abs(pred.ey_mm).max()),
             },
-            "out": str(out),
+            "limits": report,
+        })
+    out = out or path.with_suffix(".errors.csv")
+    _write_errors(out, predictions)
+    if len(summaries) == 1:
+        summary: dict[str, Any] = summaries[0]
+    else:
+        worst = max(summaries, key=lambda s: s["max_contour_error_mm"])
+        summary = {
+            "n_segments": len(summaries),
+            "samples": sum(s["samples"] for s in summaries),
+            "duration_s": sum(s["duration_s"] for s in summaries),
+            "max_contour_error_mm": worst["max_contour_error_mm"],
+            "max_contour_error_segment": worst["segment"],
+            "max_following_error_mm": {
+                axis: max(s["max_following_error_mm"][axis] for s in summaries)
+                for axis in "xy"},
+            "segments": summaries,
         }
-    )
+    summary = {"model": mdl.card.get("name"), **summary, "within_limits": not warnings,
+               "warnings": warnings, "out": str(out)}
+    echo_json(summary)
+    for warning in warnings:
+        typer.echo(f"warning: {warning}", err=True)
 
 
-def _write_errors(out: Path, t_s: np.ndarray, pred: PredictedErrors) -> None:
+def _write_errors(out: Path, predictions: list[tuple[int, np.ndarray, PredictedErrors]]) -> None:
+    """Per-sample errors; a first ``segment`` column when there are several segments."""
     import pyarrow as pa
 
-    table = pa.table(
-        {"t_s": t_s, "ex_mm": pred.ex_mm, "ey_mm": pred.ey_mm, "contour_mm": pred.contour_mm}
-    )
+    columns: dict[str, Any] = {}
+    if len(predictions) > 1:
+        columns["segment"] = np.concatenate(
+            [np.full(t.size, index, dtype=np.int64) for index, t, _ in predictions])
+    columns["t_s"] = np.concatenate([t for _, t, _ in predictions])
+    for name in ("ex_mm", "ey_mm", "contour_mm"):
+        columns[name] = np.concatenate([getattr(pred, name) for _, _, pred in predictions])
+    table = pa.table(columns)
     if out.suffix == ".parquet":
         import pyarrow.parquet as pq
 

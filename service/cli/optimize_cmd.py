@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from enum import Enum
 from pathlib import Path
 from typing import Annotated, Any
@@ -12,7 +13,11 @@ import typer
 from service.cli._app import ToolpathArg, app, echo_json, user_errors
 from service.cli.twin_cmd import machine_params
 
-__all__ = ["optimize"]
+__all__ = ["MAX_MOTION_S", "optimize"]
+
+#: Longest motion (at the fastest feed the limits allow) ``optimize`` plans by default,
+#: s: generous (the service refuses above 600 s), but not hours of 250 us samples.
+MAX_MOTION_S = 3600.0
 
 
 class ExportFormat(str, Enum):  # noqa: UP042  (typer needs a str mixin)
@@ -70,37 +75,75 @@ def optimize(
                      "twin's parameters (the machine the model was trained for; default the "
                      "paper's)."),
     ] = None,
+    programmed_feed: Annotated[
+        bool, typer.Option("--programmed-feed/--no-programmed-feed",
+                           help="Cap each segment's feed at its programmed F word (where it "
+                           "has one) as well as at the limits.")
+    ] = False,
+    export_anyway: Annotated[
+        bool, typer.Option("--export-anyway", help="Write the --export file even when the "
+                           "result is not ok (it then starts with a WARNING comment).")
+    ] = False,
+    max_motion: Annotated[
+        float, typer.Option("--max-motion", help="Refuse, before planning, a toolpath whose "
+                            "motion at the fastest allowed feed is longer than this, s.")
+    ] = MAX_MOTION_S,
 ) -> None:
     """Optimize the feedrate of every cutting segment of PATH; print the totals as JSON.
 
-    With --plot the result is also run on the machine twin (--machine, default the
-    paper's machine) for the figure's actual contour error.
+    RESULT.json is always written. A result that is not ok (infeasible, time_limit,
+    solver_failed: do not run it) exits 1 with its status and reason on stderr, and
+    the --export file is not written unless --export-anyway is given. Bad input
+    exits 2. With --plot the result is also run on the machine twin (--machine,
+    default the paper's machine) for the figure's actual contour error.
     """
     from optimizer.errors import ProfileError
-    from optimizer.export import export_csv, export_gcode
+    from optimizer.export import export_csv, export_gcode, not_ok_reason
     from optimizer.formats import load_toolpath
-    from optimizer.limits import MachineLimits
+    from optimizer.limits import MachineLimits, check_tolerance_mm
     from optimizer.pipeline import optimize_program
 
     if (export_format is None) != (export is None):
         raise ProfileError("--format and --export go together", field="--export")
-    if not tolerance > 0:
-        raise ProfileError(f"must be > 0, got {tolerance}", field="--tolerance")
+    if export_anyway and export is None:
+        raise ProfileError("--export-anyway goes with --format and --export",
+                           field="--export-anyway")
+    check_tolerance_mm(tolerance, field="--tolerance")
+    if time_limit is not None and not (math.isfinite(time_limit) and time_limit > 0):
+        raise ProfileError(f"must be a number of seconds > 0, got {time_limit}",
+                           field="--time-limit")
+    if not (math.isfinite(max_motion) and max_motion > 0):
+        raise ProfileError(f"must be a number of seconds > 0, got {max_motion}",
+                           field="--max-motion")
     if machine is not None and plot is None:
         raise ProfileError("the twin's machine is only used for the figure: add --plot DIR",
                            field="--machine")
     params = None if machine is None else machine_params(machine)  # fails before the solve
     program = load_toolpath(path)
     limits = MachineLimits() if machine_limits is None else MachineLimits.from_json(machine_limits)
+    _check_motion(program, limits, programmed_feed, max_motion, str(path))
     result = optimize_program(program, tolerance, limits, _load_model(model), time_limit,
-                              use_nlp=nlp)
+                              use_nlp=nlp, programmed_feed=programmed_feed)
     data = result.to_dict()
     out.write_text(json.dumps(data, allow_nan=False))
+    reason = not_ok_reason(data)
+    export_note = ""
     if export_format is not None and export is not None:
-        text = export_csv(data) if export_format is ExportFormat.csv else export_gcode(data)
-        export.write_text(text)
+        kind = "CSV" if export_format is ExportFormat.csv else "G-code"
+        if reason is None or export_anyway:
+            text = export_csv(data) if export_format is ExportFormat.csv else export_gcode(
+                data, program)
+            export.write_text(text)
+            if reason is not None:
+                export_note = (f"; the {kind} export {export} was written anyway "
+                               "(--export-anyway), with a WARNING header")
+        else:
+            export_note = (f"; the {kind} export {export} was not written "
+                           "(--export-anyway writes it)")
     summary = dict(data["totals"])
     summary["out"] = str(out)
+    if export is not None:
+        summary["export"] = str(export) if reason is None or export_anyway else None
     if plot is not None:
         from service.plots import plot_optimization
 
@@ -115,5 +158,30 @@ def optimize(
         for s in data["segments"]
     ]
     echo_json(summary)
-    if result.status.value == "infeasible":
+    if reason is not None:
+        typer.echo(f"error: result status {reason}; the result is in {out}{export_note}",
+                   err=True)
         raise typer.Exit(code=1)
+
+
+def _check_motion(program: Any, limits: Any, programmed_feed: bool, max_motion_s: float,
+                  source: str) -> None:
+    """Refuse a program whose motion at the fastest allowed feed exceeds ``max_motion_s``.
+
+    The planner samples every 250 us: a program that needs hours of motion
+    (a feed limit of micrometres per second) would exhaust the memory.
+    """
+    from optimizer.errors import ProfileError
+
+    fastest = limits.fastest_feed_mm_s
+    motion_s = 0.0
+    for seg in program.segments:
+        feed = fastest
+        if programmed_feed and seg.feed_mm_min is not None:
+            feed = min(feed, seg.feed_mm_min / 60.0)
+        motion_s += float(seg.curve.length) / feed
+    if motion_s > max_motion_s:
+        raise ProfileError(
+            f"the toolpath needs at least {motion_s:.4g} s of motion at these limits "
+            f"(fastest feed {fastest:.4g} mm/s); at most {max_motion_s:g} s are planned "
+            "(--max-motion raises it)", file=source)

@@ -61,7 +61,13 @@ def _client(url: str, api_key: str | None) -> Any:
     return httpx.Client(base_url=url, headers=headers, timeout=60.0)
 
 
+#: How the service's query parameters are spelled on the command line (in its messages).
+_CLI_SPELLING = {"?item=": "--item"}
+
+
 def _call(url: str, api_key: str | None, method: str, path: str, **kwargs: Any) -> Any:
+    """One request to the service; a 4xx/5xx answer raises :class:`ServiceRequestError`
+    with its detail (query parameters it names spelled as this command's options)."""
     import httpx
 
     try:
@@ -74,6 +80,9 @@ def _call(url: str, api_key: str | None, method: str, path: str, **kwargs: Any) 
             detail = response.json().get("detail")
         except ValueError:
             detail = response.text
+        if isinstance(detail, str):
+            for query, option in _CLI_SPELLING.items():
+                detail = detail.replace(query, option)
         raise ServiceRequestError(f"HTTP {response.status_code}: {detail}", file=url + path)
     return response
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import logging
 from enum import StrEnum
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated
+from typing import TYPE_CHECKING, Annotated, Any
 
 import numpy as np
 import typer
@@ -71,26 +71,62 @@ def identify(
 def simulate(
     path: ToolpathArg,
     profile: ProfileOpt,
-    segment: Annotated[int, typer.Option(help="Cutting segment the profile belongs to.")] = 0,
+    segment: Annotated[
+        int | None,
+        typer.Option(help="Cutting segment the profile belongs to (a whole result: run only "
+                     "this one; default every segment)."),
+    ] = None,
     machine: MachineOpt = None,
-    out: Annotated[Path | None, typer.Option("--out", help="Write the trace here.")] = None,
+    out: Annotated[
+        Path | None,
+        typer.Option("--out", help="Write the trace here (several segments: one file per "
+                     "segment, OUT's name + .segK)."),
+    ] = None,
     seed: Annotated[int, typer.Option(help="Seed of the measurement noise.")] = 0,
 ) -> None:
-    """Run a timed profile on the twin; print the exact contour and following errors."""
+    """Run a timed profile on the twin; print the exact contour and following errors.
+
+    A whole optimization result runs every segment, each on its own curve (one
+    entry per segment, and the totals: the largest contour error, the total
+    duration), unless --segment picks one. Profiles are sampled at the twin's
+    command period.
+    """
     from models.traces import write_trace
     from optimizer.formats import load_toolpath
-    from optimizer.profile import load_profile
-    from optimizer.verify import pick_segment, verify_on_twin
+    from optimizer.verify import verify_on_twin
+    from service.cli._profiles import segment_runs
 
+    params = machine_params(machine)
     program = load_toolpath(path)
-    curve = pick_segment(program, segment, source=str(path))
-    prof = load_profile(profile, segment=segment)
-    check = verify_on_twin(curve, prof, machine_params(machine), seed=seed)
-    summary = check.summary()
-    if out is not None:
-        write_trace(check.trace, out)
-        summary["out"] = str(out)
-    echo_json(summary)
+    runs = segment_runs(program, path, profile, segment,
+                        sample_period_s=float(params.command_period_s),
+                        period_of="the twin")
+    summaries = []
+    for run in runs:
+        check = verify_on_twin(run.curve, run.profile, params, seed=seed)
+        summary = {"segment": run.index, **check.summary()}
+        if out is not None:
+            target = out if len(runs) == 1 else out.with_name(
+                f"{out.stem}.seg{run.index}{out.suffix}")
+            write_trace(check.trace, target)
+            summary["out"] = str(target)
+        summaries.append(summary)
+    echo_json(summaries[0] if len(summaries) == 1 else _totals(summaries))
+
+
+def _totals(summaries: list[dict[str, Any]]) -> dict[str, Any]:
+    """Every segment's summary under ``segments``, and the totals over them."""
+    worst = max(summaries, key=lambda s: s["max_contour_error_mm"])
+    return {
+        "n_segments": len(summaries),
+        "samples": sum(s["samples"] for s in summaries),
+        "duration_s": sum(s["duration_s"] for s in summaries),
+        "max_contour_error_mm": worst["max_contour_error_mm"],
+        "max_contour_error_segment": worst["segment"],
+        "max_following_error_mm": {
+            axis: max(s["max_following_error_mm"][axis] for s in summaries) for axis in "xy"},
+        "segments": summaries,
+    }
 
 
 class PlotKind(StrEnum):

@@ -105,7 +105,8 @@ def submit(
             motion_s = engine.min_motion_time_s(length_mm, data.get("limits"))
             if motion_s > settings.max_motion_s:
                 raise TooLarge(f"item {index}: the toolpath needs at least {motion_s:.0f} s of "
-                               f"motion; at most {settings.max_motion_s:.0f} s are accepted")
+                               f"motion; at most {settings.max_motion_s:.0f} s are accepted (the "
+                               f"server setting CONTOURFEED_MAX_MOTION_S raises it)")
     return submit_job(services, batch.kind, items, response)
 
 

@@ -53,7 +53,8 @@ def optimize(body: OptimizeRequest, services: ServicesDep, response: Response) -
     if motion_s > settings.max_motion_s:
         raise TooLarge(
             f"the toolpath needs at least {motion_s:.0f} s of motion at these limits "
-            f"({length_mm:.0f} mm); at most {settings.max_motion_s:.0f} s are accepted"
+            f"({length_mm:.0f} mm); at most {settings.max_motion_s:.0f} s are accepted "
+            f"(the server setting CONTOURFEED_MAX_MOTION_S raises it)"
         )
     if length_mm > settings.sync_max_length_mm or motion_s > settings.sync_max_motion_s:
         policy = body.oversize or settings.oversize_policy

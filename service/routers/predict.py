@@ -28,7 +28,13 @@ def predict(body: PredictRequest, services: ServicesDep) -> Any:
 
     ``profiles`` holds one profile per cutting segment: a timed profile
     ``{"sample_period_s", "s_mm"}`` or a feed table ``{"feed_table": {"s_mm",
-    "feed_mm_s"}}``, so a CAM can check its own feedrates.
+    "feed_mm_s"}}``, so a CAM can check its own feedrates. Profiles are read at
+    the model's sample period (250 us for the shipped one): a profile stating
+    another period is refused (422, naming both); a feed table is timed at it.
+    Each segment's answer says whether its profile keeps within the axis limits
+    (``limits``: the largest limit ratio, which limit and where); beyond them
+    the prediction is outside anything the model knows (``within_limits``,
+    ``warnings``).
     """
     settings = services.settings
     request = body.model_dump(mode="json", exclude_none=True)

@@ -102,3 +102,127 @@ def test_result_exports(tmp_path):
     r = np.linalg.norm(poly, axis=1)
     assert np.abs(r - 20.0).max() <= 1e-5 + 1e-9
     assert c.length > 0
+
+
+#: Two cuts with a retract, a rapid and a plunge between them (as the LinuxCNC samples).
+TWO_CUTS = """G21 G90 G17
+G0 Z10
+G0 X10 Y10
+Z1
+G1 Z-1 F100
+G1 X40 Y10 F1200
+G1 X40 Y30
+G1 Z1 F300
+G0 Z10
+G0 X60 Y30
+G1 Z-2 F150
+G2 X80 Y30 I10 J0 F900
+G0 Z15
+M5
+M2
+"""
+
+
+def _fake_result(program, status="ok", message=""):
+    """A result of ``program``: a triangular feed table per segment (no optimization)."""
+    from optimizer.contour import PredictedErrors
+    from optimizer.limits import MachineLimits
+    from optimizer.result import (
+        BaselineTimes,
+        ProgramResult,
+        ResultProfile,
+        ResultStatus,
+        SegmentResult,
+    )
+
+    segments = []
+    for i, seg in enumerate(program.segments):
+        L = seg.curve.length
+        prof = profile_from_feed_table(np.array([0.0, L / 2, L]), np.array([0.0, 50.0, 0.0]))
+        z = np.zeros(prof.n_samples)
+        st = ResultStatus(status) if i == len(program.segments) - 1 else ResultStatus.OK
+        segments.append(SegmentResult(i, st, prof.duration_s, 0.1, 0.05, 0.0,
+                                      BaselineTimes(0.1), PredictedErrors(z, z, z),
+                                      ResultProfile.from_profile(seg.curve, prof),
+                                      MachineLimits(), message=message if st != "ok" else ""))
+    return ProgramResult(tuple(segments), 0.05, program.source)
+
+
+def test_gcode_of_a_program_keeps_its_retracts_plunges_and_rapids(tmp_path):
+    """The export of a whole result once dropped every Z move: each cut followed the last
+    at cutting depth. Re-read, it has the source's non-cutting moves, in order, with their
+    own feeds, and cuts along the same curves."""
+    src = tmp_path / "two.ngc"
+    src.write_text(TWO_CUTS)
+    program = load_toolpath(src)
+    assert program.n_segments == 3 and len(program.rapids) == 9
+    text = export_gcode(_fake_result(program), program)
+    out = tmp_path / "out.ngc"
+    out.write_text(text)
+    back = load_toolpath(out)
+    assert [(r.kind, r.end, r.feed_mm_min) for r in back.rapids] == [
+        (r.kind, r.end, r.feed_mm_min) for r in program.rapids]
+    # each move before the same cut: the first G1 piece of the source's cutting segment
+    first = [_first_piece(back, program, i) for i in range(program.n_segments + 1)]
+    assert [r.before_segment for r in back.rapids] == [
+        first[r.before_segment] for r in program.rapids]
+    lines = text.splitlines()
+    assert "G0 Z10.00000" in lines and "G1 Z-1.00000 F100.000" in lines
+    assert "G1 Z1.00000 F300.000" in lines and lines[-2:] == ["G0 Z15.00000", "M2"]
+    assert lines.index("G1 Z-2.00000 F150.000") < next(
+        k for k, line in enumerate(lines) if line.startswith("(segment 2"))
+    header = " ".join(line for line in lines if line.startswith("("))
+    assert "M, S and T words" in header and "WARNING" not in header
+    # pieces lie on the curves: the arc's end, radius 10 about (70, 30)
+    arc = [s for s in back.segments if s.start_mm[0] >= 60.0 - 1e-9]
+    ends = np.array([s.end_mm for s in arc])
+    np.testing.assert_allclose(np.hypot(ends[:, 0] - 70.0, ends[:, 1] - 30.0), 10.0,
+                               atol=1e-5)
+
+
+def _first_piece(back, program, i):
+    """Index in ``back`` of the first piece of ``program``'s segment ``i``."""
+    if i == program.n_segments:
+        return back.n_segments
+    start = np.array(program.segments[i].start_mm)
+    return next(k for k, s in enumerate(back.segments)
+                if np.allclose(s.start_mm, start, atol=1e-5))
+
+
+def test_the_first_cut_starts_from_a_known_place(tmp_path):
+    """A G0 X0 Y0 the reader took for its start position is not lost: before the first
+    cut, at the highest Z before it."""
+    src = tmp_path / "origin.ngc"
+    src.write_text("G21\nG0 X0 Y0 Z5\nG1 Z-1 F100\nG1 X20 Y0 F600\nG0 Z5\nM2\n")
+    program = load_toolpath(src)
+    lines = export_gcode(_fake_result(program), program).splitlines()
+    moves = [line.split(" (")[0] for line in lines if line[:1] == "G" and "G21" not in line]
+    assert moves[:3] == ["G0 Z5.00000", "G0 X0.00000 Y0.00000", "G1 Z-1.00000 F100.000"]
+
+
+def test_exports_of_a_result_that_is_not_ok_carry_a_warning(tmp_path):
+    from optimizer.export import not_ok_reason
+
+    src = tmp_path / "two.ngc"
+    src.write_text(TWO_CUTS)
+    program = load_toolpath(src)
+    assert not_ok_reason(_fake_result(program)) is None
+    bad = _fake_result(program, "solver_failed", "exceeds a limit 1.1x (a fine feature?)")
+    reason = not_ok_reason(bad)
+    assert reason == "solver_failed: segment 2: exceeds a limit 1.1x (a fine feature?)"
+    gcode = export_gcode(bad, program)
+    assert gcode.startswith("(WARNING: THIS RESULT IS NOT OK, DO NOT RUN IT UNCHECKED: status "
+                            "solver_failed: segment 2: exceeds a limit 1.1x [a fine feature?])")
+    out = tmp_path / "bad.ngc"
+    out.write_text(gcode)
+    assert load_toolpath(out).n_segments > 3  # still a program the reader takes
+    csv = export_csv(bad).splitlines()
+    assert csv[0].startswith("# WARNING") and csv[2] == "segment,t_s,x_mm,y_mm"
+    with pytest.raises(ValueError, match="the result has 3 segments, the toolpath 1"):
+        export_gcode(bad, load_toolpath(_one_line(tmp_path)))
+
+
+def _one_line(tmp_path):
+    path = tmp_path / "one.ngc"
+    path.write_text("G21\nG0 X0 Y0\nG1 X10 Y0 F600\nM2\n")
+    return path

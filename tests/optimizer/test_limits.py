@@ -55,3 +55,58 @@ def test_from_json_file(tmp_path):
         MachineLimits.from_json(latin)
     with pytest.raises(ProfileError):
         AxisLimits(v_max_mm_s=float("nan"))
+
+
+@pytest.mark.parametrize(
+    ("data", "field"),
+    [
+        ({"feed_max_mm_s": 1e-6}, "feed_max_mm_s"),
+        ({"all": {"a_max_mm_s2": 1e-3}}, "all.a_max_mm_s2"),
+        ({"x": {"v_max_mm_s": 1e9}}, "x.v_max_mm_s"),
+        ({"y": {"jerk_max_mm_s3": 0.5}}, "y.jerk_max_mm_s3"),
+    ],
+)
+def test_a_limits_file_keeps_within_the_rest_ranges(tmp_path, data, field):
+    """The ranges of LIMIT_RANGES (the REST schema's) apply to limits files, naming file
+    and field; a feed limit of 1e-6 mm/s planned days of 250 us samples (175 GiB)."""
+    import json
+
+    from optimizer.limits import LIMIT_RANGES
+
+    path = tmp_path / "lim.json"
+    path.write_text(json.dumps(data))
+    with pytest.raises(ProfileError) as err:
+        MachineLimits.from_json(path)
+    assert err.value.file == str(path) and err.value.field == field
+    lo, hi = LIMIT_RANGES[field.rsplit(".", 1)[-1]]
+    assert f"[{lo:g}, {hi:g}]" in str(err.value)
+    MachineLimits.from_dict(data)  # not a user's input (a stored result's scaled limits)
+
+
+@pytest.mark.parametrize("text", ['{"feed_max_mm_s": NaN}', '{"feed_max_mm_s": "fast"}',
+                                  '{"feed_max_mm_s": true}', '{"all": {"v_max_mm_s": NaN}}'])
+def test_bad_feed_limits_name_the_file(tmp_path, text):
+    path = tmp_path / "lim.json"
+    path.write_text(text)
+    with pytest.raises(ProfileError) as err:
+        MachineLimits.from_json(path)
+    assert str(err.value).startswith(f"{path}: ")
+    assert "feed_max_mm_s" in str(err.value) or "v_max_mm_s" in str(err.value)
+
+
+def test_fastest_feed_bounds_the_motion_time():
+    assert MachineLimits().fastest_feed_mm_s == pytest.approx(2500.0 * 2**0.5)
+    lim = MachineLimits.from_dict({"x": {"v_max_mm_s": 30.0}, "y": {"v_max_mm_s": 40.0}})
+    assert lim.fastest_feed_mm_s == pytest.approx(50.0)
+    assert MachineLimits(feed_max_mm_s=7.0).fastest_feed_mm_s == 7.0
+
+
+@pytest.mark.parametrize("value", [1e-9, 0.0, -1.0, 11.0, float("inf"), float("nan"), "0.1"])
+def test_tolerance_range_is_one_definition(value):
+    from optimizer.limits import TOLERANCE_RANGE_MM, check_tolerance_mm
+
+    assert TOLERANCE_RANGE_MM == (1e-4, 10.0)
+    with pytest.raises(ProfileError) as err:
+        check_tolerance_mm(value, field="--tolerance")
+    assert err.value.field == "--tolerance" and "[0.0001, 10]" in err.value.message
+    assert check_tolerance_mm(1e-4) == 1e-4 and check_tolerance_mm(10) == 10.0

@@ -125,3 +125,65 @@ def test_setpoints_refuse_profiles_past_the_end():
     c = circle(10.0)
     with pytest.raises(ProfileError, match="segment is"):
         axis_setpoints(c, TimedProfile(T, np.array([0.0, c.length + 1.0])))
+
+
+def test_unknown_keys_are_refused_naming_key_and_file(tmp_path):
+    from optimizer.profile import load_profiles
+
+    for text, key in (('{"s_mm": [0, 1, 2], "extra": 1}', "extra"),
+                      ('{"feed_table": {"s_mm": [0, 1], "feed_mm_s": [1, 0], "v": 2}}',
+                       "feed_table.v"),
+                      ('{"feed_table": {"s_mm": [0, 1], "feed_mm_s": [1, 0]}, "s_mm": [0]}',
+                       "s_mm")):
+        path = tmp_path / "p.json"
+        path.write_text(text)
+        with pytest.raises(ProfileError) as err:
+            load_profiles(path)
+        assert err.value.file == str(path) and err.value.field == key, str(err.value)
+        assert "unknown key" in err.value.message
+    # a result's profile carries t_s, feed_mm_s, x_mm, y_mm: accepted there
+    prof = TimedProfile(T, np.linspace(0.0, 1.0, 5))
+    full = {**prof.to_dict(), "t_s": prof.t_s.tolist(), "feed_mm_s": [0.0] * 5,
+            "x_mm": [0.0] * 5, "y_mm": [0.0] * 5}
+    path.write_text(json.dumps({"segments": [{"profile": full}, {"profile": full}]}))
+    assert load_profiles(path).n_profiles == 2
+    path.write_text(json.dumps({"status": "ok", "profile": full}))
+    assert load_profiles(path).profiles[0].n_samples == 5
+
+
+def test_a_profile_at_another_period_is_refused_naming_both(tmp_path):
+    """The model and the twin work at 250 us: a profile sampled every 10 ms was run as if
+    its samples were 250 us apart (0.1757 instead of 0.0324 mm predicted)."""
+    from optimizer.profile import load_profiles
+
+    path = tmp_path / "p.json"
+    path.write_text('{"sample_period_s": 0.01, "s_mm": [0, 1, 2]}')
+    with pytest.raises(ProfileError) as err:
+        load_profiles(path, sample_period_s=T, period_of="the model 'default'")
+    assert err.value.field == "sample_period_s" and err.value.file == str(path)
+    assert "0.01 s" in err.value.message and "0.00025 s" in err.value.message
+    assert "the model 'default'" in err.value.message
+    path.write_text('{"sample_period_s": 0.01, "feed_table": {"s_mm": [0, 5, 10], '
+                    '"feed_mm_s": [0, 50, 0]}}')
+    with pytest.raises(ProfileError, match="0.01 s, but the twin works at 0.00025 s"):
+        load_profiles(path, sample_period_s=T, period_of="the twin")
+    # a feed table without a period is timed at the one it is used at
+    path.write_text('{"feed_table": {"s_mm": [0, 5, 10], "feed_mm_s": [0, 50, 0]}}')
+    slow = load_profiles(path, sample_period_s=1e-3).profiles[0]
+    assert slow.sample_period_s == 1e-3
+    assert slow.duration_s == pytest.approx(0.4, abs=1e-3)
+    assert load_profiles(path).profiles[0].sample_period_s == T
+
+
+def test_load_profile_of_a_multi_segment_result_needs_the_segment(tmp_path):
+    from optimizer.profile import load_profiles
+
+    prof = TimedProfile(T, np.linspace(0.0, 1.0, 11))
+    path = tmp_path / "m.json"
+    path.write_text(json.dumps({"segments": [{"profile": prof.to_dict()}] * 3}))
+    with pytest.raises(ProfileError, match="the result has 3 segments: choose one"):
+        load_profile(path)
+    found = load_profiles(path)
+    assert found.from_result and found.n_profiles == 3
+    path.write_text(json.dumps({"segments": [{"profile": prof.to_dict()}]}))
+    assert load_profile(path).n_samples == 11

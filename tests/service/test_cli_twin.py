@@ -220,3 +220,135 @@ def test_plot_optimization_of_a_solver_failed_segment(tmp_path, monkeypatch):
     png = plot_optimization(program=program, result=result, limits=MachineLimits(),
                             out_dir=tmp_path, twin=False)
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 50_000
+
+
+#: Three short cutting segments (two lines and an arc) with retracts between them.
+THREE_CUTS = ("G21 G90 G17\nG0 Z5\nG0 X100 Y100\nG1 Z-1 F100\nG1 X130 Y110 F1200\n"
+              "G0 Z5\nG0 X150 Y110\nG1 Z-1 F100\nG1 X170 Y120\nG2 X190 Y120 I10 J0\nG0 Z5\nM2\n")
+
+
+@pytest.fixture
+def three_cuts(tmp_path) -> tuple[Path, Path]:
+    """The toolpath and a whole result file of it: a feed table per segment."""
+    from optimizer.formats import load_toolpath
+    from optimizer.profile import profile_from_feed_table
+
+    path = tmp_path / "three.ngc"
+    path.write_text(THREE_CUTS)
+    segments = []
+    for k, seg in enumerate(load_toolpath(path).segments):
+        L = seg.curve.length
+        prof = profile_from_feed_table(np.array([0.0, L / 2, L]),
+                                       np.array([0.0, 10.0 + 5.0 * k, 0.0]))
+        segments.append({"index": k, "profile": prof.to_dict()})
+    result = tmp_path / "result.json"
+    result.write_text(json.dumps({"status": "ok", "segments": segments}))
+    return path, result
+
+
+def test_simulate_a_whole_result_runs_every_segment(three_cuts, tmp_path):
+    """A multi-segment result ran segment 0 only, and did not say so."""
+    path, result = three_cuts
+    whole = _ok(["simulate", str(path), "--profile", str(result), "--out",
+                 str(tmp_path / "t.parquet")])
+    assert whole["n_segments"] == 3 and [s["segment"] for s in whole["segments"]] == [0, 1, 2]
+    singles = [_ok(["simulate", str(path), "--profile", str(result), "--segment", str(k)])
+               for k in range(3)]
+    for one, entry in zip(singles, whole["segments"], strict=True):
+        assert one["max_contour_error_mm"] == entry["max_contour_error_mm"]
+        assert one["samples"] == entry["samples"]
+    assert whole["max_contour_error_mm"] == max(s["max_contour_error_mm"] for s in singles)
+    assert whole["duration_s"] == pytest.approx(sum(s["duration_s"] for s in singles))
+    assert whole["samples"] == sum(s["samples"] for s in singles)
+    for k in range(3):
+        assert read_trace(tmp_path / f"t.seg{k}.parquet").n_samples == singles[k]["samples"]
+
+
+def test_a_bare_profile_on_several_segments_needs_the_segment(three_cuts, tmp_path):
+    path, result = three_cuts
+    bare = tmp_path / "bare.json"
+    bare.write_text(json.dumps(json.loads(result.read_text())["segments"][1]["profile"]))
+    for command in ("simulate", "predict"):
+        _fails([command, str(path), "--profile", str(bare)], "--segment", "3 cutting segments")
+        _fails([command, str(path), "--profile", str(result), "--segment", "5"], "segment 5")
+    assert _ok(["simulate", str(path), "--profile", str(bare), "--segment", "1"])["segment"] == 1
+    other = tmp_path / "other.ngc"
+    other.write_text("G21\nG0 X0 Y0\nG1 X10 Y0 F600\nG1 X10 Y10\nM2\n")
+    _fails(["simulate", str(other), "--profile", str(result)],
+           "the result has 3 segment(s) but", "--segment")
+
+
+def test_predict_a_whole_result_and_its_limits(three_cuts, tmp_path):
+    path, result = three_cuts
+    out = tmp_path / "e.csv"
+    whole = _ok(["predict", str(path), "--profile", str(result), "--out", str(out)])
+    assert whole["n_segments"] == 3 and len(whole["segments"]) == 3
+    assert whole["within_limits"] is True and whole["warnings"] == []
+    assert whole["max_contour_error_mm"] == max(
+        s["max_contour_error_mm"] for s in whole["segments"])
+    report = whole["segments"][2]["limits"]
+    assert report["within_limits"] and 0.0 < report["max_limit_ratio"] <= 1.0
+    assert report["limit"] in ("velocity", "acceleration", "jerk")
+    rows = out.read_text().splitlines()
+    assert rows[0].replace('"', "") == "segment,t_s,ex_mm,ey_mm,contour_mm"
+    assert len(rows) == 1 + whole["samples"]
+
+
+def test_predict_says_when_a_profile_is_beyond_the_limits(tmp_path):
+    """100 mm in one sample (ex -650 mm predicted) was reported without a word."""
+    path = tmp_path / "line.ngc"
+    path.write_text("G21 G17\nG0 X0 Y0\nG1 X100 Y0 F3000\nM2\n")
+    prof = tmp_path / "jump.json"
+    prof.write_text('{"s_mm": [0, 0, 100, 100]}')
+    result = runner.invoke(app, ["predict", str(path), "--profile", str(prof), "--out",
+                                 str(tmp_path / "e.csv")])
+    assert result.exit_code == 0, result.output
+    summary = json.loads(result.stdout)
+    assert summary["within_limits"] is False
+    report = summary["limits"]
+    assert report["max_limit_ratio"] > 1e6 and report["at_s_mm"] == 100.0
+    assert report["reached"]["v_max_mm_s"][0] == pytest.approx(100.0 / 250e-6)
+    assert "outside anything the model was trained on" in result.stderr
+    assert summary["warnings"] == [result.stderr.strip().removeprefix("warning: ")]
+
+
+@pytest.mark.parametrize("command", ["predict", "simulate"])
+def test_profiles_at_another_period_or_with_unknown_keys_are_refused(tmp_path, command):
+    """The model and the twin work at 250 us: a 10 ms feed table gave 0.1757 mm predicted
+    instead of 0.0324 mm (the twin 9.455 mm)."""
+    path = TOOLPATHS / "g5_nurbs-xy.ngc"
+    prof = tmp_path / "p.json"
+    prof.write_text(json.dumps({"sample_period_s": 0.01, "feed_table": {
+        "s_mm": [0.0, 2.0, 4.0], "feed_mm_s": [0.0, 10.0, 0.0]}}))
+    _fails([command, str(path), "--profile", str(prof)],
+           f"{prof}: sample_period_s: is 0.01 s, but the ", "works at 0.00025 s")
+    prof.write_text('{"sample_period_s": 0.01, "s_mm": [0, 1, 2]}')
+    _fails([command, str(path), "--profile", str(prof)], "sample_period_s", "0.01 s",
+           "0.00025 s")
+    prof.write_text('{"s_mm": [0, 1, 2], "extra": 1}')
+    _fails([command, str(path), "--profile", str(prof)], f"{prof}: extra: unknown key")
+    prof.write_text(json.dumps({"sample_period_s": 0.00025, "feed_table": {
+        "s_mm": [0.0, 2.0, 4.0], "feed_mm_s": [0.0, 10.0, 0.0]}}))
+    _ok([command, str(path), "--profile", str(prof)] + (
+        ["--out", str(tmp_path / "e.csv")] if command == "predict" else []))
+    prof.write_text('{"s_mm": [0, 1, 20]}')
+    _fails([command, str(path), "--profile", str(prof)],
+           f"{prof}: segment 0: s_mm spans [0, 20] mm but the segment is")
+
+
+def test_rest_predict_reads_at_the_models_period_and_reports_the_limits():
+    """``POST /v1/predict`` goes through service.engine.predict: the same checks."""
+    from models.errors import ContourfeedError
+    from service import engine
+
+    toolpath = {"format": "gcode", "text": "G21 G17\nG0 X0 Y0\nG1 X100 Y0 F3000\nM2\n"}
+    with pytest.raises(ContourfeedError) as err:
+        engine.predict({"toolpath": toolpath, "profiles": [
+            {"sample_period_s": 0.01, "feed_table": {"s_mm": [0, 50, 100],
+                                                     "feed_mm_s": [0, 200, 0]}}]})
+    assert err.value.field == "sample_period_s" and err.value.file == "profiles[0]"
+    assert "0.01 s" in err.value.message and "0.00025 s" in err.value.message
+    answer = engine.predict({"toolpath": toolpath, "profiles": [
+        {"sample_period_s": 0.00025, "s_mm": [0, 0, 100, 100]}]})
+    assert answer["within_limits"] is False and len(answer["warnings"]) == 1
+    assert answer["segments"][0]["limits"]["max_limit_ratio"] > 1e6

@@ -1,0 +1,84 @@
+"""The profiles ``simulate`` and ``predict`` run: one segment's, or every segment's."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from optimizer.errors import ProfileError
+from optimizer.profile import TimedProfile, load_profiles
+from optimizer.verify import pick_segment
+
+__all__ = ["SegmentRun", "segment_runs"]
+
+
+@dataclass(frozen=True)
+class SegmentRun:
+    """One cutting segment to run: its index in the toolpath, curve and profile."""
+
+    index: int
+    curve: Any
+    profile: TimedProfile
+
+
+def segment_runs(
+    program: Any,
+    path: Path,
+    profile_path: Path,
+    segment: int | None,
+    *,
+    sample_period_s: float,
+    period_of: str,
+) -> list[SegmentRun]:
+    """The segments a ``--profile`` file runs on PATH.
+
+    A whole result (``{"segments": [...]}``) runs every segment, each on its
+    own curve, unless ``segment`` picks one; a bare profile (or feed table)
+    belongs to one segment: ``segment``, which may be left out only when PATH
+    has a single cutting segment. Profiles are read at ``sample_period_s``
+    (the model's or the twin's; another stated period is refused).
+
+    Raises
+    ------
+    ProfileError, ToolpathError
+        A usage error naming the file and the option.
+    """
+    runs = _runs(program, path, profile_path, segment, sample_period_s, period_of)
+    for run in runs:
+        try:
+            run.profile.check_within(float(run.curve.length))
+        except ProfileError as err:
+            raise ProfileError(f"segment {run.index}: {err.message}",
+                               file=str(profile_path)) from None
+    return runs
+
+
+def _runs(program: Any, path: Path, profile_path: Path, segment: int | None,
+          sample_period_s: float, period_of: str) -> list[SegmentRun]:
+    found = load_profiles(profile_path, sample_period_s=sample_period_s, period_of=period_of)
+    n_path = len(program.segments)
+    if found.from_result:
+        if segment is not None:
+            pick_segment(program, segment, source=str(path))
+            if not 0 <= segment < found.n_profiles:
+                raise ProfileError(f"segment {segment} does not exist (the file has "
+                                   f"{found.n_profiles})", file=found.path, field="--segment")
+            return [SegmentRun(segment, program.segments[segment].curve,
+                               found.profiles[segment])]
+        if found.n_profiles != n_path:
+            raise ProfileError(
+                f"the result has {found.n_profiles} segment(s) but {path} has {n_path}: is it "
+                "the result of this toolpath? (--segment K runs one)", file=found.path)
+        return [SegmentRun(k, seg.curve, prof)
+                for k, (seg, prof) in enumerate(zip(program.segments, found.profiles,
+                                                    strict=True))]
+    if segment is None:
+        if n_path != 1:
+            raise ProfileError(
+                f"{path} has {n_path} cutting segments and the file holds one profile: say "
+                f"which segment it belongs to with --segment K (0..{n_path - 1})",
+                file=found.path, field="--segment")
+        segment = 0
+    curve = pick_segment(program, segment, source=str(path))
+    return [SegmentRun(segment, curve, found.profiles[0])]
