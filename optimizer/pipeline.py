@@ -154,8 +154,11 @@ MIN_FEED_CAP_PER_V_MAX = 1e-3
 
 
 def min_feed_cap_mm_s(limits: MachineLimits) -> float:
-    """The first pass's floor on the feed cap under ``limits``, mm/s."""
+    """The first pass's floor on the feed cap under ``limits``, mm/s (a feed limit counts
+    as a velocity limit: under 0.02 mm/s a 1 mm/s floor could never hold it)."""
     v = min(ax.v_max_mm_s for ax in limits.axes)
+    if limits.feed_max_mm_s is not None:
+        v = min(v, limits.feed_max_mm_s)
     return min(MIN_FEED_CAP_MM_S, MIN_FEED_CAP_PER_V_MAX * v)
 #: Relative slack of the finite-difference limit check (rounding only).
 LIMIT_RTOL = 1e-9

@@ -593,3 +593,14 @@ def test_programmed_feed_caps_each_segment_at_its_f_word(model):
     assert second.cycle_time_s == free.segments[1].cycle_time_s
     assert free.segments[0].profile.timed.feed_mm_s.max() > 100.0
     assert first.cycle_time_s > 5.0 * free.segments[0].cycle_time_s
+
+
+def test_a_feed_limit_below_the_cap_floor_is_held(model):
+    """The first pass's floor on the cap (1 mm/s at the default limits) follows a feed
+    limit below it: at 0.02 mm/s g5_nurbs-xy ended solver_failed ("exceeds a limit 1x")."""
+    line = line_nurbs((100.0, 100.0), (100.5, 100.2))
+    limits = MachineLimits(feed_max_mm_s=0.05)
+    res = optimize_segment(line, 0.05, limits, model, margin_mm=0.001, use_nlp=False)
+    assert res.status is ResultStatus.OK, res.message
+    assert res.profile.timed.feed_mm_s.max() <= 0.05 * (1 + 1e-9)
+    assert res.cycle_time_s >= line.length / 0.05
