@@ -14,9 +14,14 @@ the arc length anywhere inside the piece:
 using :math:`\\int_{-1}^{x} P_k = (P_{k+1} - P_{k-1}) / (2k + 1)`. A piece is
 accepted when the last Legendre coefficients of the speed are below
 ``rel_tol`` times the mean speed (the spectral tail bounds the interpolation
-error); otherwise it is halved (adaptive refinement, depth first in compiled
-code; needed near zero-speed points and on strongly rational spans). A 50-segment
-path builds in about 10 ms (``bench/bench_geometry.py``).
+error), or when they are at the rounding noise of the speed samples (a bound
+from the magnitudes behind the span's coefficients, ``Nurbs._poly_magnitude``,
+and the rounding of the nodes: halving cannot remove noise, and without this
+far-off coordinates or extreme weights refined to depth 40 everywhere);
+otherwise it is halved (adaptive refinement, depth first in compiled code;
+needed near zero-speed points and on strongly rational spans). A knot span
+gets at most 2048 pieces, so time and memory are bounded for any curve. A
+50-segment path builds in about 10 ms (``bench/bench_geometry.py``).
 
 The inverse u(s) first locates the piece in the monotone table of piece
 boundaries ``(s_j, u_j)``, starts from the linear interpolant between them,
@@ -46,6 +51,7 @@ import numpy as np
 from numba import njit
 from numpy.typing import ArrayLike
 
+from optimizer.errors import ToolpathError
 from optimizer.nurbs import _binomials, _eval_point_on
 
 if TYPE_CHECKING:
@@ -56,6 +62,9 @@ __all__ = ["ArcLengthTable"]
 logger = logging.getLogger(__name__)
 
 _MAX_DEPTH = 40
+#: Hard bound of the pieces of one knot span: bounded time and memory whatever the
+#: curve (the shared sample programs need at most 26; a zero-speed point about 80).
+_MAX_SPAN_PIECES = 2048
 
 
 _K = np.arange(1, 64, dtype=float)
@@ -171,15 +180,54 @@ def _u_of_s(u_brk: np.ndarray, s_brk: np.ndarray, anti: np.ndarray, speed: np.nd
 
 
 @njit(cache=True, nogil=True)
-def _refine(brk: np.ndarray, coef: np.ndarray, nodes: np.ndarray, transform: np.ndarray,
-            rel_tol: float, max_depth: int, out_lo: np.ndarray, out_hi: np.ndarray,
-            out_c: np.ndarray) -> int:
+def _speed_noise(brk: np.ndarray, mag: np.ndarray, j: int, u: float, hom: np.ndarray,
+                 out: np.ndarray) -> float:  # pragma: no cover - compiled
+    """Bound of the rounding error of |C'(u)| as :func:`_eval_point_on` computes it.
+
+    ``hom``/``out`` hold that evaluation (order 1) at ``u`` on piece ``j``;
+    ``mag`` is ``Nurbs._poly_magnitude``. The homogeneous values carry errors
+    of about ``gamma * M`` (``M``: the Horner sum of the magnitudes), and the
+    quotient rule C' = (A' - w' C) / w passes them on.
+    """
+    p = mag.shape[1] - 1
+    dim = mag.shape[2] - 1
+    h = brk[j + 1] - brk[j]
+    x = abs((u - brk[j]) / h)
+    gamma = (p + 2) * 2.220446049250313e-16
+    m0 = np.empty(dim + 1)
+    m1 = np.empty(dim + 1)
+    for c in range(dim + 1):
+        v0 = mag[j, p, c]
+        v1 = 0.0
+        for i in range(p - 1, -1, -1):
+            v1 = v1 * x + v0
+            v0 = v0 * x + mag[j, i, c]
+        m0[c] = gamma * v0
+        m1[c] = gamma * v1 / h
+    inv_w = 1.0 / abs(hom[0, dim])
+    dw1 = abs(hom[1, dim])
+    total = 0.0
+    for c in range(dim):
+        err0 = (m0[c] + abs(out[0, c]) * m0[dim]) * inv_w
+        err1 = (m1[c] + abs(out[0, c]) * m1[dim] + dw1 * err0) * inv_w
+        total += err1 * err1
+    return math.sqrt(total)
+
+
+@njit(cache=True, nogil=True)
+def _refine(brk: np.ndarray, coef: np.ndarray, mag: np.ndarray, nodes: np.ndarray,
+            transform: np.ndarray, rel_tol: float, max_depth: int, max_span_pieces: int,
+            out_lo: np.ndarray, out_hi: np.ndarray, out_c: np.ndarray) -> int:
     """Adaptive Legendre pieces of the speed |C'| on every knot span (depth first).
 
-    Writes sorted pieces into ``out_*`` and returns their count, or -1 when the
-    buffers are too small. A piece is accepted when the largest of its last
-    three Legendre coefficients is <= ``rel_tol`` * |c_0|, or contributes less
-    than 1e-15 of the total length, or after ``max_depth`` halvings.
+    Writes sorted pieces into ``out_*`` and returns their count; -1 when the
+    buffers are too small, ``-2 - j`` when knot span ``j`` needs more than
+    ``max_span_pieces`` pieces. A piece is accepted when the largest of its
+    last three Legendre coefficients is <= ``rel_tol`` * |c_0| or at the
+    rounding noise of the speed samples (the bound of :func:`_speed_noise`
+    plus the speed's slope times the rounding of the nodes: halving cannot
+    remove noise), or contributes less than 1e-15 of the total length, or
+    after ``max_depth`` halvings.
     """  # pragma: no cover - compiled
     m = nodes.shape[0]
     dim = coef.shape[2] - 1
@@ -207,6 +255,7 @@ def _refine(brk: np.ndarray, coef: np.ndarray, nodes: np.ndarray, transform: np.
     stack_depth = np.empty(max_depth + 2, dtype=np.int64)
     count = 0
     for j in range(n_spans):
+        span_start = count
         stack_lo[0] = brk[j]
         stack_hi[0] = brk[j + 1]
         stack_depth[0] = 0
@@ -218,19 +267,31 @@ def _refine(brk: np.ndarray, coef: np.ndarray, nodes: np.ndarray, transform: np.
             depth = stack_depth[top]
             mid = 0.5 * (lo + hi)
             half = 0.5 * (hi - lo)
+            noise = 0.0
             for i in range(m):
-                _eval_point_on(brk, coef, j, mid + half * nodes[i], 1, hom, binom, out)
+                ui = mid + half * nodes[i]
+                _eval_point_on(brk, coef, j, ui, 1, hom, binom, out)
                 sp = 0.0
                 for d in range(dim):
                     sp += out[1, d] * out[1, d]
                 speed[i] = math.sqrt(sp)
+                noise = max(noise, _speed_noise(brk, mag, j, ui, hom, out))
+            # the nodes themselves are rounded to the spacing of floats near u
+            slope = 0.0
+            for i in range(m - 1):
+                du = half * (nodes[i + 1] - nodes[i])
+                slope = max(slope, abs(speed[i + 1] - speed[i]) / du)
+            noise += slope * 2.220446049250313e-16 * max(abs(lo), abs(hi))
             for k in range(m):
                 acc = 0.0
                 for i in range(m):
                     acc += transform[k, i] * speed[i]
                 c[k] = acc
             tail = max(abs(c[m - 1]), abs(c[m - 2]), abs(c[m - 3]))
-            if tail <= rel_tol * abs(c[0]) or tail * 2.0 * half <= abs_tol or depth >= max_depth:
+            if (tail <= max(rel_tol * abs(c[0]), noise) or tail * 2.0 * half <= abs_tol
+                    or depth >= max_depth):
+                if count - span_start >= max_span_pieces:
+                    return -2 - j
                 if count >= out_lo.shape[0]:
                     return -1
                 out_lo[count] = lo
@@ -279,6 +340,12 @@ class ArcLengthTable:
     n_nodes : int, default 16
         Gauss-Legendre nodes (and series length) per piece.
 
+    Raises
+    ------
+    ToolpathError
+        When a knot span needs more than 2048 pieces (a curve too degenerate
+        to resolve in floating point).
+
     Attributes
     ----------
     length_mm : float
@@ -296,16 +363,28 @@ class ArcLengthTable:
         nodes, transform = _gauss_legendre_transform(n_nodes)
 
         brk, coef = curve._poly
-        capacity = 32 * (brk.size - 1)
+        n_spans = brk.size - 1
+        limit = _MAX_SPAN_PIECES * n_spans  # the refinement never writes more
+        capacity = min(32 * n_spans, limit)
         while True:
             lo = np.empty(capacity)
             hi = np.empty(capacity)
             coeffs = np.empty((capacity, n_nodes))
-            count = _refine(brk, coef, nodes, transform, rel_tol,
-                            _MAX_DEPTH, lo, hi, coeffs)
-            if count >= 0:
+            count = _refine(brk, coef, curve._poly_magnitude, nodes, transform, rel_tol,
+                            _MAX_DEPTH, _MAX_SPAN_PIECES, lo, hi, coeffs)
+            if count >= 0 or (count == -1 and capacity == limit):
                 break
-            capacity *= 8
+            if count == -1:
+                capacity = min(8 * capacity, limit)
+                continue
+            j = -2 - count
+            raise ToolpathError(
+                f"the arc length cannot be resolved: knot span {j} "
+                f"[{brk[j]:.6g}, {brk[j + 1]:.6g}] needs more than {_MAX_SPAN_PIECES} pieces "
+                "(the speed varies too sharply; are weights or coordinates extreme?)"
+            )
+        if count < 0:  # pragma: no cover - the per-span bound keeps count <= limit
+            raise RuntimeError("arc-length buffer overflow")
         lo, hi, coeffs = lo[:count], hi[:count], coeffs[:count]
 
         # antiderivative series g with G(-1) = 0, one degree higher

@@ -73,6 +73,12 @@ logger = logging.getLogger(__name__)
 #: Largest derivative order the compiled kernels accept (A2.3 works for any
 #: order; this bounds the scratch arrays).
 MAX_DERIVATIVE_ORDER = 12
+#: Largest degree accepted. Each span is evaluated in the power basis, whose
+#: rounding error grows about 3x per degree: against exact (de Casteljau)
+#: evaluation a rational Bezier of degree 15 is within 1e-9 of its coordinate
+#: magnitude (C' within 1e-6 relative), degree 16 already above 1e-9 and degree
+#: 24 about 1e-5 (``tests/optimizer/test_nurbs.py``).
+MAX_DEGREE = 15
 
 
 # --------------------------------------------------------------------------
@@ -152,7 +158,7 @@ def _ders_basis(span: int, u: float, p: int, nd: int, knots: np.ndarray, ndu: np
                 d += a[s2, k] * ndu[r, pk]
             ders[k, r] = d
             s1, s2 = s2, s1
-    fac = p
+    fac = float(p)  # p! / (p - k)!: an int64 overflows from p = 21 on
     for k in range(1, ndp + 1):
         for j in range(p + 1):
             ders[k, j] *= fac
@@ -351,9 +357,13 @@ def _eval_many_order3(brk: np.ndarray, coef: np.ndarray, u: np.ndarray, nd: int,
 
 @njit(cache=True, nogil=True)
 def _eval_homogeneous_many(knots: np.ndarray, cw: np.ndarray, p: int, first: int, last: int,
-                           u: np.ndarray, nd: int,
-                           result: np.ndarray) -> None:  # pragma: no cover - compiled
-    """Homogeneous derivatives A^(k), w^(k) (k <= nd) at every ``u[i]`` into (nd+1, N, D)."""
+                           u: np.ndarray, nd: int, result: np.ndarray,
+                           absolute: bool = False) -> None:  # pragma: no cover - compiled
+    """Homogeneous derivatives A^(k), w^(k) (k <= nd) at every ``u[i]`` into (nd+1, N, D).
+
+    With ``absolute`` the sums of ``|N_j^(k)| |cw_j|`` instead: the magnitude of
+    the terms summed, which scales the rounding error of the derivatives.
+    """
     ndu, left, right, a, bders = _make_scratch(p, nd)
     dim_h = cw.shape[1]
     for i in range(u.shape[0]):
@@ -364,7 +374,10 @@ def _eval_homogeneous_many(knots: np.ndarray, cw: np.ndarray, p: int, first: int
             for c in range(dim_h):
                 s = 0.0
                 for j in range(p + 1):
-                    s += bders[k, j] * cw[base + j, c]
+                    if absolute:
+                        s += abs(bders[k, j]) * abs(cw[base + j, c])
+                    else:
+                        s += bders[k, j] * cw[base + j, c]
                 result[k, i, c] = s
 
 
@@ -432,9 +445,9 @@ def _validate(control_points: ArrayLike, degree: int, weights: ArrayLike | None,
         raise ToolpathError(f"degree must be an integer >= 1, got {degree!r}", field="degree")
     if p < 1:
         raise ToolpathError(f"degree must be >= 1, got {p}", field="degree")
-    if p > MAX_DERIVATIVE_ORDER * 2:
-        raise ToolpathError(f"degree must be <= {MAX_DERIVATIVE_ORDER * 2}, got {p}",
-                            field="degree")
+    if p > MAX_DEGREE:
+        raise ToolpathError(f"degree must be <= {MAX_DEGREE} (higher degrees cannot be "
+                            f"evaluated accurately), got {p}", field="degree")
 
     cp = _as_float_array(control_points, "control_points")
     if cp.ndim != 2 or cp.shape[1] not in (2, 3):
@@ -500,6 +513,18 @@ def _validate(control_points: ArrayLike, degree: int, weights: ArrayLike | None,
             raise ToolpathError(
                 f"empty parameter domain (knots[{p}]={_fmt(t[p])} must be < "
                 f"knots[{n}]={_fmt(t[n])})",
+                field="knots",
+            )
+        # each span's polynomial is scaled by its width**i (i <= max(p, 3))
+        h = np.diff(t[p:n + 1])
+        h = h[h > 0]
+        with np.errstate(over="ignore", under="ignore"):
+            scaled = h ** max(p, 3)
+        bad = np.flatnonzero(~(np.isfinite(scaled) & (scaled >= np.finfo(float).tiny)))
+        if bad.size:
+            raise ToolpathError(
+                f"a knot span {_fmt(h[bad[0]])} wide cannot be evaluated in floating point "
+                f"(its width**{max(p, 3)} under- or overflows); rescale the knots",
                 field="knots",
             )
     return cp, p, w, t
@@ -653,13 +678,28 @@ class Nurbs:
         from the exact B-spline derivatives (A2.3) at the span start.
         """
         brk = np.ascontiguousarray(self.spans)
+        return _readonly(brk), self._span_polynomials(brk, absolute=False)
+
+    @cached_property
+    def _poly_magnitude(self) -> np.ndarray:
+        """Magnitudes behind :attr:`_poly`'s coefficients, shape (m, p+1, D).
+
+        ``h**i / i! * sum_j |N_j^(i)(brk[k])| |cw_j|`` on span k: at least
+        ``|coef|``, and what the coefficients' rounding errors scale with (so
+        :mod:`optimizer.arclength` can tell rounding noise from shape).
+        """
+        return self._span_polynomials(self._poly[0], absolute=True)
+
+    def _span_polynomials(self, brk: np.ndarray, absolute: bool) -> np.ndarray:
         p = self._p
-        hd = self.homogeneous_derivatives(brk[:-1], order=p)  # (p+1, m, D)
+        flat = np.ascontiguousarray(brk[:-1])
+        hd = np.empty((p + 1, flat.shape[0], self.dim + 1))  # (p+1, m, D)
+        _eval_homogeneous_many(self._knots, self._cw, p, self._first, self._last, flat, p, hd,
+                               absolute)
         h = np.diff(brk)
         fact = np.array([float(math.factorial(i)) for i in range(p + 1)])
         powers = h[None, :] ** np.arange(p + 1)[:, None] / fact[:, None]  # (p+1, m)
-        coef = np.ascontiguousarray(np.transpose(hd * powers[:, :, None], (1, 0, 2)))
-        return _readonly(brk), _readonly(coef)
+        return _readonly(np.transpose(hd * powers[:, :, None], (1, 0, 2)))
 
     # -- basic data --------------------------------------------------------
     @property

@@ -22,6 +22,7 @@ import numpy as np
 
 from optimizer.errors import ToolpathError
 from optimizer.examples import arc_nurbs, line_nurbs
+from optimizer.formats.bounds import coordinate_problem, weight_ratio_problem, zero_length_problem
 from optimizer.nurbs import Nurbs
 from optimizer.program import Program, RapidMove, Segment
 
@@ -62,7 +63,12 @@ class _Reader:
         if np.ptp(pts[:, 2]) > 1e-9 * max(1.0, float(np.max(np.abs(pts)))):
             raise self.fail("leaves the XY plane (Z varies); only planar XY paths are "
                             "supported", entity)
-        return pts[:, :2] * self.scale
+        xy = pts[:, :2] * self.scale
+        i, j = np.unravel_index(int(np.argmax(np.abs(xy))), xy.shape)
+        problem = coordinate_problem(float(xy[i, j]))
+        if problem:
+            raise self.fail(f"point {i}: {problem}", entity)
+        return xy
 
     def check_extrusion(self, entity: Any) -> float:
         """+1 for the normal OCS (0, 0, 1), -1 for a mirrored one (0, 0, -1)."""
@@ -73,7 +79,10 @@ class _Reader:
                             f"{ex.round(6).tolist()})", entity)
         return 1.0 if ex[2] > 0 else -1.0
 
-    def add(self, curve: Nurbs, kind: str) -> None:
+    def add(self, curve: Nurbs, kind: str, entity: Any) -> None:
+        problem = zero_length_problem(curve, len(self.segments))
+        if problem:
+            raise self.fail(problem, entity)
         u0, u1 = curve.domain
         start, end = curve(u0), curve(u1)
         if self.last_end is not None and np.hypot(*(start - self.last_end)) > JOIN_TOLERANCE_MM:
@@ -95,7 +104,7 @@ class _Reader:
                               radius_tolerance_mm=1e-6 * max(1.0, float(np.max(np.abs(center)))))
         except ToolpathError as err:
             raise self.fail(err.message, entity, err.field) from None
-        self.add(curve, "arc")
+        self.add(curve, "arc", entity)
 
     # -- entities
     def spline(self, e: Any) -> None:
@@ -118,6 +127,10 @@ class _Reader:
             raise self.fail(f"cannot be read ({exc})", e) from None
         if weights is not None and weights.size == 0:
             weights = None
+        if weights is not None and weights.size == cp.shape[0] and np.all(weights > 0):
+            spread = weight_ratio_problem(weights)
+            if spread:
+                raise self.fail(spread[1], e, f"weights[{spread[0]}]")
         xy = self.xy(e, cp)
         curve = self.nurbs(e, xy, degree, weights=weights, knots=knots)
         if e.closed:
@@ -126,14 +139,14 @@ class _Reader:
             if gap > JOIN_TOLERANCE_MM * max(1.0, float(np.max(np.abs(xy)))):
                 raise self.fail(f"is flagged closed but its control points and knots do not "
                                 f"close the curve (gap {gap:.3g} mm)", e)
-        self.add(curve, "nurbs")
+        self.add(curve, "nurbs", e)
 
     def line(self, e: Any) -> None:
         pts = self.xy(e, [e.dxf.start, e.dxf.end])
         if np.array_equal(pts[0], pts[1]):
             logger.info("%s: LINE %s has zero length, skipped", self.name, e.dxf.handle)
             return
-        self.add(line_nurbs(pts[0], pts[1]), "line")
+        self.add(line_nurbs(pts[0], pts[1]), "line", e)
 
     def arc_entity(self, e: Any) -> None:
         sign = self.check_extrusion(e)
@@ -176,7 +189,7 @@ class _Reader:
                 continue
             p = self.xy(e, [ocs.to_wcs((x0, y0, z)), ocs.to_wcs((x1, y1, z))])
             if bulge == 0:
-                self.add(line_nurbs(p[0], p[1]), "line")
+                self.add(line_nurbs(p[0], p[1]), "line", e)
                 continue
             center_ocs, _, _, _ = bulge_to_arc((x0, y0), (x1, y1), bulge)
             c = self.xy(e, [ocs.to_wcs((center_ocs[0], center_ocs[1], z))])[0]

@@ -45,6 +45,12 @@ import numpy as np
 
 from optimizer.errors import ToolpathError
 from optimizer.examples import arc_nurbs, line_nurbs
+from optimizer.formats.bounds import (
+    MAX_DEGREE,
+    coordinate_problem,
+    weight_ratio_problem,
+    zero_length_problem,
+)
 from optimizer.nurbs import Nurbs
 from optimizer.program import Program, RapidMove, Segment
 
@@ -435,6 +441,7 @@ class _G5Block:
     points: list[tuple[float, float, float]]
     order: int = 3
     feed: float | None = None
+    lines: list[int] = field(default_factory=list)  # the line of each point
 
 
 @dataclass
@@ -652,7 +659,19 @@ class _Interpreter:
             if a in b.words:
                 v = b.words[a] * self.scale
                 out[k] = v if self.absolute else out[k] + v
+                self.check_coordinate(out[k], a)
         return out
+
+    def check_coordinate(self, value_mm: float, letter: str) -> None:
+        problem = coordinate_problem(value_mm)
+        if problem:
+            self.fail(problem, field=letter)
+
+    def check_weights(self, weights: list[float], lines: list[int], letter: str) -> None:
+        spread = weight_ratio_problem(weights)
+        if spread:
+            i, message = spread
+            self.fail(f"NURBS block: {message}", line=lines[i], field=letter)
 
     def need_feed(self, what: str) -> float:
         if self.feed is None or self.feed <= 0:
@@ -715,6 +734,7 @@ class _Interpreter:
         start = np.array(self.pos[:2])
         stop = np.array(end[:2])
         if "R" in w:
+            self.check_coordinate(w["R"] * self.scale, "R")
             center = self.arc_center_r(start, stop, w["R"] * self.scale, clockwise)
         else:
             if self.arc_absolute and ("I" not in w or "J" not in w):
@@ -723,6 +743,8 @@ class _Interpreter:
                           field=missing)
             ij = np.array([w.get("I", 0.0), w.get("J", 0.0)]) * self.scale
             center = ij if self.arc_absolute else start + ij
+            for letter, value in zip("IJ", center, strict=True):
+                self.check_coordinate(float(value), letter)
             center = self.checked_center(start, stop, center)
         self.note_unknown_start()
         try:
@@ -781,6 +803,9 @@ class _Interpreter:
         return np.asarray(mid + offset * np.array([math.cos(theta), math.sin(theta)]))
 
     def add_segment(self, curve: Nurbs, kind: str, feed: float | None, line: int) -> None:
+        problem = zero_length_problem(curve, len(self.segments))
+        if problem:
+            self.fail(problem, line=line)
         self.segments.append(Segment(curve, kind=kind, feed_mm_min=feed, source_line=line))
 
     # -- G5.2 / G5.3
@@ -805,7 +830,7 @@ class _Interpreter:
         # its weight is P only when the G5.2 line has no X/Y.
         first_w = w["P"] if (not has_x and "P" in w and w["P"] > 0) else 1.0
         self.note_unknown_start()
-        self.g5 = _G5Block(self.line, [(self.pos[0], self.pos[1], first_w)])
+        self.g5 = _G5Block(self.line, [(self.pos[0], self.pos[1], first_w)], lines=[self.line])
         self.g5_order(b)
         if has_x:
             self.g5_push(b)
@@ -819,6 +844,10 @@ class _Interpreter:
             order = b.words["L"]
             if order != round(order) or order < 1:
                 self.fail(f"order L must be a positive integer, got L{order:g}", field="L")
+            if order - 1 > MAX_DEGREE:
+                self.fail(f"order L{order:g} (degree {order - 1:g}) is above the largest "
+                          f"supported order {MAX_DEGREE + 1} (higher degrees cannot be "
+                          "evaluated accurately)", field="L")
             if order > 3:  # L <= 3 leaves the order at 3, as in LinuxCNC
                 self.g5_block().order = int(order)
 
@@ -826,7 +855,11 @@ class _Interpreter:
         w = b.words
         if "P" not in w or w["P"] <= 0:
             self.fail("must specify a positive weight P for every control point", field="P")
-        self.g5_block().points.append((w["X"] * self.scale, w["Y"] * self.scale, w["P"]))
+        x, y = w["X"] * self.scale, w["Y"] * self.scale
+        self.check_coordinate(x, "X")
+        self.check_coordinate(y, "Y")
+        self.g5_block().points.append((x, y, w["P"]))
+        self.g5_block().lines.append(self.line)
 
     def g5_point(self, b: _Block) -> None:
         self.g5_words(b)
@@ -854,6 +887,7 @@ class _Interpreter:
                 "you must specify a number of control points at least equal to the "
                 f"order L = {blk.order} (got {len(pts)}, the current position included)"
             )
+        self.check_weights([p[2] for p in blk.points], blk.lines, "P")
         knots = linuxcnc_g5_knots(len(pts), blk.order)
         curve = self.make_nurbs(pts[:, :2], blk.order - 1, pts[:, 2], knots, blk.start_line)
         self.add_segment(curve, "nurbs", self.feed, blk.start_line)
@@ -899,6 +933,10 @@ class _Interpreter:
                 self.fail(f"NURBS order P must be an integer, got P{p:g}", field="P")
             if int(p) < 2:
                 self.fail(f"NURBS order P must be at least 2, got P{p:g}", field="P")
+            if int(p) - 1 > MAX_DEGREE:
+                self.fail(f"NURBS order P{p:g} (degree {int(p) - 1}) is above the largest "
+                          f"supported order {MAX_DEGREE + 1} (higher degrees cannot be "
+                          "evaluated accurately)", field="P")
             blk.order = int(p)  # LinuxCNC: nurbs_order = p_number, on any line of the block
         if first and "Q" not in w:
             self.fail("program the NURBS Q value (1, 2, 3) in the first line of a G6.2 block",
@@ -919,6 +957,9 @@ class _Interpreter:
         if "R" in w and w["R"] <= 0:
             self.fail("NURBS weight R must be positive", field="R")
         xy = (w["X"] * self.scale, w["Y"] * self.scale) if has_x else None
+        if xy is not None:
+            self.check_coordinate(xy[0], "X")
+            self.check_coordinate(xy[1], "Y")
         if xy is None and first:
             self.fail("the G6.2 line that opens a block needs its first control point X Y")
         blk.entries.append(_G6Entry(self.line, xy, w.get("R"), k))
@@ -961,6 +1002,7 @@ class _Interpreter:
                 )
         cp = np.array([e.xy for e in points], dtype=float).reshape(-1, 2)
         weights = np.array([e.weight for e in points], dtype=float)
+        self.check_weights(weights.tolist(), [e.line for e in points], "R")
         knots = np.array([e.knot for e in blk.entries], dtype=float)
         curve = self.make_nurbs(cp, k - 1, weights, knots, blk.start_line)
         u0, u1 = curve.domain

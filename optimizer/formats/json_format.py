@@ -31,6 +31,12 @@ from typing import Any
 import numpy as np
 
 from optimizer.errors import ToolpathError
+from optimizer.formats.bounds import (
+    MAX_DEGREE,
+    coordinate_problem,
+    weight_ratio_problem,
+    zero_length_problem,
+)
 from optimizer.nurbs import Nurbs
 from optimizer.program import Program, Segment
 
@@ -43,8 +49,6 @@ SCHEMA_PATH = Path(__file__).resolve().parents[1] / "schemas" / "toolpath.schema
 UNIT_SCALE_MM = {"mm": 1.0, "inch": 25.4}
 _TOP_KEYS = {"units", "segments"}
 _SEGMENT_KEYS = {"degree", "control_points", "weights", "knots", "feed_mm_min"}
-#: Largest degree accepted (the Nurbs type's own limit).
-MAX_DEGREE = 24
 
 
 def _reject_constant(token: str) -> float:
@@ -78,7 +82,7 @@ class _Reader:
             raise self.fail(f"must be an array, got {_describe(v)}", path)
         return v
 
-    def segment(self, obj: Any, path: str, scale: float) -> Segment:
+    def segment(self, obj: Any, path: str, scale: float, index: int = 0) -> Segment:
         prefix = f"{path}." if path else ""
         if not isinstance(obj, dict):
             raise self.fail(f"a segment must be an object, got {_describe(obj)}", path or None)
@@ -99,7 +103,8 @@ class _Reader:
             raise self.fail(f"must be an integer, got {_describe(degree)}", f"{prefix}degree")
         if not 1 <= degree <= MAX_DEGREE:
             shown = f"{degree:g}" if abs(degree) < 1e15 else "a huge number"
-            raise self.fail(f"must be between 1 and {MAX_DEGREE}, got {shown}",
+            raise self.fail(f"must be between 1 and {MAX_DEGREE} (higher degrees cannot be "
+                            f"evaluated accurately), got {shown}",
                             f"{prefix}degree")
         p = int(degree)
 
@@ -117,9 +122,9 @@ class _Reader:
                 raise self.fail(f"a control point is [x, y], got {len(pt)} values", where)
             for j, v in enumerate(pt):
                 cp[i, j] = self.number(v, f"{where}[{j}]") * scale
-        if not np.all(np.isfinite(cp)):
-            raise self.fail("coordinates overflow when converted to mm",
-                            f"{prefix}control_points")
+                problem = coordinate_problem(cp[i, j])
+                if problem:
+                    raise self.fail(problem, f"{where}[{j}]")
         n = len(raw_cp)
 
         weights = None
@@ -133,6 +138,9 @@ class _Reader:
             for i, w in enumerate(weights):
                 if w <= 0:
                     raise self.fail(f"weights must be > 0, got {w:g}", f"{prefix}weights[{i}]")
+            spread = weight_ratio_problem(weights)
+            if spread:
+                raise self.fail(spread[1], f"{prefix}weights[{spread[0]}]")
 
         knots = None
         if "knots" in obj:
@@ -161,6 +169,9 @@ class _Reader:
             curve = Nurbs(cp, p, weights=weights, knots=knots)
         except ToolpathError as err:
             raise self.fail(err.message, f"{prefix}{err.field}" if err.field else path) from None
+        problem = zero_length_problem(curve, index)
+        if problem:
+            raise self.fail(problem, path or None)
         return Segment(curve, kind="nurbs", feed_mm_min=feed, source_line=None)
 
     def units(self, obj: dict[str, Any]) -> float:
@@ -185,7 +196,7 @@ class _Reader:
         segs = self.array(doc["segments"], "segments")
         if not segs:
             raise self.fail("needs at least one segment", "segments")
-        segments = tuple(self.segment(s, f"segments[{i}]", scale) for i, s in enumerate(segs))
+        segments = tuple(self.segment(s, f"segments[{i}]", scale, i) for i, s in enumerate(segs))
         return Program(segments, (), "mm", self.name)
 
 

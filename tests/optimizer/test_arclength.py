@@ -104,3 +104,44 @@ def test_table_attributes_and_unclamped_domain():
     assert abs(table.length_mm - quad_length(curve, 5.0)) <= 1e-9 * table.length_mm
     np.testing.assert_allclose(table.ds_du(np.array([2.5, 3.5])), curve.speed([2.5, 3.5]))
     assert "length_mm" in repr(table)
+
+
+# --- bounded refinement: rounding noise is not refined, and nothing runs away --------------
+@pytest.mark.parametrize(("cp", "weights"), [
+    ([[0, 0], [10, 5], [20, 5], [30, 0]], [1, 1e12, 1, 1]),   # G5.2 ... P1000000000000
+    ([[0, 0], [1e300, 1], [2, 0]], None),                     # a coordinate of 1e300
+    ([[0, 0], [10, 5], [20, 0]], [1, 1e-12, 1]),
+])
+def test_degenerate_curves_terminate_with_bounded_pieces(cp, weights):
+    """Used to loop for ever (capacity *= 8 without bound): now the table is built, or a
+    ToolpathError says the curve cannot be resolved; never more than 2048 pieces a span."""
+    from optimizer.arclength import _MAX_SPAN_PIECES
+    from optimizer.errors import ToolpathError
+
+    curve = Nurbs(cp, len(cp) - 1, weights)
+    try:
+        table = ArcLengthTable(curve)
+    except ToolpathError as err:
+        assert "cannot be resolved" in str(err)
+        return
+    assert table.n_pieces <= _MAX_SPAN_PIECES * (curve.spans.size - 1)
+
+
+def test_extreme_but_legal_weights_are_accurate_with_few_pieces():
+    """Weight ratio 1e6 (the readers' bound): 11.8 million pieces and a minute before,
+    now < 200 pieces; the reference is mpmath quadrature at 30 digits."""
+    curve = Nurbs([[0, 0], [10, 5], [20, 5], [30, 0]], 3, [1, 1e6, 1, 1])
+    table = ArcLengthTable(curve)
+    assert table.n_pieces < 200
+    assert table.length_mm == pytest.approx(31.795869048724651745, rel=1e-9)
+
+
+@pytest.mark.parametrize("offset_mm", [1e3, 1e5, 1e6])
+def test_far_from_the_origin_the_length_is_translation_invariant(offset_mm):
+    """At 1e6 mm a 4 mm curve took 171,340 pieces (rounding noise refined to depth 40)."""
+    cp = np.array([[0.0, 0.0], [1.0, 2.0], [3.0, 2.0], [4.0, 0.0]])
+    w = [1.0, 2.0, 0.5, 1.0]
+    near = ArcLengthTable(Nurbs(cp, 3, w))
+    far = ArcLengthTable(Nurbs(cp + offset_mm, 3, w))
+    assert far.n_pieces <= 2 * near.n_pieces + 8
+    assert far.length_mm == pytest.approx(near.length_mm, rel=1e-9)

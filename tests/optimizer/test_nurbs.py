@@ -287,3 +287,66 @@ def test_higher_orders_use_the_general_kernel_and_match_geomdl():
     scale = np.linalg.norm(ref, axis=2, keepdims=True)
     assert np.all(np.abs(mine - ref) <= 1e-11 * scale + 1e-9)
     np.testing.assert_allclose(curve.derivatives(us, 3), mine[:4], rtol=1e-12, atol=1e-12)
+
+
+# --- the largest degree: accurate up to it, refused above ---------------------------------
+def _de_casteljau(points: np.ndarray, t: float) -> np.ndarray:
+    pts = np.array(points, dtype=float)
+    while len(pts) > 1:
+        pts = (1.0 - t) * pts[:-1] + t * pts[1:]
+    return pts[0]
+
+
+def test_max_degree_matches_exact_bezier_evaluation():
+    """Degree MAX_DEGREE (15) against de Casteljau on homogeneous points: the point within
+    1e-9 of the coordinate magnitude, C' within 1e-6 relative (rational, 1 m work area)."""
+    from optimizer.nurbs import MAX_DEGREE
+
+    rng = np.random.default_rng(2)
+    p = MAX_DEGREE
+    u = np.linspace(0.0, 1.0, 101)
+    for _ in range(5):
+        cp = rng.uniform(0.0, 1000.0, (p + 1, 2))
+        w = rng.uniform(0.5, 2.0, p + 1)
+        hom = np.column_stack([cp * w[:, None], w])
+        ref = np.array([_de_casteljau(hom, t) for t in u])
+        point = ref[:, :2] / ref[:, 2:]
+        dref = np.array([_de_casteljau(p * np.diff(hom, axis=0), t) for t in u])
+        deriv = (dref[:, :2] - dref[:, 2:] * point) / ref[:, 2:]
+        curve = Nurbs(cp, p, w)
+        assert np.abs(curve(u) - point).max() <= 1e-9 * 1000.0
+        assert np.abs(curve(u, 1) - deriv).max() <= 1e-6 * np.abs(deriv).max()
+
+
+def test_degree_above_the_maximum_is_refused():
+    from optimizer.nurbs import MAX_DEGREE
+
+    cp = [[float(i), float(i % 2)] for i in range(MAX_DEGREE + 10)]
+    with pytest.raises(ToolpathError, match=f"degree must be <= {MAX_DEGREE}") as info:
+        Nurbs(cp, MAX_DEGREE + 1)
+    assert info.value.field == "degree"
+
+
+def test_basis_derivatives_do_not_overflow_at_high_degree():
+    """A2.3's factor p!/(p-k)! was an int64 and overflowed from p = 21 on (length 1.6e10
+    mm instead of 24.23 mm at degree 24): the p-th derivative of a Bezier is p! D^p P."""
+    from optimizer.nurbs import _eval_homogeneous_many
+
+    p = 24
+    cp = np.array([[float(i), float(i % 2)] for i in range(p + 1)])
+    cw = np.ascontiguousarray(np.column_stack([cp, np.ones(p + 1)]))
+    knots = np.concatenate([np.zeros(p + 1), np.ones(p + 1)])
+    out = np.empty((p + 1, 1, 3))
+    _eval_homogeneous_many(knots, cw, p, p, p, np.array([0.3]), p, out)
+    exact = math.factorial(p) * np.diff(cp, n=p, axis=0)[0]
+    np.testing.assert_allclose(out[p, 0, :2], exact, rtol=1e-12, atol=1e-12 * np.abs(exact).max())
+    np.testing.assert_allclose(out[0, 0, :2], _de_casteljau(cp, 0.3), rtol=1e-12)
+
+
+@pytest.mark.parametrize("knots", [[0, 0, 0, 1e-300, 1e-300, 1e-300],
+                                   [0, 0, 0, 1e200, 1e200, 1e200]])
+def test_knot_spans_that_under_or_overflow_are_refused(knots):
+    # used to crash with ZeroDivisionError (or give NaN) in the evaluation
+    with pytest.raises(ToolpathError, match="cannot be evaluated in floating point") as info:
+        Nurbs([[0, 0], [1, 1], [2, 0]], 2, knots=knots)
+    assert info.value.field == "knots"

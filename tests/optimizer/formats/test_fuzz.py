@@ -12,7 +12,7 @@ import math
 import os
 from pathlib import Path
 
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from optimizer.errors import ToolpathError
@@ -158,6 +158,7 @@ def test_random_g5_blocks_follow_linuxcnc_rules(data):
     weights = data.draw(st.lists(st.floats(0.1, 10).map(lambda v: round(v, 3)),
                                  min_size=n, max_size=n))
     start = data.draw(st.tuples(coord, coord))
+    assume(len({start, *pts}) > 1)  # coincident points: a zero-length segment, refused
     order = data.draw(st.integers(1, n + 1))
     inch = data.draw(st.booleans())
     xy_on_g52 = data.draw(st.booleans())
@@ -190,6 +191,7 @@ def test_random_g6_blocks_follow_linuxcnc_rules(data):
     order = data.draw(st.integers(2, 6))
     n = data.draw(st.integers(order, 14))
     pts = data.draw(st.lists(st.tuples(coord, coord), min_size=n, max_size=n))
+    assume(len(set(pts)) > 1)  # coincident points: a zero-length segment, refused
     weights = data.draw(st.lists(st.floats(0.1, 10).map(lambda v: round(v, 3)),
                                  min_size=n, max_size=n))
     # interior knots: non-decreasing integers, multiplicity < order so no early close
