@@ -337,7 +337,7 @@ def limit_report(curve: Any, profile: Any, limits: Any) -> dict[str, Any]:
         "max_limit_ratio": float(check.worst),
         "limit": which,
         "at_sample": k,
-        "at_s": float(profile.t_s[k]),
+        "at_t_s": float(profile.t_s[k]),
         "at_s_mm": float(profile.s_mm[k]),
         "reached": check.reached,
     }
@@ -348,7 +348,7 @@ def limit_warning(index: int, report: dict[str, Any]) -> str | None:
     if report["within_limits"]:
         return None
     return (f"segment {index}: the profile reaches {report['max_limit_ratio']:.3g} times the "
-            f"{report['limit']} limit at t = {report['at_s']:.6g} s (s = "
+            f"{report['limit']} limit at t = {report['at_t_s']:.6g} s (s = "
             f"{report['at_s_mm']:.6g} mm): the prediction is outside anything the model "
             "was trained on")
 

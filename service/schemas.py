@@ -56,8 +56,16 @@ MAX_BATCH_ITEMS = 500
 #: Characters of a G-code/DXF/JSON toolpath text.
 MAX_TEXT_CHARS = 8_000_000
 
+# The toolpath bounds are optimizer.formats.bounds' (the readers apply them to every
+# format, this object form included); restated here so the OpenAPI document shows
+# them without the service importing the optimizer at start-up.
+# tests/service/test_toolpath_limits.py checks that the two agree.
 #: Largest |coordinate| of a control point, mm (a 2 km work area is plenty).
 MAX_COORDINATE_MM = 1e6
+#: Largest NURBS degree (higher degrees cannot be evaluated accurately).
+MAX_DEGREE = 15
+#: Largest weight (with weights > 0; the readers also bound largest / smallest by it).
+MAX_WEIGHT = 1e6
 
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
@@ -96,12 +104,13 @@ class NurbsSegment(_Body):
         extra="forbid", strict=True, json_schema_extra={"examples": [_SEGMENT_EXAMPLE]}
     )
 
-    degree: int = Field(ge=1, le=15, description="Polynomial degree (order - 1).")
+    degree: int = Field(ge=1, le=MAX_DEGREE, description="Polynomial degree (order - 1).")
     control_points: list[Point] = Field(
         min_length=2, max_length=MAX_CONTROL_POINTS, description="Control points [x, y], mm."
     )
-    weights: list[Annotated[float, Field(gt=0, le=1e6, allow_inf_nan=False)]] | None = Field(
-        default=None, max_length=MAX_CONTROL_POINTS, description="Weights > 0; default all 1."
+    weights: list[Annotated[float, Field(gt=0, le=MAX_WEIGHT, allow_inf_nan=False)]] | None = Field(
+        default=None, max_length=MAX_CONTROL_POINTS,
+        description=f"Weights > 0; default all 1. Largest / smallest at most {MAX_WEIGHT:g}.",
     )
     knots: list[Annotated[float, Field(ge=-1e9, le=1e9, allow_inf_nan=False)]] | None = Field(
         default=None,
@@ -293,6 +302,12 @@ class OptimizeRequest(_Body):
         description="A request too large to solve synchronously: `refuse` (413 with a "
         "pointer to /v1/jobs) or `job` (202, queued as a job). Default: server setting.",
     )
+    programmed_feed: bool = Field(
+        default=False,
+        description="Cap each segment's feed at its programmed F word (where it has one) as "
+        "well as at the limits. Off by default: the feed is set by the machine and the "
+        "tolerance.",
+    )
 
 
 class _Open(BaseModel):
@@ -418,6 +433,10 @@ class PredictRequest(_Body):
         min_length=1, max_length=MAX_SEGMENTS, description="One profile per cutting segment."
     )
     model: ModelId | None = None
+    limits: MachineLimits | None = Field(
+        default=None, description="Axis limits the profiles are checked against (the "
+        "response's `limits`); default the machine's."
+    )
 
     @model_validator(mode="after")
     def _total_samples(self) -> PredictRequest:
@@ -443,12 +462,19 @@ class PredictedSegment(_Open):
     ex_mm: list[float]
     ey_mm: list[float]
     contour_mm: list[float]
+    limits: dict[str, Any] | None = Field(
+        default=None, description="The profile against the axis limits: the largest "
+        "ratio to a limit, which limit, and where (sample, t, s).")
 
 
 class PredictResult(_Open):
     """Predicted following (x, y) and contour errors of the given profiles."""
 
     max_contour_error_mm: float
+    within_limits: bool | None = Field(
+        default=None, description="Every profile within the axis limits (a profile beyond "
+        "them is outside anything the model was trained on: see `warnings`).")
+    warnings: list[str] = Field(default_factory=list)
     segments: list[PredictedSegment]
 
 

@@ -89,6 +89,34 @@ def test_predict_own_profile(client: TestClient) -> None:
     assert too_far.status_code == 422 and too_far.json()["error"]["file"] == "profiles[0]"
 
 
+def test_predict_says_when_a_profile_breaks_the_axis_limits(client: TestClient) -> None:
+    """100 mm in one 250 us sample: a prediction outside anything the model knows, said so."""
+    body = {"toolpath": {"degree": 1, "control_points": [[0.0, 0.0], [100.0, 0.0]]},
+            "model": "arx-test",
+            "profiles": [{"sample_period_s": 0.00025, "s_mm": [0.0, 0.0, 100.0, 100.0]}]}
+    response = client.post("/v1/predict", json=body)
+    assert response.status_code == 200, response.text
+    result = response.json()
+    assert result["within_limits"] is False and len(result["warnings"]) == 1
+    assert result["segments"][0]["limits"]["max_limit_ratio"] > 100.0
+    gentle = dict(body, profiles=[{"feed_table": {"s_mm": [0.0, 50.0, 100.0],
+                                                 "feed_mm_s": [0.0, 100.0, 0.0]}}])
+    calm = client.post("/v1/predict", json=gentle).json()
+    assert calm["within_limits"] is True and calm["warnings"] == []
+
+
+def test_optimize_with_the_programmed_feed(client: TestClient) -> None:
+    """``programmed_feed``: the F word (600 mm/min = 10 mm/s) caps the feed."""
+    body = {"toolpath": {"format": "gcode", "text": "G21 G17\nG0 X0 Y0\nG1 X20 Y0 F600\nM2\n"},
+            "tolerance_mm": 0.05, "model": "arx-test"}
+    capped = client.post("/v1/optimize", json={**body, "programmed_feed": True}).json()
+    free = client.post("/v1/optimize", json=body).json()
+    feed = np.diff(capped["segments"][0]["profile"]["s_mm"]) / 0.00025
+    assert feed.max() <= 10.0 * (1 + 1e-9)
+    assert capped["segments"][0]["limits"]["feed_max_mm_s"] == 10.0
+    assert free["totals"]["cycle_time_s"] < 0.2 * capped["totals"]["cycle_time_s"]
+
+
 def test_busy_solver_slots_answer_503(client: TestClient, model_settings: Settings) -> None:
     slots = client.app.state.services.sync_slots
     for _ in range(model_settings.max_sync_requests):
