@@ -885,6 +885,7 @@ class JerkLimited:
     pass_iterations: tuple[int, ...] = ()
     samples_checked: int = 0
     retimed: Retimed | None = None
+    unretimed: TimedProfile | None = None
 
 
 def jerk_limited_profile(
@@ -938,7 +939,7 @@ def jerk_limited_profile(
     retimed = speed_up(curve, best, limits, deadline=deadline)
     checked += retimed.samples_checked
     passes = [(f, retimed.profile if p is best else p, c) for f, p, c in passes]
-    best = retimed.profile
+    unretimed, best = best, retimed.profile
     nlp = _nlp_module() if use_nlp else None
     if nlp is not None:
         budget = (nlp_budget_s(best) if deadline is None
@@ -947,9 +948,9 @@ def jerk_limited_profile(
         if sol is not None and check_limits(curve, sol, limits).ok \
                 and sol.duration_s < best.duration_s:
             return JerkLimited(sol, "nlp", cap, fraction, tuple(passes), tuple(iterations),
-                               checked, retimed)
+                               checked, retimed, unretimed)
     return JerkLimited(best, "first_pass", cap, fraction, tuple(passes), tuple(iterations),
-                       checked, retimed)
+                       checked, retimed, unretimed)
 
 
 # ---------------------------------------------------------------------------
@@ -1142,6 +1143,7 @@ class _SpanOutcome:
     kinematic_s: float
     jerk_limited_s: float
     stages: dict[str, Any]
+    unretimed: TimedProfile | None = None  # ``profile`` before optimizer.retime, if it was
 
 
 def _past(deadline: float | None) -> bool:
@@ -1280,7 +1282,8 @@ def _optimize_span(
         # The jerk-limited optimum already holds the tolerance: nothing is faster.
         stages["contour_constraint"] = "inactive"
         return _SpanOutcome(jl_profile, status, message, None, base.cycle_time_s,
-                            jl_profile.duration_s, stages)
+                            jl_profile.duration_s, stages,
+                            None if jl.method != "first_pass" else jl.unretimed)
     # One contour pass per filter width, each from its own limit-only cap, the
     # jerk-limited profile's first. A pass that has not held after PROBE_ITERATIONS
     # and has not come within PROBE_HOPELESS x the target asks the slow-motion probe,
@@ -1398,7 +1401,7 @@ def _optimize_span(
     retimed = speed_up(curve, profile, limits, model=model, target_mm=target, deadline=deadline)
     stages["samples_checked"] += retimed.samples_checked
     stages.setdefault("retime", {})["contour"] = _retime_stage(retimed)
-    profile = retimed.profile
+    unretimed, profile = profile, retimed.profile
     nlp = _nlp_module() if use_nlp else None
     stages["nlp"] = "unavailable" if nlp is None else "rejected"
     if nlp is not None:
@@ -1413,7 +1416,8 @@ def _optimize_span(
             profile = sol
             stages["nlp"] = "accepted"
     return _SpanOutcome(profile, status, message, None, base.cycle_time_s,
-                        jl_profile.duration_s, stages)
+                        jl_profile.duration_s, stages,
+                        unretimed if retimed.profile is profile else None)
 
 
 def _pieces(curve: Any, corners: np.ndarray) -> list[tuple[float, Any]]:
@@ -1504,12 +1508,35 @@ def optimize_segment(
                 for s0, span in _pieces(curve, corners)]
     T = outcomes[0][1].profile.sample_period_s
     dwell = int(round(CORNER_DWELL_S / T))
-    profile = _join([(s0, o.profile) for s0, o in outcomes], dwell)
+    chosen = [o.profile for _, o in outcomes]
+    profile = _join([(s0, p) for (s0, _), p in zip(outcomes, chosen, strict=True)], dwell)
     predicted = check_profile(curve, profile, None, model).predicted()
+    joins_checked = profile.s_mm.size
     worst = max((o for _, o in outcomes), key=lambda o: o.status.severity)
     status, message = worst.status, worst.message
     mins = [o.min_achievable for _, o in outcomes if o.min_achievable is not None]
     min_achievable = max(mins) if mins else None
+    fallbacks = []
+    while status is ResultStatus.OK and len(outcomes) > 1 \
+            and predicted.max_contour_error_mm > target * (1 + 1e-9):
+        # An error carried across a corner stop: the model's state at the end of a
+        # piece enters the next. A retimed piece stops harder than its first pass did
+        # (g6_curva_farfalla_v1 at 0.02 mm: 0.12 mm predicted just after a corner, the
+        # pieces 15.8 um each): the piece before the place (then the piece itself) goes
+        # back to its profile before the retime.
+        k = int(np.argmax(np.abs(predicted.contour_mm)))
+        ends = np.cumsum([p.n_samples - 1 + dwell for p in chosen])
+        here = int(np.searchsorted(ends, k))
+        back = next((i for i in (here - 1, here) if 0 <= i < len(chosen)
+                     and outcomes[i][1].unretimed is not None
+                     and chosen[i] is not outcomes[i][1].unretimed), None)
+        if back is None:
+            break
+        chosen[back] = outcomes[back][1].unretimed  # type: ignore[assignment]
+        fallbacks.append(back)
+        profile = _join([(s0, p) for (s0, _), p in zip(outcomes, chosen, strict=True)], dwell)
+        predicted = check_profile(curve, profile, None, model).predicted()
+        joins_checked += profile.s_mm.size
     if status is ResultStatus.OK and predicted.max_contour_error_mm > target * (1 + 1e-9):
         # Only possible across a corner stop (errors carried over the dwell).
         status = ResultStatus.INFEASIBLE
@@ -1519,8 +1546,10 @@ def optimize_segment(
     stages: dict[str, Any] = dict(outcomes[0][1].stages) if len(outcomes) == 1 else {
         "pieces": [o.stages for _, o in outcomes]}
     # the segment's work: its pieces' checks and the check of the joined profile
-    stages["samples_checked"] = profile.s_mm.size + sum(
+    stages["samples_checked"] = joins_checked + sum(
         o.stages.get("samples_checked", 0) for _, o in outcomes)
+    if fallbacks:
+        stages["unretimed_pieces"] = fallbacks
     stages["margin_source"] = "card" if margin_mm is None else "given"
     stages["corners_mm"] = corners.tolist()
     kin = float(sum(o.kinematic_s for _, o in outcomes))

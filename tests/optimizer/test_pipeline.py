@@ -604,3 +604,19 @@ def test_a_feed_limit_below_the_cap_floor_is_held(model):
     assert res.status is ResultStatus.OK, res.message
     assert res.profile.timed.feed_mm_s.max() <= 0.05 * (1 + 1e-9)
     assert res.cycle_time_s >= line.length / 0.05
+
+
+def test_a_retimed_piece_that_carries_error_across_a_corner_goes_back():
+    """g6_curva_farfalla_v1.ngc as it is, 0.02 mm, shipped model: every piece holds on its
+    own, but with the retimed stop of the piece before the corner at s = 195.8 mm the model
+    predicted 0.12 mm just after it (the following error at rest enters the next piece,
+    whatever the dwell): that piece goes back to its first pass, and the segment holds."""
+    from optimizer.formats import load_toolpath
+    from optimizer.pipeline import load_default_model
+
+    curve = load_toolpath(str(LINUXCNC_FILES / "g6_curva_farfalla_v1.ngc")).segments[0].curve
+    res = optimize_segment(curve, 0.02, LIMITS, load_default_model(), use_nlp=False)
+    assert res.status is ResultStatus.OK, res.message
+    assert res.stages["unretimed_pieces"] == [2]
+    assert res.predicted.max_contour_error_mm <= 0.02 - res.margin_mm
+    assert_within_limits(curve, res.profile.timed, LIMITS)
