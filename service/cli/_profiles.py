@@ -10,7 +10,7 @@ from optimizer.errors import ProfileError
 from optimizer.profile import TimedProfile, load_profiles
 from optimizer.verify import pick_segment
 
-__all__ = ["SegmentRun", "segment_runs"]
+__all__ = ["SegmentRun", "segment_runs", "totals"]
 
 
 @dataclass(frozen=True)
@@ -82,3 +82,18 @@ def _runs(program: Any, path: Path, profile_path: Path, segment: int | None,
         segment = 0
     curve = pick_segment(program, segment, source=str(path))
     return [SegmentRun(segment, curve, found.profiles[0])]
+
+
+def totals(summaries: list[dict[str, Any]]) -> dict[str, Any]:
+    """Every segment's summary under ``segments``, and the totals over them."""
+    worst = max(summaries, key=lambda s: s["max_contour_error_mm"])
+    return {
+        "n_segments": len(summaries),
+        "samples": sum(s["samples"] for s in summaries),
+        "duration_s": sum(s["duration_s"] for s in summaries),
+        "max_contour_error_mm": worst["max_contour_error_mm"],
+        "max_contour_error_segment": worst["segment"],
+        "max_following_error_mm": {
+            axis: max(s["max_following_error_mm"][axis] for s in summaries) for axis in "xy"},
+        "segments": summaries,
+    }

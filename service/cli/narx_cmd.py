@@ -83,7 +83,7 @@ def predict(
     from optimizer.contour import predict_errors
     from optimizer.formats import load_toolpath
     from optimizer.limits import MachineLimits
-    from service.cli._profiles import segment_runs
+    from service.cli._profiles import segment_runs, totals
     from service.engine import limit_report, limit_warning
 
     limits = MachineLimits() if machine_limits is None else MachineLimits.from_json(machine_limits)
@@ -122,18 +122,7 @@ def predict(
     if len(summaries) == 1:
         summary: dict[str, Any] = summaries[0]
     else:
-        worst = max(summaries, key=lambda s: s["max_contour_error_mm"])
-        summary = {
-            "n_segments": len(summaries),
-            "samples": sum(s["samples"] for s in summaries),
-            "duration_s": sum(s["duration_s"] for s in summaries),
-            "max_contour_error_mm": worst["max_contour_error_mm"],
-            "max_contour_error_segment": worst["segment"],
-            "max_following_error_mm": {
-                axis: max(s["max_following_error_mm"][axis] for s in summaries)
-                for axis in "xy"},
-            "segments": summaries,
-        }
+        summary = totals(summaries)
     summary = {"model": mdl.card.get("name"), **summary, "within_limits": not warnings,
                "warnings": warnings, "out": str(out)}
     echo_json(summary)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import logging
 from enum import StrEnum
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Any
+from typing import TYPE_CHECKING, Annotated
 
 import numpy as np
 import typer
@@ -94,7 +94,7 @@ def simulate(
     from models.traces import write_trace
     from optimizer.formats import load_toolpath
     from optimizer.verify import verify_on_twin
-    from service.cli._profiles import segment_runs
+    from service.cli._profiles import segment_runs, totals
 
     params = machine_params(machine)
     program = load_toolpath(path)
@@ -111,22 +111,7 @@ def simulate(
             write_trace(check.trace, target)
             summary["out"] = str(target)
         summaries.append(summary)
-    echo_json(summaries[0] if len(summaries) == 1 else _totals(summaries))
-
-
-def _totals(summaries: list[dict[str, Any]]) -> dict[str, Any]:
-    """Every segment's summary under ``segments``, and the totals over them."""
-    worst = max(summaries, key=lambda s: s["max_contour_error_mm"])
-    return {
-        "n_segments": len(summaries),
-        "samples": sum(s["samples"] for s in summaries),
-        "duration_s": sum(s["duration_s"] for s in summaries),
-        "max_contour_error_mm": worst["max_contour_error_mm"],
-        "max_contour_error_segment": worst["segment"],
-        "max_following_error_mm": {
-            axis: max(s["max_following_error_mm"][axis] for s in summaries) for axis in "xy"},
-        "segments": summaries,
-    }
+    echo_json(summaries[0] if len(summaries) == 1 else totals(summaries))
 
 
 class PlotKind(StrEnum):
