@@ -110,7 +110,7 @@ def _lower_envelope(q: np.ndarray, half: int) -> np.ndarray:
     return _smooth(minimum_filter1d(q, size=2 * half + 1, mode="nearest"), half)
 
 
-def _whole_samples(r: np.ndarray, period_s: float) -> np.ndarray:
+def _whole_samples(r: np.ndarray) -> np.ndarray:
     """``r`` with ``r - 1`` scaled down on each stretch where ``r > 1`` so that the stretch
     saves a whole number of sample periods (none: ``r = 1`` there)."""
     free = r > 1.0
@@ -190,7 +190,7 @@ def _one_round(curve: Any, profile: TimedProfile, limits: MachineLimits,
             break
         r = 1.0 + excess * share
         r[0] = 1.0
-        r = _whole_samples(r, T)
+        r = _whole_samples(r)
         if not (r > 1.0).any():
             break
         trial = warped(profile, r)

@@ -91,7 +91,7 @@ def test_each_warped_stretch_saves_whole_samples():
     r[(k > 1500) & (k < 2300)] = 1.0
     r[:300] = 1.0
     r[0] = 1.0
-    q = _whole_samples(r, T)
+    q = _whole_samples(r)
     assert np.all(q >= 1.0) and np.all(q <= r + 1e-12)
     first = q[300:1500]
     saved = np.sum(1.0 - 1.0 / first)
