@@ -14,7 +14,6 @@ import functools
 import importlib
 import json
 import logging
-import math
 import re
 import shutil
 import tempfile
@@ -47,10 +46,6 @@ __all__ = [
 ]
 
 logger = logging.getLogger(__name__)
-
-
-#: Shortest cutting segment accepted, mm (shorter ones are degenerate).
-MIN_SEGMENT_LENGTH_MM = 1e-6
 
 
 class EngineUnavailable(NotImplementedError):
@@ -100,18 +95,17 @@ def load_program(toolpath: dict[str, Any]) -> Any:
     """
     parse_toolpath = _require("optimizer.formats", "parse_toolpath")
     toolpath_error = _require("optimizer.errors", "ToolpathError")
+    zero_length_problem = _require("optimizer.formats.bounds", "zero_length_problem")
     text, fmt, name = toolpath_source(toolpath)
     program = parse_toolpath(text, fmt, name)
     if not program.segments:
         raise toolpath_error("no cutting segments", file=name)
     for index, segment in enumerate(program.segments):
-        length_mm = float(segment.curve.length)
-        if not (math.isfinite(length_mm) and length_mm > MIN_SEGMENT_LENGTH_MM):
-            raise toolpath_error(
-                f"cutting segment {index + 1} has zero length ({length_mm:.3g} mm): "
-                "nothing to cut", file=name, line=segment.source_line,
-                field=f"segments[{index}]",
-            )
+        # the readers refuse these already; the request's program is checked once more
+        problem = zero_length_problem(segment.curve, index)
+        if problem is not None:
+            raise toolpath_error(problem, file=name, line=segment.source_line,
+                                 field=f"segments[{index}]")
     return program
 
 
