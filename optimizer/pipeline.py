@@ -885,7 +885,6 @@ class JerkLimited:
     pass_iterations: tuple[int, ...] = ()
     samples_checked: int = 0
     retimed: Retimed | None = None
-    unretimed: TimedProfile | None = None
 
 
 def jerk_limited_profile(
@@ -939,7 +938,7 @@ def jerk_limited_profile(
     retimed = speed_up(curve, best, limits, deadline=deadline)
     checked += retimed.samples_checked
     passes = [(f, retimed.profile if p is best else p, c) for f, p, c in passes]
-    unretimed, best = best, retimed.profile
+    best = retimed.profile
     nlp = _nlp_module() if use_nlp else None
     if nlp is not None:
         budget = (nlp_budget_s(best) if deadline is None
@@ -948,9 +947,9 @@ def jerk_limited_profile(
         if sol is not None and check_limits(curve, sol, limits).ok \
                 and sol.duration_s < best.duration_s:
             return JerkLimited(sol, "nlp", cap, fraction, tuple(passes), tuple(iterations),
-                               checked, retimed, unretimed)
+                               checked, retimed)
     return JerkLimited(best, "first_pass", cap, fraction, tuple(passes), tuple(iterations),
-                       checked, retimed, unretimed)
+                       checked, retimed)
 
 
 # ---------------------------------------------------------------------------
@@ -1283,7 +1282,8 @@ def _optimize_span(
         stages["contour_constraint"] = "inactive"
         return _SpanOutcome(jl_profile, status, message, None, base.cycle_time_s,
                             jl_profile.duration_s, stages,
-                            None if jl.method != "first_pass" else jl.unretimed)
+                            None if jl.method != "first_pass" or jl.retimed is None
+                            else jl.retimed.original)
     # One contour pass per filter width, each from its own limit-only cap, the
     # jerk-limited profile's first. A pass that has not held after PROBE_ITERATIONS
     # and has not come within PROBE_HOPELESS x the target asks the slow-motion probe,
@@ -1401,7 +1401,7 @@ def _optimize_span(
     retimed = speed_up(curve, profile, limits, model=model, target_mm=target, deadline=deadline)
     stages["samples_checked"] += retimed.samples_checked
     stages.setdefault("retime", {})["contour"] = _retime_stage(retimed)
-    unretimed, profile = profile, retimed.profile
+    profile = retimed.profile
     nlp = _nlp_module() if use_nlp else None
     stages["nlp"] = "unavailable" if nlp is None else "rejected"
     if nlp is not None:
@@ -1417,7 +1417,7 @@ def _optimize_span(
             stages["nlp"] = "accepted"
     return _SpanOutcome(profile, status, message, None, base.cycle_time_s,
                         jl_profile.duration_s, stages,
-                        unretimed if retimed.profile is profile else None)
+                        retimed.original if profile is retimed.profile else None)
 
 
 def _pieces(curve: Any, corners: np.ndarray) -> list[tuple[float, Any]]:

@@ -75,14 +75,19 @@ CUT_MEMORY = 4
 @dataclass(frozen=True)
 class Retimed:
     """Outcome of :func:`speed_up`: the profile (the input if nothing passed), the
-    checks made and their samples, the rounds that shortened it, and the input's
-    duration."""
+    checks made and their samples, the rounds that shortened it, and the input
+    (``original``)."""
 
     profile: TimedProfile
     checks: int
     samples_checked: int
     rounds: int
-    before_s: float
+    original: TimedProfile
+
+    @property
+    def before_s(self) -> float:
+        """Duration of the input profile, s."""
+        return self.original.duration_s
 
 
 def _box(x: np.ndarray, n: int) -> np.ndarray:
@@ -257,4 +262,4 @@ def speed_up(
         rounds += 1
         if gain < WARP_MIN_GAIN:
             break
-    return Retimed(best, checks, samples, rounds, profile.duration_s)
+    return Retimed(best, checks, samples, rounds, profile)

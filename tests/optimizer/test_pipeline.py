@@ -504,7 +504,7 @@ def test_a_pass_that_creeps_to_its_hold_is_run_again_with_harder_cuts(monkeypatc
     from optimizer.retime import Retimed
 
     def unchanged(curve, profile, limits, **kwargs):
-        return Retimed(profile, 0, 0, 0, profile.duration_s)
+        return Retimed(profile, 0, 0, 0, profile)
 
     monkeypatch.setattr(pipeline, "speed_up", unchanged)
     curve = load_toolpath(str(LINUXCNC_FILES / "g6_ruota_dentata_v1.ngc")).segments[0].curve
