@@ -41,12 +41,19 @@ def _is_number(value: Any) -> bool:
     return isinstance(value, int | float) and not isinstance(value, bool)
 
 
-def _check_range(name: str, value: Any, *, field: str | None = None) -> None:
-    """Raise :class:`ProfileError` unless ``value`` is a number within ``LIMIT_RANGES[name]``."""
-    lo, hi = LIMIT_RANGES[name]
+def _in_range(value: Any, bounds: tuple[float, float], field: str, what: str = "a number"
+              ) -> float:
+    """``value`` as a float if it is a finite number within ``bounds`` (inclusive), else
+    :class:`ProfileError` naming ``field`` and the range."""
+    lo, hi = bounds
     if not (_is_number(value) and math.isfinite(value) and lo <= value <= hi):
-        raise ProfileError(f"must be a number in [{lo:g}, {hi:g}], got {value!r}",
-                           field=field or name)
+        raise ProfileError(f"must be {what} in [{lo:g}, {hi:g}], got {value!r}", field=field)
+    return float(value)
+
+
+def _check_range(name: str, value: Any) -> None:
+    """Raise :class:`ProfileError` unless ``value`` is a number within ``LIMIT_RANGES[name]``."""
+    _in_range(value, LIMIT_RANGES[name], name)
 
 
 def check_tolerance_mm(value: Any, *, field: str = "tolerance_mm") -> float:
@@ -57,11 +64,7 @@ def check_tolerance_mm(value: Any, *, field: str = "tolerance_mm") -> float:
     ProfileError
         Naming ``field`` (``--tolerance`` on the command line) and the range.
     """
-    lo, hi = TOLERANCE_RANGE_MM
-    if not (_is_number(value) and math.isfinite(value) and lo <= value <= hi):
-        raise ProfileError(f"must be a number of mm in [{lo:g}, {hi:g}], got {value!r}",
-                           field=field)
-    return float(value)
+    return _in_range(value, TOLERANCE_RANGE_MM, field, "a number of mm")
 
 
 @dataclass(frozen=True)
