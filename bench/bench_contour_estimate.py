@@ -37,7 +37,7 @@ from optimizer.examples import butterfly_curve  # noqa: E402
 from optimizer.formats import load_toolpath  # noqa: E402
 from optimizer.nurbs import Nurbs  # noqa: E402
 
-LINUXCNC = Path(__file__).resolve().parents[1].parent / "shared" / "toolpaths" / "linuxcnc"
+LINUXCNC = Path(__file__).resolve().parents[1] / "tests" / "data" / "linuxcnc"
 
 
 def scale_program_curves(program, extent_mm: float = 1000.0) -> list[Nurbs]:

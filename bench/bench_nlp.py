@@ -14,7 +14,7 @@ the limits), and the number of windows that fell back to the reference.
     .venv/bin/python bench/bench_nlp.py --turns 1  # butterfly only
     .venv/bin/python bench/bench_nlp.py --block 16 --horizon 1024 --commit 512
     .venv/bin/python bench/bench_nlp.py --turns --toolpath g6_curva_farfalla_v1.ngc
-        # first cutting segment of /work/shared/toolpaths/linuxcnc/<file>, unscaled
+        # first cutting segment of tests/data/linuxcnc/<file>, unscaled
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ import argparse
 import math
 import os
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -33,7 +34,7 @@ from optimizer.limits import MachineLimits
 from optimizer.nlp import NlpOptions, limit_ratios, solve_feedrate
 from optimizer.pipeline import first_pass
 
-TOOLPATHS = "/work/shared/toolpaths/linuxcnc"
+TOOLPATHS = str(Path(__file__).resolve().parents[1] / "tests" / "data" / "linuxcnc")
 
 
 def main() -> None:
@@ -45,7 +46,7 @@ def main() -> None:
     ap.add_argument("--max-iter", type=int, default=NlpOptions.max_iter)
     ap.add_argument("--jit", action="store_true")
     ap.add_argument("--toolpath", nargs="*", default=[],
-                    help="LinuxCNC files (first segment) under /work/shared/toolpaths/linuxcnc/")
+                    help="LinuxCNC files (first segment) under tests/data/linuxcnc/")
     args = ap.parse_args()
     opt = NlpOptions(block_samples=args.block, horizon_samples=args.horizon,
                      commit_samples=args.commit, max_iter=args.max_iter, jit=args.jit)

@@ -1,7 +1,7 @@
 """The optimizer's table (issue 5): cycle times and contour errors, proven on the twin.
 
 Paths: the butterfly (optimizer.examples.butterfly_curve, 1000 mm in the work
-area) and LinuxCNC programs from /work/shared/toolpaths/linuxcnc/, each
+area) and LinuxCNC programs from tests/data/linuxcnc/, each
 program scaled by one factor so its bounding box is 1000 mm wide, centred in
 the 0..1200 mm work area (the files are 6..130 mm across). Every cutting
 segment is planned rest to rest; cycle times are summed over the segments
@@ -59,7 +59,7 @@ from optimizer.pipeline import (  # noqa: E402
 from optimizer.program import Program, Segment  # noqa: E402
 from optimizer.verify import verify_on_twin  # noqa: E402
 
-LINUXCNC = Path(__file__).resolve().parents[1].parent / "shared" / "toolpaths" / "linuxcnc"
+LINUXCNC = Path(__file__).resolve().parents[1] / "tests" / "data" / "linuxcnc"
 #: Every shared LinuxCNC program (the README's table).
 DEFAULT_FILES = sorted(p.name for p in LINUXCNC.glob("*.ngc"))
 

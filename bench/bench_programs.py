@@ -1,6 +1,6 @@
 """The shared LinuxCNC programs as they are (not scaled), at tight tolerances, on the twin.
 
-For every program in ../shared/toolpaths/linuxcnc and every tolerance: the
+For every program in tests/data/linuxcnc and every tolerance: the
 jerk-limited and our cycle time (summed over cutting segments), our predicted
 and the twin's actual max contour error, the solve time, and the status; one
 Markdown row per program (the README's table).
@@ -25,7 +25,7 @@ from optimizer.limits import MachineLimits
 from optimizer.pipeline import load_default_model, optimize_program
 from optimizer.verify import verify_on_twin
 
-LINUXCNC = Path(__file__).resolve().parents[2] / "shared" / "toolpaths" / "linuxcnc"
+LINUXCNC = Path(__file__).resolve().parents[1] / "tests" / "data" / "linuxcnc"
 
 
 def main() -> None:

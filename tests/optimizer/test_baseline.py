@@ -77,7 +77,7 @@ def test_a_gear_under_a_low_override_solves_and_keeps_the_limits():
 
     from optimizer.formats import load_toolpath
 
-    files = Path(__file__).resolve().parents[2].parent / "shared" / "toolpaths" / "linuxcnc"
+    files = Path(__file__).resolve().parents[1] / "data" / "linuxcnc"
     program = load_toolpath(files / "g6_ruota_dentata_v1.ngc").fitted(1000.0, (600.0, 600.0))
     c = program.segments[0].curve
     lim = MachineLimits().scaled(0.06159)

@@ -25,7 +25,7 @@ from optimizer.formats import load_toolpath
 from optimizer.nurbs import Nurbs
 from optimizer.profile import profile_from_feed_table
 
-LINUXCNC = Path(__file__).resolve().parents[2].parent / "shared" / "toolpaths" / "linuxcnc"
+LINUXCNC = Path(__file__).resolve().parents[1] / "data" / "linuxcnc"
 FILES = ["g6_curva_farfalla_v1.ngc", "g6_curva_stella_v1.ngc", "g6_curva_chitarra_v1.ngc",
          "g5_butterfly-xy.ngc"]
 

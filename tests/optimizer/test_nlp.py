@@ -28,7 +28,7 @@ from optimizer.nlp_geometry import fit_window_geometry, piecewise_poly
 from optimizer.nlp_window import block_matrices, integrate_samples
 from optimizer.pipeline import check_limits, first_pass
 
-LINUXCNC_FILES = Path(__file__).resolve().parents[2].parent / "shared" / "toolpaths" / "linuxcnc"
+LINUXCNC_FILES = Path(__file__).resolve().parents[1] / "data" / "linuxcnc"
 
 #: Output profiles must respect every limit to this relative tolerance.
 LIMIT_RTOL = 1e-6

@@ -39,7 +39,7 @@ from optimizer.profile import axis_setpoints
 from optimizer.program import Program, Segment
 from optimizer.result import ProgramResult, ResultStatus
 
-LINUXCNC_FILES = Path(__file__).resolve().parents[2].parent / "shared" / "toolpaths" / "linuxcnc"
+LINUXCNC_FILES = Path(__file__).resolve().parents[1] / "data" / "linuxcnc"
 
 LIMITS = MachineLimits()
 T = 250e-6

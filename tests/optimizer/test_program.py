@@ -11,7 +11,7 @@ from optimizer.errors import ToolpathError
 from optimizer.formats import load_toolpath
 from optimizer.program import Program
 
-LINUXCNC = Path(__file__).resolve().parents[2].parent / "shared" / "toolpaths" / "linuxcnc"
+LINUXCNC = Path(__file__).resolve().parents[1] / "data" / "linuxcnc"
 
 
 def _box(program: Program) -> tuple[np.ndarray, np.ndarray]:

@@ -21,9 +21,7 @@ from optimizer.formats import load_toolpath
 from optimizer.nurbs import Nurbs
 from optimizer.projection import Projection, project
 
-LINUXCNC_DIR = Path(__file__).resolve().parents[3] / "shared" / "toolpaths" / "linuxcnc"
-if not LINUXCNC_DIR.is_dir():  # the repository lives at /work/main, the data at /work/shared
-    LINUXCNC_DIR = Path("/work/shared/toolpaths/linuxcnc")
+LINUXCNC_DIR = Path(__file__).resolve().parents[1] / "data" / "linuxcnc"
 
 TOL_MM = 1e-9
 _GOLDEN = (np.sqrt(5.0) - 1.0) / 2.0

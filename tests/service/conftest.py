@@ -26,7 +26,7 @@ from service.settings import Settings
 
 ROOT = Path(__file__).resolve().parents[2]
 VENV_BIN = Path(sys.executable).parent
-TOOLPATHS = Path(__file__).resolve().parents[2].parent / "shared" / "toolpaths" / "linuxcnc"
+TOOLPATHS = Path(__file__).resolve().parents[1] / "data" / "linuxcnc"
 
 
 def _load_dev() -> object:

@@ -13,7 +13,7 @@ from typer.testing import CliRunner
 
 from service.cli import app
 
-TOOLPATHS = Path(__file__).resolve().parents[2].parent / "shared" / "toolpaths" / "linuxcnc"
+TOOLPATHS = Path(__file__).resolve().parents[1] / "data" / "linuxcnc"
 CONTOURFEED = Path(sys.executable).parent / "contourfeed"
 SEGMENT_KEYS = {"index", "kind", "degree", "n_control_points", "rational", "length_mm",
                 "max_curvature_1_mm", "bounding_box_mm", "source_line", "feed_mm_min"}

@@ -12,7 +12,7 @@ from typer.testing import CliRunner
 from models.traces import read_trace
 from service.cli import app
 
-TOOLPATHS = Path(__file__).resolve().parents[3] / "shared" / "toolpaths" / "linuxcnc"
+TOOLPATHS = Path(__file__).resolve().parents[1] / "data" / "linuxcnc"
 runner = CliRunner()
 
 

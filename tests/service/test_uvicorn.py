@@ -13,7 +13,7 @@ import pytest
 from service import engine
 
 CLI = str(Path(sys.executable).parent / "contourfeed")
-TOOLPATHS = Path(__file__).resolve().parents[2].parent / "shared" / "toolpaths" / "linuxcnc"
+TOOLPATHS = Path(__file__).resolve().parents[1] / "data" / "linuxcnc"
 
 
 @pytest.fixture

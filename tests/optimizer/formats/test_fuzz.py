@@ -19,7 +19,7 @@ from optimizer.errors import ToolpathError
 from optimizer.formats import parse_toolpath
 from optimizer.program import Program
 
-TOOLPATHS = Path(__file__).resolve().parents[3].parent / "shared" / "toolpaths" / "linuxcnc"
+TOOLPATHS = Path(__file__).resolve().parents[2] / "data" / "linuxcnc"
 _CAMPAIGN = os.environ.get("CONTOURFEED_FUZZ_EXAMPLES")
 FUZZ = settings(max_examples=int(_CAMPAIGN or 300), deadline=None, derandomize=not _CAMPAIGN,
                 database=None, suppress_health_check=[HealthCheck.too_slow])

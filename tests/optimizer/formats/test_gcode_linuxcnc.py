@@ -16,7 +16,7 @@ throwaway regex count outside the project), following LinuxCNC's rules:
 Beyond the pinned numbers, every curve is compared with an independent
 evaluation of LinuxCNC's own basis recursion (``Nmix``: Cox-de Boor with the
 order-1 basis on closed intervals, ``Rden``, ``nurbs_point``) written here.
-The files are read from ../shared/toolpaths/linuxcnc, never copied.
+The files are in tests/data/linuxcnc (see tests/data/NOTICE).
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ import pytest
 from optimizer.formats import load_toolpath
 from optimizer.formats.gcode import linuxcnc_g5_knots
 
-TOOLPATHS = Path(__file__).resolve().parents[3].parent / "shared" / "toolpaths" / "linuxcnc"
+TOOLPATHS = Path(__file__).resolve().parents[2] / "data" / "linuxcnc"
 
 # file -> list of blocks: (source line, n control points, order, first cp, last cp,
 #                          {index: weight} for weights != 1, feed mm/min)

@@ -11,7 +11,7 @@ import pytest
 from optimizer.errors import ToolpathError
 from optimizer.formats import SUFFIXES, load_toolpath, parse_toolpath
 
-TOOLPATHS = Path(__file__).resolve().parents[3].parent / "shared" / "toolpaths" / "linuxcnc"
+TOOLPATHS = Path(__file__).resolve().parents[2] / "data" / "linuxcnc"
 GCODE = "G21\nG0 X0 Y0\nG1 X10 F100\n"
 
 
