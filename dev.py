@@ -4,7 +4,8 @@
     python3 dev.py serve    # venv + install, then the REST service on 127.0.0.1:8000
     python3 dev.py test     # venv + install (with test extras), PostgreSQL, then pytest
 
-Needs only python3 (3.11). The virtual environment lives in ``.venv``; it is
+Needs only python3 (3.11, 3.12 or 3.13). The virtual environment lives in ``.venv``
+(or where ``CONTOURFEED_VENV`` points, e.g. one per Python version); it is
 re-installed when ``pyproject.toml`` changes. ``test`` installs PostgreSQL from
 Debian packages when it is missing (as root, with apt-get) and starts a
 throwaway server for the tests; every other server the tests need (uvicorn,
@@ -23,8 +24,9 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent
-VENV = ROOT / ".venv"
+VENV = Path(os.environ.get("CONTOURFEED_VENV", ROOT / ".venv")).resolve()
 PY = VENV / "bin" / "python"
+SUPPORTED_PYTHONS = ((3, 11), (3, 12), (3, 13))
 
 
 def run(cmd: list[str], **kw) -> None:
@@ -33,8 +35,17 @@ def run(cmd: list[str], **kw) -> None:
 
 
 def ensure_venv(extras: str) -> None:
-    if sys.version_info[:2] != (3, 11):
-        sys.exit(f"contourfeed needs Python 3.11, this is {sys.version.split()[0]}")
+    here = sys.version_info[:2]
+    if here not in SUPPORTED_PYTHONS:
+        sys.exit(f"contourfeed needs Python 3.11, 3.12 or 3.13, this is {sys.version.split()[0]}")
+    cfg = VENV / "pyvenv.cfg"
+    if cfg.exists():
+        made_by = next((line.split("=", 1)[1].strip() for line in cfg.read_text().splitlines()
+                        if line.startswith("version")), "")
+        if tuple(int(p) for p in made_by.split(".")[:2]) != here:
+            sys.exit(f"{VENV} was made by Python {made_by}, this is {sys.version.split()[0]}: "
+                     f"set CONTOURFEED_VENV to another folder (e.g. "
+                     f"CONTOURFEED_VENV=.venv-{here[0]}.{here[1]}) or remove {VENV}")
     if not PY.exists():
         run([sys.executable, "-m", "venv", str(VENV)])
     digest = hashlib.sha256((ROOT / "pyproject.toml").read_bytes() + extras.encode()).hexdigest()
@@ -42,7 +53,7 @@ def ensure_venv(extras: str) -> None:
     if stamp.exists() and stamp.read_text() == digest:
         return
     spec = f".[{extras}]" if extras else "."
-    # torch==2.13.0 is pinned in pyproject: pip takes the CPU wheel from local disk.
+    # torch==2.13.0 is pinned in pyproject (a looser pin lets pip pick a newer, larger build).
     run([str(PY), "-m", "pip", "install", "--quiet", "--upgrade", "pip"])
     run([str(PY), "-m", "pip", "install", "--quiet", "-e", spec], cwd=ROOT)
     stamp.write_text(digest)
