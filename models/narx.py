@@ -126,7 +126,7 @@ class NarxRegressor:
     patience : int
         Early stopping: epochs without a better validation score.
     n_threads : int
-        ``torch.set_num_threads`` while fitting (the machine has 2 cores); BLAS
+        ``torch.set_num_threads`` while fitting; BLAS
         runs single-threaded while fitting and the numba kernels are serial.
     progress : bool
         tqdm progress bars on stderr.

@@ -11,7 +11,7 @@ curve twice, the second time up to the third derivative), and compiled loops
 take the finite differences with the limit ratios, and the contour estimate
 (about 310 against 740 ns per sample).
 
-Rechecking only the changed parts of a profile was tried twice and does not
+Rechecking only the changed parts of a profile does not
 pay. The feed-cap changes of a first-pass iteration are spread over half the
 path or more, and every change delays the rest of the profile by a fraction
 of a sample; the sampled jerk depends on where the samples fall (the moving

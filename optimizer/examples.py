@@ -374,7 +374,7 @@ def butterfly_curve(t_max: float = 2 * math.pi,
     for the default 604 control points, 1.24e-3 mm from 20,000 analytic points that
     were not fitted to the curve and 1.24e-3 mm from 20,001 curve points to the analytic
     curve; for ``t_max = 4 pi`` (1,204 control points) 1.31e-3 mm, for ``12 pi``
-    (3,604 control points, about 8 s to fit on the shared 2-core machine) 1.51e-3 mm
+    (3,604 control points, several seconds to fit) 1.51e-3 mm
     (analytic to curve). The default fits in about 0.15 s. The requirement is
     < 0.01 mm. If a fit stays above 0.005 mm at its samples the knot count doubles (up
     to 3 times).

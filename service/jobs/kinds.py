@@ -110,7 +110,7 @@ def warm_up(model_id: str, models_dir: Path | None = None) -> dict[str, Any]:
     """Run one small optimize item with ``model_id`` in this process, as a request would.
 
     What a fresh solver process pays once (the imports, the model, loading the
-    compiled kernels: 3..6 s per process on the 2-core reference machine); the
+    compiled kernels: several seconds per process); the
     service runs it in each solver process at start so that the first request
     does not. Like :func:`run_item` it never raises: a failure (e.g. no such
     model) is logged and returned with ``status`` ``error``, and requests then
