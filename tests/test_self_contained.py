@@ -25,6 +25,8 @@ def tracked_text_files() -> list[Path]:
         path = ROOT / name
         if path.suffix in {".png", ".parquet", ".safetensors", ".ngc"} or not path.is_file():
             continue
+        if path == Path(__file__).resolve():  # its own examples of what is refused
+            continue
         files.append(path)
     return files
 
