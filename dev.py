@@ -7,7 +7,8 @@
 Needs only python3 (3.11). The virtual environment lives in ``.venv``; it is
 re-installed when ``pyproject.toml`` changes. ``test`` installs PostgreSQL from
 Debian packages when it is missing (as root, with apt-get) and starts a
-throwaway server for the tests; every other server the tests need (uvicorn,
+throwaway server for the tests, and Debian's ``chromium`` for the browser
+tests; every other server the tests need (uvicorn,
 a Dask scheduler and workers) is started by the tests themselves.
 """
 
@@ -67,6 +68,20 @@ def ensure_postgres_installed() -> Path | None:
     return pg_bin
 
 
+#: The browser the browser tests drive (Playwright's ``executable_path``): Debian's package,
+#: not a browser build Playwright would download.
+CHROMIUM = Path("/usr/bin/chromium")
+
+
+def ensure_chromium_installed() -> bool:
+    """Install Debian's ``chromium`` when it is missing (as root, with apt-get)."""
+    if not CHROMIUM.exists() and shutil.which("apt-get") and os.geteuid() == 0:
+        env = dict(os.environ, DEBIAN_FRONTEND="noninteractive")
+        run(["apt-get", "update", "-qq"], env=env)
+        run(["apt-get", "install", "-y", "-qq", "chromium"], env=env)
+    return CHROMIUM.exists()
+
+
 def start_postgres(pg_bin: Path) -> tuple[str, callable]:
     """Start a throwaway PostgreSQL cluster on a free loopback port."""
     import socket
@@ -103,6 +118,8 @@ def cmd_test(args: list[str]) -> int:
         env["CONTOURFEED_TEST_POSTGRES_URL"] = url
     else:
         print("warning: PostgreSQL not available; PostgreSQL tests will fail", flush=True)
+    if not ensure_chromium_installed():
+        print(f"warning: {CHROMIUM} not available; the browser tests will fail", flush=True)
     try:
         t0 = time.time()
         proc = subprocess.run([str(PY), "-m", "pytest", *args], cwd=ROOT, env=env)

@@ -12,8 +12,8 @@ import logging
 import threading
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
+from pathlib import Path
 
-import swagger_ui_bundle
 from fastapi import Depends, FastAPI
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.openapi.docs import get_swagger_ui_html, get_swagger_ui_oauth2_redirect_html
@@ -30,7 +30,7 @@ from service.jobs.store import JobStore
 from service.jobs.worker import Worker
 from service.limits import BodySizeLimitMiddleware
 from service.metrics import Metrics, MetricsMiddleware
-from service.routers import health, jobs, models, optimize, predict
+from service.routers import health, jobs, models, optimize, page, predict, preview
 from service.settings import Settings, get_settings
 
 __all__ = ["create_app"]
@@ -52,16 +52,17 @@ beyond the caps; 503 with `Retry-After` when busy; 401 without a valid API key
 """
 
 
-#: Where the interactive docs' JavaScript and CSS are served from (the swagger-ui-bundle
-#: package): a shop-floor machine often has no internet, and FastAPI's default pages
-#: load Swagger UI and ReDoc from cdn.jsdelivr.net (a blank page offline).
+#: Where the interactive docs' JavaScript and CSS are served from: Swagger UI 5 (reads
+#: OpenAPI 3.1) vendored from the npm package swagger-ui-dist into service/static/swagger
+#: (its LICENSE and NOTICE beside it). A shop-floor machine often has no internet, and
+#: FastAPI's default pages load Swagger UI and ReDoc from a CDN (a blank page offline).
 DOCS_STATIC = "/docs/static"
+SWAGGER_DIR = Path(__file__).resolve().parent / "static" / "swagger"
 
 
 def _install_docs(app: FastAPI) -> None:
-    """``GET /docs``: Swagger UI from the installed package, no network needed."""
-    app.mount(DOCS_STATIC, StaticFiles(directory=swagger_ui_bundle.swagger_ui_path),
-              name="docs-static")
+    """``GET /docs``: Swagger UI from the package's own files, no network needed."""
+    app.mount(DOCS_STATIC, StaticFiles(directory=SWAGGER_DIR), name="docs-static")
 
     @app.get("/docs", include_in_schema=False)
     def swagger_ui() -> HTMLResponse:
@@ -72,6 +73,8 @@ def _install_docs(app: FastAPI) -> None:
             swagger_css_url=f"{DOCS_STATIC}/swagger-ui.css",
             swagger_favicon_url=f"{DOCS_STATIC}/favicon-32x32.png",
             oauth2_redirect_url="/docs/oauth2-redirect",
+            # no badge that sends the document to an online validator
+            swagger_ui_parameters={"validatorUrl": None},
         )
 
     @app.get("/docs/oauth2-redirect", include_in_schema=False)
@@ -151,12 +154,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     install_error_handlers(app)
 
     secured = [Depends(require_api_key)]
-    for router in (optimize.router, predict.router, models.router, jobs.router):
+    for router in (optimize.router, predict.router, models.router, jobs.router, preview.router):
         app.include_router(router, dependencies=secured)
     app.include_router(health.router)
+    app.include_router(page.router)  # the page at / (its data comes from the secured routes)
     app.state.route_table = [
         (route.path_regex, sorted(route.methods or ()))
-        for router in (optimize.router, predict.router, models.router, jobs.router, health.router)
+        for router in (optimize.router, predict.router, models.router, jobs.router,
+                       preview.router, health.router, page.router)
         for route in router.routes
         if isinstance(route, APIRoute)
     ]

@@ -91,7 +91,8 @@ def test_openapi_has_every_route_with_examples(client: TestClient) -> None:
     spec = client.get("/openapi.json").json()
     assert set(spec["paths"]) == {
         "/v1/optimize", "/v1/predict", "/v1/models", "/v1/models/{model_id}", "/v1/jobs",
-        "/v1/jobs/{job_id}", "/v1/jobs/{job_id}/result", "/health", "/metrics"}
+        "/v1/jobs/{job_id}", "/v1/jobs/{job_id}/result", "/v1/jobs/{job_id}/preview",
+        "/v1/jobs/{job_id}/override", "/health", "/metrics"}
     schemas = spec["components"]["schemas"]
     for name in ("OptimizeRequest", "PredictRequest", "ToolpathDocument", "JobStatus"):
         assert schemas[name].get("examples"), name
