@@ -16,13 +16,15 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["DEFAULT_POINTS", "MAX_POINTS", "MIN_POINTS", "preview"]
+__all__ = ["DEFAULT_POINTS", "MAX_POINTS", "MIN_POINTS", "SEGMENT_MIN_POINTS", "preview"]
 
 #: Samples kept by default (enough for a drawing a screen wide, with room to zoom).
 DEFAULT_POINTS = 4000
-#: Bounds of ``max_points``: the answer stays under about 1 MB of JSON.
+#: Bounds of ``max_points``: the answer stays under about 1.5 MB of JSON.
 MIN_POINTS = 100
 MAX_POINTS = 20_000
+#: Samples a segment keeps at least (or all it has), so that a short one is drawn as a curve.
+SEGMENT_MIN_POINTS = 16
 
 _SEGMENT_KEYS = ("index", "source_line", "status", "message", "cycle_time_s", "tolerance_mm",
                  "margin_mm", "min_achievable_contour_error_mm", "baseline")
@@ -56,9 +58,11 @@ def preview(result: dict[str, Any], max_points: int = DEFAULT_POINTS) -> dict[st
         One optimize item's result, as stored and answered by
         ``GET /v1/jobs/{id}/result``.
     max_points : int
-        Samples kept over all segments together (each segment keeps at least
-        its first, last and worst sample, so a program of many segments may
-        give up to three per segment more).
+        Samples kept over all segments together, shared in proportion to the
+        segments' samples; each segment keeps at least
+        :data:`SEGMENT_MIN_POINTS` (or all it has) and its last and worst
+        sample, so a program of many short segments may give up to
+        ``SEGMENT_MIN_POINTS + 2`` per segment more.
 
     Returns
     -------
@@ -86,7 +90,7 @@ def preview(result: dict[str, Any], max_points: int = DEFAULT_POINTS) -> dict[st
         feed_mm_s = (np.asarray(feed, dtype=float) if feed is not None
                      else np.concatenate([[0.0], np.diff(s_mm) / period_s]))
         contour = np.asarray(predicted.get("contour_mm") or np.zeros(n), dtype=float)
-        budget = max(2, math.floor(max_points * n / total))
+        budget = max(SEGMENT_MIN_POINTS, math.floor(max_points * n / total))
         keep = _kept(contour, budget) if n else np.arange(0)
         worst = int(np.argmax(np.abs(contour))) if n else 0
         entry = {key: seg.get(key) for key in _SEGMENT_KEYS}

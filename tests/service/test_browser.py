@@ -213,6 +213,8 @@ def test_page_optimizes_a_program_and_offers_the_job_files(page: Page, server: s
     assert _shown_number(p, "override-time") == pytest.approx(override["cycle_time_s"], abs=0.6e-4)
     assert f"{round(override['factor'] * 100)} % feed" in p.locator("#override-time").inner_text()
     assert totals["cycle_time_s"] < override["cycle_time_s"]
+    assert float(p.locator("#saved").get_attribute("data-value")) == pytest.approx(
+        override["cycle_time_s"] - totals["cycle_time_s"], abs=1e-12)
 
     # the drawing: one stroke per kept sample pair, coloured by feed, the worst place marked
     n_points = len(httpx.get(f"{server}/v1/jobs/{job_id}/preview").json()

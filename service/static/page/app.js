@@ -288,6 +288,7 @@ function showResult(jobId, preview) {
   setNumber("margin", margin, fmtMm(margin));
   setNumber("segments", t.n_segments, String(t.n_segments));
   setNumber("override-time", null, "computing…");
+  setNumber("saved", null, "—");
   loadOverride(jobId);
 
   const notes = $("segment-notes");
@@ -328,6 +329,13 @@ async function loadOverride(jobId) {
     span.textContent = `(${Math.round(o.factor * 100)} % feed)`;
     $("override-time").append(span);
     $("override-time").dataset.factor = String(o.factor);
+    const ours = state.preview.totals.cycle_time_s;
+    const saved = o.cycle_time_s - ours;
+    setNumber("saved", saved, fmtS(saved));
+    const pct = document.createElement("span");
+    pct.className = "ratio";
+    pct.textContent = `(${(100 * saved / o.cycle_time_s).toFixed(1)} %)`;
+    $("saved").append(pct);
   } catch (err) {
     setNumber("override-time", null, "not available");
     $("override-time").title = err.message;
@@ -435,7 +443,7 @@ function drawPath() {
                                "text-anchor": right ? "start" : "end" }, g);
     label.textContent = `worst predicted error ${Math.abs(w.contour_mm).toFixed(4)} mm`;
   }
-  el("circle", { id: "path-hover", class: "hover-dot", r: 6, cx: -100, cy: -100 }, svg);
+  el("circle", { id: "path-hover", class: "hover-dot", r: 8, cx: -100, cy: -100 }, svg);
 }
 
 function drawScaleBar(svg, T) {
@@ -493,8 +501,6 @@ function chartFrame(svg, yMax, yLabelFmt) {
     const t = el("text", { x: X(s), y: H - 6, "text-anchor": "middle" }, axis);
     t.textContent = `${+s.toPrecision(6)}`;
   }
-  const unit = el("text", { x: W - m.r, y: H - 6, "text-anchor": "end" }, axis);
-  unit.textContent = "arc length, mm";
   el("path", { d: `M${m.l},${m.t}V${H - m.b}H${W - m.r}`, fill: "none" }, axis);
   return { X, Y, W, H, m, sMax };
 }
@@ -532,16 +538,17 @@ function drawError() {
   const F = chartFrame(svg, top, (v) => v.toFixed(top < 0.01 ? 4 : 3));
   if (!state.points.length) return;
   el("line", { class: "tol", x1: F.m.l, x2: F.W - F.m.r, y1: F.Y(tol), y2: F.Y(tol) }, svg);
-  const lt = el("text", { class: "label-tol", x: F.W - F.m.r - 4, y: F.Y(tol) - 4,
-                          "text-anchor": "end" }, svg);
-  lt.textContent = `tolerance ${tol.toFixed(4)} mm`;
+  const legend = $("error-legend");
+  const sample = (cls) => `<svg width="26" height="10" aria-hidden="true"><line class="${cls}" ` +
+    `x1="0" y1="5" x2="26" y2="5"/></svg>`;
+  legend.innerHTML = `<span class="key">${sample("series")} predicted</span>` +
+    `<span class="key">${sample("tol")} tolerance ${tol.toFixed(4)} mm</span>`;
   if (margin > 0) {
     const planned = tol - margin;
     el("line", { class: "planned", x1: F.m.l, x2: F.W - F.m.r, y1: F.Y(planned),
                  y2: F.Y(planned) }, svg);
-    const lp = el("text", { class: "label-planned", x: F.W - F.m.r - 4, y: F.Y(planned) + 13,
-                            "text-anchor": "end" }, svg);
-    lp.textContent = `planned limit ${planned.toFixed(4)} mm (tolerance − margin)`;
+    legend.innerHTML += `<span class="key">${sample("planned")} planned limit ` +
+      `${planned.toFixed(4)} mm (tolerance − margin)</span>`;
   }
   polyline(svg, state.points, F.X, F.Y, (p) => Math.abs(p.err), "series", { id: "error-line" });
   el("line", { id: "error-cursor", class: "cursor", x1: -10, x2: -10, y1: F.m.t,
@@ -746,11 +753,20 @@ function start() {
   for (const id of ["dl-gcode", "dl-csv", "dl-json"]) $(id).addEventListener("click", download);
   $("twin-check").addEventListener("click", twinCheck);
   $("twin-close").addEventListener("click", () => $("twin-dialog").close());
+  // redraw when a drawing's box changes (window size, a legend wrapping to two lines)
   let resizing = null;
-  window.addEventListener("resize", () => {
+  const sizes = new Map();
+  const observer = new ResizeObserver((entries) => {
+    let changed = false;
+    for (const e of entries) {
+      const key = `${Math.round(e.contentRect.width)}x${Math.round(e.contentRect.height)}`;
+      if (sizes.get(e.target) !== key) { sizes.set(e.target, key); changed = true; }
+    }
+    if (!changed) return;
     clearTimeout(resizing);
-    resizing = setTimeout(drawAll, 100);
+    resizing = setTimeout(drawAll, 60);
   });
+  for (const id of ["path-svg", "feed-svg", "error-svg"]) observer.observe($(id));
   drawAll();
   loadModels().then(() => {
     const jobId = new URL(window.location.href).searchParams.get("job");
