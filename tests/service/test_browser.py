@@ -26,10 +26,11 @@ import pytest
 ROOT = Path(__file__).resolve().parents[2]
 TOOLPATHS = Path(__file__).resolve().parents[1] / "data" / "linuxcnc"
 CHROMIUM = Path("/usr/bin/chromium")
-#: A small program whose contour constraint binds at 0.05 mm (the optimized plan is slower
-#: than the jerk-limited one): about 1.5 s of CPU to optimize with the shipped model.
-PROGRAM = TOOLPATHS / "g6_curva_mazatrol_v1-xy.ngc"
-TOLERANCE_MM = 0.05
+#: A small program whose contour constraint binds at 0.02 mm (the optimized plan is slower
+#: than the jerk-limited one, faster than the feed override): about 2 s of CPU to optimize
+#: with the shipped model.
+PROGRAM = TOOLPATHS / "g6_curva_stella_v1.ngc"
+TOLERANCE_MM = 0.02
 #: Screenshots of the page, for the README (written when CONTOURFEED_SCREENSHOTS is set).
 SCREENSHOTS = os.environ.get("CONTOURFEED_SCREENSHOTS")
 LAUNCH_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
@@ -238,17 +239,25 @@ def test_page_optimizes_a_program_and_offers_the_job_files(page: Page, server: s
     k = min(range(len(profile["s_mm"])), key=lambda i: abs(profile["s_mm"][i] - s_mm))
     assert profile["s_mm"][k] == pytest.approx(s_mm, abs=1e-6)
     assert profile["feed_mm_s"][k] == pytest.approx(feed, abs=1e-4)
-    assert "arc length" in readout.inner_text() and "mm/min" in readout.inner_text()
+    contour = plan["segments"][0]["predicted"]["contour_mm"][k]
+    assert float(readout.get_attribute("data-err")) == pytest.approx(contour, abs=1e-7)
+    text = readout.inner_text()
+    assert f"Arc length {s_mm:.3f} mm" in text and f"feed {round(feed * 60):,} mm/min" in text
+    assert f"predicted error {abs(contour):.4f} mm" in text
     # the keyboard moves the cursor too, and zooms the drawing
     p.locator("#error-svg").focus()
     p.keyboard.press("Home")
     assert float(readout.get_attribute("data-s")) == pytest.approx(0.0, abs=1e-9)
-    before = p.locator("#path-lines line").first.get_attribute("x2")
+    def first_x() -> float:
+        return float(p.locator("#path-lines line").nth(n_points // 3).get_attribute("x2"))
+
+    before = first_x()
     p.locator("#path-svg").focus()
     p.keyboard.press("+")
-    assert p.locator("#path-lines line").first.get_attribute("x2") != before
+    assert abs(first_x() - before) > 5.0  # px
     p.get_by_role("button", name="Fit").click()
-    assert p.locator("#path-lines line").first.get_attribute("x2") == before
+    assert first_x() == pytest.approx(before, abs=1.0)
+    p.mouse.move(box["x"] + 0.6 * box["width"], box["y"] + 0.5 * box["height"])
     _screenshot(p, "page.png")
 
     # each download is the job's file, byte for byte

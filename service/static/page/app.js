@@ -543,7 +543,7 @@ function drawError() {
     `x1="0" y1="5" x2="26" y2="5"/></svg>`;
   legend.innerHTML = `<span class="key">${sample("series")} predicted</span>` +
     `<span class="key">${sample("tol")} tolerance ${tol.toFixed(4)} mm</span>`;
-  if (margin > 0) {
+  if (margin > 0 && tol - margin > 0) {
     const planned = tol - margin;
     el("line", { class: "planned", x1: F.m.l, x2: F.W - F.m.r, y1: F.Y(planned),
                  y2: F.Y(planned) }, svg);
@@ -597,9 +597,10 @@ function showCursor(k) {
   }
   const tol = state.preview.tolerance_mm;
   const readout = $("readout");
-  readout.textContent = `Segment ${p.seg + 1} · arc length ${fmtLen(p.s)} · feed ${fmtFeed(p.feed)}` +
-    ` · predicted contour error ${Math.abs(p.err).toFixed(4)} mm (${Math.round(100 * Math.abs(p.err) / tol)} % of tolerance)` +
-    ` · X ${p.x.toFixed(3)} Y ${p.y.toFixed(3)}`;
+  const nSeg = state.preview.segments.length;
+  readout.textContent = `Arc length ${fmtLen(p.s)} · feed ${fmtFeed(p.feed)} · predicted error ` +
+    `${Math.abs(p.err).toFixed(4)} mm (${Math.round(100 * Math.abs(p.err) / tol)} % of ` +
+    `tolerance) · X ${p.x.toFixed(3)} Y ${p.y.toFixed(3)} · segment ${p.seg + 1} of ${nSeg}`;
   Object.assign(readout.dataset, { s: p.s, feed: p.feed, err: p.err });
 }
 
