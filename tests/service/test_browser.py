@@ -45,11 +45,11 @@ def _free_port() -> int:
         return int(sock.getsockname()[1])
 
 
-def _serve(tmp: Path, extra_env: dict[str, str]) -> tuple[subprocess.Popen[bytes], str, Path]:
-    """``contourfeed serve`` on a free loopback port; waits for ``/health``."""
+def _start(tmp: Path, extra_env: dict[str, str]) -> tuple[subprocess.Popen[bytes], str, Path]:
+    """``contourfeed serve`` on a free loopback port (not waited for: see :func:`_wait`)."""
     port = _free_port()
     env = {k: v for k, v in os.environ.items() if not k.startswith("CONTOURFEED_")}
-    env.update({"CONTOURFEED_DATA_DIR": str(tmp / "data"), "CONTOURFEED_POLL_S": "0.05",
+    env.update({"CONTOURFEED_DATA_DIR": str(tmp / f"data-{port}"), "CONTOURFEED_POLL_S": "0.05",
                 "CONTOURFEED_HEARTBEAT_S": "0.2", "CONTOURFEED_WARM_UP": "false",
                 "CONTOURFEED_EXECUTOR": "threads", "PYTHONPATH": str(ROOT), **extra_env})
     log = tmp / f"serve-{port}.log"
@@ -57,14 +57,18 @@ def _serve(tmp: Path, extra_env: dict[str, str]) -> tuple[subprocess.Popen[bytes
         proc = subprocess.Popen(
             [str(Path(sys.executable).parent / "contourfeed"), "serve", "--port", str(port),
              "--log-level", "warning"], env=env, stdout=out, stderr=subprocess.STDOUT, cwd=ROOT)
-    url = f"http://127.0.0.1:{port}"
+    return proc, f"http://127.0.0.1:{port}", log
+
+
+def _wait(proc: subprocess.Popen[bytes], url: str, log: Path) -> None:
+    """Until ``/health`` answers (or fail with the service's log)."""
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
         if proc.poll() is not None:
             raise AssertionError(f"the service exited: {log.read_text()[-3000:]}")
         try:
             if httpx.get(f"{url}/health", timeout=2).status_code == 200:
-                return proc, url, log
+                return
         except httpx.HTTPError:
             pass
         time.sleep(0.2)
@@ -82,14 +86,28 @@ def _stop(proc: subprocess.Popen[bytes]) -> None:
             proc.wait(10)
 
 
+#: The key of the second server (``CONTOURFEED_API_KEYS``).
+API_KEY = "shop-key"
+
+
 @pytest.fixture(scope="module")
-def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
-    proc, url, log = _serve(tmp_path_factory.mktemp("service"), {})
+def servers(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, str]]:
+    """Two services started side by side: ``open`` (no keys) and ``keyed`` (:data:`API_KEY`)."""
+    tmp = tmp_path_factory.mktemp("service")
+    started = {"open": _start(tmp, {}), "keyed": _start(tmp, {"CONTOURFEED_API_KEYS": API_KEY})}
     try:
-        yield url
+        for proc, url, log in started.values():
+            _wait(proc, url, log)
+        yield {name: url for name, (_, url, _) in started.items()}
     finally:
-        _stop(proc)
-        sys.stdout.write(log.read_text()[-3000:])
+        for proc, _, log in started.values():
+            _stop(proc)
+            sys.stdout.write(log.read_text()[-3000:])
+
+
+@pytest.fixture(scope="module")
+def server(servers: dict[str, str]) -> str:
+    return servers["open"]
 
 
 @pytest.fixture(scope="module")
@@ -308,26 +326,45 @@ def test_page_shows_a_bad_file_s_message_and_stays_usable(page: Page, server: st
     assert page.off_server() == []
 
 
-def test_page_asks_for_the_api_key_once(browser: Any, tmp_path: Path) -> None:
-    """With keys set, the page asks once and sends ``X-API-Key`` on every call."""
-    proc, url, _ = _serve(tmp_path, {"CONTOURFEED_API_KEYS": "shop-key"})
+@pytest.fixture
+def keyed_page(browser: Any, servers: dict[str, str]) -> Iterator[Page]:
+    p = Page(browser, servers["keyed"])
     try:
-        page = Page(browser, url)
-        p = page.page
-        sent: list[str | None] = []
-        p.on("request", lambda r: "/v1/" in r.url and sent.append(r.headers.get("x-api-key")))
-        p.goto(f"{url}/")
-        p.get_by_role("textbox", name="API key").wait_for(state="visible", timeout=10_000)
-        p.get_by_role("textbox", name="API key").fill("shop-key")
-        p.get_by_role("button", name="Use this key").click()
-        p.wait_for_function("document.querySelectorAll('#model option[value=default]').length")
-        p.reload()
-        p.wait_for_function("document.querySelectorAll('#model option[value=default]').length")
-        assert p.locator("#key-dialog").is_hidden()
-        assert sent[0] is None and all(k == "shop-key" for k in sent[1:]) and len(sent) >= 3
-        page.close()
+        yield p
     finally:
-        _stop(proc)
+        p.close()
+
+
+def test_page_asks_for_the_api_key_once(keyed_page: Page) -> None:
+    """With keys set, the page asks once (per tab), sends ``X-API-Key`` on every call,
+    and its downloads (fetched with the key) are the job's files."""
+    page, url = keyed_page, keyed_page.server
+    p = page.page
+    sent: list[str | None] = []
+    p.on("request", lambda r: "/v1/" in r.url and sent.append(r.headers.get("x-api-key")))
+    p.goto(f"{url}/")
+    p.get_by_role("textbox", name="API key").wait_for(state="visible", timeout=10_000)
+    p.get_by_role("textbox", name="API key").fill(API_KEY)
+    p.get_by_role("button", name="Use this key").click()
+    p.wait_for_function("document.querySelectorAll('#model option[value=default]').length")
+    p.reload()
+    p.wait_for_function("document.querySelectorAll('#model option[value=default]').length")
+    assert p.locator("#key-dialog").is_hidden()
+    p.get_by_label("Toolpath", exact=True).set_input_files(str(TOOLPATHS / "g5_trident-xy.ngc"))
+    p.get_by_role("button", name="Optimize").click()
+    p.locator("#result:not([hidden])").wait_for(timeout=120_000)
+    job_id = p.locator("#job-id").inner_text()
+    with p.expect_download() as info:
+        p.get_by_role("link", name="Download JSON").click()
+    want = httpx.get(f"{url}/v1/jobs/{job_id}/result", headers={"X-API-Key": API_KEY})
+    assert want.status_code == 200
+    assert Path(info.value.path()).read_bytes() == want.content
+    assert p.locator("#key-dialog").is_hidden()
+    assert sent[0] is None and len(sent) >= 5
+    assert all(key == API_KEY for key in sent[1:])
+    assert page.off_server() == []
+    # the one answer without the key (Chromium logs every 4xx resource)
+    assert len(page.console_errors) == 1 and "401" in page.console_errors[0]
 
 
 def test_page_assets_are_package_data() -> None:
