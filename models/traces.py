@@ -45,10 +45,12 @@ __all__ = [
     "ALL_COLUMNS",
     "BASE_COLUMNS",
     "DERIVED_COLUMNS",
+    "MAX_TRACE_ROWS",
     "MIN_ROWS",
     "POSITION_TOLERANCE_MM",
     "Trace",
     "following_error",
+    "parquet_size_problem",
     "read_trace",
     "velocity_demand",
     "write_trace",
@@ -67,6 +69,14 @@ MIN_ROWS: int = 2
 POSITION_TOLERANCE_MM: float = 1e-5
 #: Allowed deviation of one time step from the period, relative.
 TIME_STEP_TOLERANCE: float = 1e-3
+
+#: Rows a trace may have by default (40e6: 10000 s at 250 us, 1.6 GB of base columns); the
+#: service passes its own, smaller cap.
+MAX_TRACE_ROWS: int = 40_000_000
+#: Bytes per row of a trace in memory beyond which a Parquet file is refused from its
+#: metadata: the nine float64 columns plus room for extra columns and encodings.
+_MAX_BYTES_PER_ROW = 16 * len(("t_s", "x_ref_mm", "y_ref_mm", "x_mm", "y_mm",
+                               "vx_ref_mm_s", "vy_ref_mm_s", "ex_mm", "ey_mm"))
 
 _META_PERIOD = b"contourfeed.sample_period_s"
 _META_FINGERPRINT = b"contourfeed.machine_fingerprint"
@@ -340,12 +350,17 @@ def _first_bad_value(values: list[object]) -> tuple[int, object]:
     return -1, None
 
 
-def read_trace(path: str | Path) -> Trace:
+def read_trace(path: str | Path, *, max_rows: int = MAX_TRACE_ROWS) -> Trace:
     """Read a trace from Parquet (``.parquet``, ``.pq``) or CSV (``.csv``).
 
     Parameters
     ----------
     path : str or Path
+    max_rows : int
+        Most rows accepted. A Parquet file is refused from its metadata
+        (:func:`parquet_size_problem`) before any data is read, then read one
+        row group at a time; a CSV file is read in blocks and refused as soon
+        as it passes the cap.
 
     Returns
     -------
@@ -370,17 +385,17 @@ def read_trace(path: str | Path) -> Trace:
                          file=file)
     try:
         if csv:
-            import pyarrow.csv as pacsv
 
-            table = pacsv.read_csv(path)
+            table = _read_csv_bounded(path, max_rows)
         else:
-            import pyarrow.parquet as pq
-
-            table = pq.read_table(path)
+            table = _read_parquet_bounded(path, max_rows)
     except FileNotFoundError:
         raise TraceError("cannot read trace file: no such file", file=file) from None
     except (OSError, pa.ArrowException) as exc:
-        raise TraceError(f"cannot read trace file: {exc}".splitlines()[0], file=file) from None
+        raise TraceError(_without_path(f"cannot read trace file: {exc}".splitlines()[0], path),
+                         file=file) from None
+    except _TooManyRows as exc:
+        raise TraceError(str(exc), file=file) from None
     missing = [c for c in BASE_COLUMNS if c not in table.column_names]
     if missing:
         raise TraceError(f"missing column(s) {', '.join(missing)}; a trace needs "
@@ -413,3 +428,94 @@ def read_trace(path: str | Path) -> Trace:
     return Trace(columns["t_s"], columns["x_ref_mm"], columns["y_ref_mm"], columns["x_mm"],
                  columns["y_mm"],
                  machine_fingerprint=fingerprint.decode() if fingerprint else None)
+
+
+class _TooManyRows(Exception):
+    """A trace file beyond ``max_rows`` (or its metadata's size bound)."""
+
+
+def _without_path(message: str, path: Path) -> str:
+    """``message`` with the file's directories left out (a message names the file only)."""
+    for spelled in sorted({str(path.resolve()), str(path.absolute()), str(path)}, key=len,
+                          reverse=True):
+        if spelled != path.name:
+            message = message.replace(spelled, path.name)
+    return message
+
+
+def parquet_size_problem(metadata: object, max_rows: int) -> str | None:
+    """Why a Parquet file is too large to read as a trace, from its metadata alone.
+
+    Parameters
+    ----------
+    metadata : pyarrow.parquet.FileMetaData
+        The footer (``ParquetFile(path).metadata``): row count, row groups
+        and their uncompressed sizes.
+    max_rows : int
+        Most rows accepted.
+
+    Returns
+    -------
+    str or None
+        The message, or None when the declared rows and sizes are within the caps.
+        A compressed file of a few hundred kilobytes can declare billions of
+        rows (a decompression bomb): nothing of it is decompressed here.
+    """
+    num_rows = int(metadata.num_rows)  # type: ignore[attr-defined]
+    if num_rows > max_rows:
+        return (f"the trace has {num_rows} rows, at most {max_rows} are accepted "
+                f"({max_rows * 250e-6:.0f} s at 250 us)")
+    groups = int(metadata.num_row_groups)  # type: ignore[attr-defined]
+    uncompressed = sum(int(metadata.row_group(i).total_byte_size)  # type: ignore[attr-defined]
+                       for i in range(groups))
+    bound = max(num_rows, MIN_ROWS) * _MAX_BYTES_PER_ROW + (1 << 20)
+    if uncompressed > bound:
+        return (f"the trace's columns take {uncompressed / 2**20:.0f} MiB uncompressed for "
+                f"{num_rows} rows; at most {bound / 2**20:.0f} MiB are accepted (only the "
+                f"columns {', '.join(ALL_COLUMNS)} are read)")
+    return None
+
+
+def _read_parquet_bounded(path: Path, max_rows: int) -> object:
+    """The trace columns of a Parquet file, refused from the metadata, read by row group."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    with pq.ParquetFile(path) as parquet:
+        problem = parquet_size_problem(parquet.metadata, max_rows)
+        if problem is not None:
+            raise _TooManyRows(problem)
+        names = set(parquet.schema_arrow.names)
+        wanted = [name for name in ALL_COLUMNS if name in names] or None
+        tables = []
+        rows = 0
+        for index in range(parquet.num_row_groups):
+            group = parquet.read_row_group(index, columns=wanted)
+            rows += group.num_rows
+            if rows > max_rows:  # the footer lied about the row count
+                raise _TooManyRows(f"the trace has more than {max_rows} rows")
+            tables.append(group)
+        schema = parquet.schema_arrow
+    if not tables:
+        return pa.table({name: pa.array([], type=schema.field(name).type)
+                         for name in (wanted or [])}).replace_schema_metadata(schema.metadata)
+    table = pa.concat_tables(tables)
+    return table.replace_schema_metadata(schema.metadata)
+
+
+def _read_csv_bounded(path: Path, max_rows: int) -> object:
+    """A CSV trace read block by block, refused once it passes ``max_rows``."""
+    import pyarrow as pa
+    import pyarrow.csv as pacsv
+
+    batches = []
+    rows = 0
+    with pacsv.open_csv(path) as reader:
+        schema = reader.schema
+        for batch in reader:
+            rows += batch.num_rows
+            if rows > max_rows:
+                raise _TooManyRows(f"the trace has more than {max_rows} rows, at most "
+                                   f"{max_rows} are accepted ({max_rows * 250e-6:.0f} s at 250 us)")
+            batches.append(batch)
+    return pa.Table.from_batches(batches, schema=schema)

@@ -32,6 +32,7 @@ from service.limits import BodySizeLimitMiddleware
 from service.metrics import Metrics, MetricsMiddleware
 from service.routers import health, jobs, models, optimize, predict
 from service.settings import Settings, get_settings
+from service.slots import SyncSlots
 
 __all__ = ["create_app"]
 
@@ -90,16 +91,18 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings or get_settings()
     settings.data_dir.mkdir(parents=True, exist_ok=True)
     store = JobStore(settings.resolved_database_url)
-    executor = make_executor(settings.executor, settings.workers, settings.dask_address)
+    executor = make_executor(settings.executor, settings.workers, settings.dask_address,
+                             grace_s=settings.solver_grace_s)
     metrics = Metrics(store.counts)
     services = Services(
         settings=settings,
         store=store,
         executor=executor,
         metrics=metrics,
-        sync_slots=threading.BoundedSemaphore(settings.max_sync_requests),
+        sync_slots=SyncSlots(settings.max_sync_requests, settings.sync_queue_limit),
         solver=PoolExecutor(settings.max_sync_requests,
-                            processes=settings.sync_solver == "processes"),
+                            processes=settings.sync_solver == "processes",
+                            grace_s=settings.solver_grace_s),
     )
     if settings.run_worker:
         services.worker = Worker(

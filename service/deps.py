@@ -8,7 +8,6 @@ and pass them to ``create_app`` (which overrides :func:`get_settings`).
 
 from __future__ import annotations
 
-import threading
 from concurrent.futures import Future
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Annotated, Any
@@ -22,6 +21,7 @@ if TYPE_CHECKING:
     from service.jobs.store import JobStore
     from service.jobs.worker import Worker
     from service.metrics import Metrics
+    from service.slots import SyncSlots
 
 __all__ = ["Services", "SettingsDep", "ServicesDep", "StoreDep", "get_services", "get_store"]
 
@@ -34,7 +34,7 @@ class Services:
     store: JobStore
     executor: Executor
     metrics: Metrics
-    sync_slots: threading.BoundedSemaphore
+    sync_slots: SyncSlots
     solver: PoolExecutor
     worker: Worker | None = None
     #: Futures of the solver pool's warm-up (:meth:`PoolExecutor.warm_up`), if any.

@@ -27,9 +27,12 @@ from models.errors import ContourfeedError, ModelFileError
 __all__ = [
     "EngineUnavailable",
     "ResultMismatch",
+    "ToolpathTooLarge",
+    "check_program_caps",
     "toolpath_source",
     "load_program",
     "program_length_mm",
+    "program_size",
     "min_motion_time_s",
     "path_info",
     "optimize",
@@ -54,6 +57,10 @@ class EngineUnavailable(NotImplementedError):
 
 class UnknownModel(ContourfeedError):
     """No model with the requested id (the service answers 404)."""
+
+
+class ToolpathTooLarge(ContourfeedError):
+    """A parsed toolpath beyond the service's caps (segments, control points; 413)."""
 
 
 class ResultMismatch(RuntimeError):
@@ -85,6 +92,34 @@ def toolpath_source(toolpath: dict[str, Any]) -> tuple[str, str, str]:
     return json.dumps(document), "json", "toolpath"
 
 
+def check_program_caps(program: Any, name: str) -> None:
+    """Refuse a parsed program beyond the service's caps, whatever format it came in.
+
+    The caps are :data:`service.schemas.MAX_SEGMENTS` cutting segments and
+    :data:`service.schemas.MAX_CONTROL_POINTS` control points over all
+    segments (a G-code arc or line is one segment of 2..9 control points). The
+    JSON object form is checked by the request schema already; a file's text
+    (G-code, DXF, JSON) only once it is read, here, before any planning.
+
+    Raises
+    ------
+    ToolpathTooLarge
+        Naming the cap and the count.
+    """
+    from service.schemas import MAX_CONTROL_POINTS, MAX_SEGMENTS
+
+    n_segments = len(program.segments)
+    if n_segments > MAX_SEGMENTS:
+        raise ToolpathTooLarge(
+            f"the toolpath has {n_segments} cutting segments, at most {MAX_SEGMENTS} are "
+            "accepted (cap MAX_SEGMENTS)", file=name)
+    n_points = sum(int(len(segment.curve.control_points)) for segment in program.segments)
+    if n_points > MAX_CONTROL_POINTS:
+        raise ToolpathTooLarge(
+            f"the toolpath has {n_points} control points, at most {MAX_CONTROL_POINTS} are "
+            "accepted (cap MAX_CONTROL_POINTS)", file=name)
+
+
 def load_program(toolpath: dict[str, Any]) -> Any:
     """Parse a request's toolpath into an :class:`optimizer.program.Program`.
 
@@ -92,27 +127,39 @@ def load_program(toolpath: dict[str, Any]) -> Any:
     ------
     optimizer.errors.ToolpathError
         Malformed or invalid toolpath (with file/line/field where known).
+    ToolpathTooLarge
+        More segments or control points than the caps (:func:`check_program_caps`).
     """
     parse_toolpath = _require("optimizer.formats", "parse_toolpath")
     toolpath_error = _require("optimizer.errors", "ToolpathError")
     zero_length_problem = _require("optimizer.formats.bounds", "zero_length_problem")
+    discontinuity_problem = _require("optimizer.formats.bounds", "discontinuity_problem")
     text, fmt, name = toolpath_source(toolpath)
     program = parse_toolpath(text, fmt, name)
     if not program.segments:
         raise toolpath_error("no cutting segments", file=name)
+    check_program_caps(program, name)
     for index, segment in enumerate(program.segments):
         # the readers refuse these already; the request's program is checked once more
-        problem = zero_length_problem(segment.curve, index)
+        problem = (zero_length_problem(segment.curve, index)
+                   or discontinuity_problem(segment.curve, index))
         if problem is not None:
             raise toolpath_error(problem, file=name, line=segment.source_line,
                                  field=f"segments[{index}]")
     return program
 
 
+def program_size(toolpath: dict[str, Any]) -> dict[str, Any]:
+    """``n_segments`` and ``length_mm`` (cutting length, rapids excluded) of a request's
+    toolpath, parsed and checked by :func:`load_program`."""
+    program = load_program(toolpath)
+    return {"n_segments": len(program.segments),
+            "length_mm": float(sum(segment.curve.length for segment in program.segments))}
+
+
 def program_length_mm(toolpath: dict[str, Any]) -> float:
     """Total cutting length of a request's toolpath, mm (rapids excluded)."""
-    program = load_program(toolpath)
-    return float(sum(segment.curve.length for segment in program.segments))
+    return float(program_size(toolpath)["length_mm"])
 
 
 def min_motion_time_s(length_mm: float, limits: dict[str, Any] | None) -> float:
@@ -202,9 +249,12 @@ def _read_card(model_dir: Path) -> dict[str, Any]:
     try:
         card = json.loads((model_dir / "card.json").read_text())
     except (OSError, ValueError) as err:
-        raise ModelFileError(f"unreadable model card: {err}", file=str(model_dir)) from err
+        reason = getattr(err, "strerror", None) or type(err).__name__  # no server path
+        raise ModelFileError(f"unreadable model card: {reason}",
+                             file=f"{model_dir.name}/card.json") from err
     if not isinstance(card, dict):
-        raise ModelFileError("model card is not a JSON object", file=str(model_dir))
+        raise ModelFileError("model card is not a JSON object",
+                             file=f"{model_dir.name}/card.json")
     return card
 
 

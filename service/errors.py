@@ -9,6 +9,7 @@ carries can produce a 500.
 from __future__ import annotations
 
 import logging
+import re
 from typing import Any
 
 from fastapi import FastAPI, Request
@@ -19,12 +20,13 @@ from fastapi.responses import JSONResponse, Response
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from models.errors import ContourfeedError
-from service.engine import UnknownModel
+from service.engine import ToolpathTooLarge, UnknownModel
 
 __all__ = [
     "ERROR_RESPONSES",
     "ServiceBusy",
     "SolverFailed",
+    "SolverTimeLimit",
     "TooLarge",
     "install_error_handlers",
     "outcome_or_raise",
@@ -46,6 +48,10 @@ class SolverFailed(Exception):
     """The solver process crashed or returned no result (500; a server fault)."""
 
 
+class SolverTimeLimit(Exception):
+    """The solver overran its time limit plus the grace period and was stopped (504)."""
+
+
 class TooLarge(Exception):
     """The request is larger than the server processes this way (413)."""
 
@@ -55,8 +61,54 @@ class TooLarge(Exception):
         self.jobs_url = jobs_url
 
 
+def _server_roots() -> list[str]:
+    """Directories of this server that no message may show (longest first)."""
+    import tempfile
+    from pathlib import Path
+
+    roots = {tempfile.gettempdir(), str(Path.home()), str(Path(__file__).resolve().parents[1])}
+    try:
+        from service.settings import get_settings
+
+        roots.add(str(get_settings().data_dir.resolve()))
+    except Exception:  # noqa: BLE001 - settings that do not load: the other roots still apply
+        pass
+    return sorted((r for r in roots if len(r) > 1), key=len, reverse=True)
+
+
+_PATH = re.compile(r"/(?:home|tmp|var|work|usr|opt|srv|root|data|mnt|etc|app|private|Users)"
+                   r"(?:/[^\s'\"/:,;()]+)+/?")
+
+
+def scrub_paths(text: str, roots: list[str] | None = None) -> str:
+    """``text`` with every server path replaced by its last component.
+
+    A path under one of the server's directories (data dir, temp dir, home,
+    the installation) becomes its file name; so does any other absolute path
+    under a usual top-level directory (``/home``, ``/tmp``, ``/var``, ...): a
+    message names a file the user sent, never a place on this machine. API
+    routes (``/v1/jobs``) are left alone.
+    """
+    for root in roots if roots is not None else _server_roots():
+        text = re.sub(re.escape(root) + r"(?:/[^\s'\"]*)?",
+                      lambda m: m.group(0).rstrip("/").rsplit("/", 1)[-1], text)
+    return _PATH.sub(lambda m: m.group(0).rstrip("/").rsplit("/", 1)[-1], text)
+
+
+def _scrub(value: Any) -> Any:
+    if isinstance(value, str):
+        return scrub_paths(value)
+    if isinstance(value, dict):
+        return {key: _scrub(item) for key, item in value.items()}
+    if isinstance(value, list):
+        return [_scrub(item) for item in value]
+    return value
+
+
 def _body(detail: Any, error: dict[str, Any] | None = None, **extra: Any) -> dict[str, Any]:
-    body: dict[str, Any] = {"detail": detail}
+    body: dict[str, Any] = {"detail": _scrub(detail)}
+    if error is not None:
+        error = _scrub(error)
     if error is not None:
         body["error"] = error
     body.update({key: value for key, value in extra.items() if value is not None})
@@ -106,6 +158,14 @@ def install_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(UnknownModel)
     async def _unknown_model(request: Request, exc: UnknownModel) -> JSONResponse:
         return JSONResponse(status_code=404, content=_body(str(exc), exc.to_dict()))
+
+    @app.exception_handler(ToolpathTooLarge)
+    async def _toolpath_too_large(request: Request, exc: ToolpathTooLarge) -> JSONResponse:
+        return JSONResponse(status_code=413, content=_body(str(exc), exc.to_dict()))
+
+    @app.exception_handler(SolverTimeLimit)
+    async def _time_limit(request: Request, exc: SolverTimeLimit) -> JSONResponse:
+        return JSONResponse(status_code=504, content=_body(str(exc), status="time_limit"))
 
     @app.exception_handler(ContourfeedError)
     async def _user_error(request: Request, exc: ContourfeedError) -> JSONResponse:
@@ -161,6 +221,8 @@ ERROR_RESPONSES: dict[int, dict[str, Any]] = {
     413: _ref("Body, toolpath or profile larger than the server accepts."),
     422: _ref("Invalid input: pydantic errors, or the toolpath/trace error with file/line/field."),
     500: _ref("The solver process crashed (a server fault, logged)."),
+    504: _ref("The solver overran its time limit plus the grace period and was stopped "
+              "(`status`: `time_limit`)."),
     501: _ref("The optimizer part this needs is not available in this build."),
     503: _ref("All slots busy or queue full; retry after Retry-After seconds.", _RETRY_AFTER),
 }
@@ -190,4 +252,6 @@ def outcome_or_raise(outcome: dict[str, Any]) -> dict[str, Any]:
                   field=error.get("field"))
     if kind == "unavailable":
         raise NotImplementedError(str(error.get("message", "")))
+    if kind == "time_limit":
+        raise SolverTimeLimit(str(error.get("message", "time_limit")))
     raise SolverFailed(str(error.get("message", "no result")))

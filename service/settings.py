@@ -10,6 +10,7 @@ instance per process; tests build their own :class:`Settings` and pass it to
 
 from __future__ import annotations
 
+import os
 from functools import lru_cache
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -17,7 +18,20 @@ from typing import Annotated, Any, Literal
 from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
-__all__ = ["Settings", "get_settings"]
+__all__ = ["Settings", "default_sync_slots", "get_settings"]
+
+
+def _cores() -> int:
+    """CPU cores this process may run on (its affinity mask where the OS has one)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
+def default_sync_slots() -> int:
+    """Default of ``max_sync_requests``: one per core, at least 2."""
+    return max(2, _cores())
 
 
 def _split_list(value: Any) -> Any:
@@ -55,8 +69,13 @@ class Settings(BaseSettings):
     port: int = Field(default=8000, ge=1, le=65535)
     api_keys: Annotated[list[str], NoDecode] = Field(
         default_factory=list,
-        description="API keys; when not empty every /v1 route needs `X-API-Key` "
-        "(or `Authorization: Bearer <key>`).",
+        description="API keys; when not empty every /v1 route and /metrics need `X-API-Key` "
+        "(or `Authorization: Bearer <key>`). Jobs belong to the key that submitted them.",
+    )
+    admin_api_keys: Annotated[list[str], NoDecode] = Field(
+        default_factory=list,
+        description="API keys that may list, read and cancel every key's jobs (they are "
+        "valid keys as well; with only admin keys set, auth is on).",
     )
     cors_origins: Annotated[list[str], NoDecode] = Field(
         default_factory=list, description="Origins allowed by CORS (browser frontends)."
@@ -95,7 +114,31 @@ class Settings(BaseSettings):
         "`refuse` (413 with a pointer to /v1/jobs) or `job` (202, runs it as a job).",
     )
     max_sync_requests: int = Field(
-        default=2, ge=1, description="Synchronous optimize/predict calls running at once."
+        default_factory=default_sync_slots, ge=1,
+        description="Synchronous optimize/predict calls running at once (also the number "
+        "of solver processes); default one per CPU core, at least 2.",
+    )
+    sync_queue_s: float = Field(
+        default=10.0, ge=0,
+        description="How long a synchronous call waits for a free slot before it is "
+        "answered 503 with `Retry-After` (0: answer 503 at once).",
+    )
+    max_sync_queue: int | None = Field(
+        default=None, ge=0,
+        description="Synchronous calls that may wait for a slot at once; beyond them the "
+        "answer is 503 at once. Default 4 per slot.",
+    )
+    solver_grace_s: float = Field(
+        default=15.0, gt=0,
+        description="A solver process still running this long after its item's time limit "
+        "(synchronous or job) is killed; the request answers 504 and the job item ends "
+        "with error kind `time_limit`.",
+    )
+    sync_max_segments: int = Field(
+        default=200, ge=1,
+        description="Cutting segments above which /v1/optimize does not solve synchronously "
+        "(413 or a job, as for the length); every segment adds its own rest-to-rest profile "
+        "to the answer.",
     )
     sync_solver: Literal["processes", "threads"] = Field(
         default="processes",
@@ -148,7 +191,21 @@ class Settings(BaseSettings):
         default=200, ge=0, le=10_000, description="Epochs of the free-run training stage."
     )
 
-    @field_validator("api_keys", "cors_origins", mode="before")
+    max_trace_rows: int = Field(
+        default=4_000_000, ge=2,
+        description="Rows an uploaded trace may have (4e6 rows: 1000 s at 250 us); a "
+        "Parquet file is refused from its metadata, before any data is read.",
+    )
+    trace_check_memory_bytes: int = Field(
+        default=2 * 1024**3, ge=256 * 1024**2,
+        description="Address-space limit of the process that reads and checks an uploaded "
+        "trace (the API process never parses uploads itself).",
+    )
+    trace_check_timeout_s: float = Field(
+        default=120.0, gt=0, description="Time limit of the upload check process."
+    )
+
+    @field_validator("api_keys", "admin_api_keys", "cors_origins", mode="before")
     @classmethod
     def _lists(cls, value: Any) -> Any:
         return _split_list(value)
@@ -159,6 +216,18 @@ class Settings(BaseSettings):
         if self.database_url:
             return self.database_url
         return f"sqlite:///{(self.data_dir / 'jobs.sqlite3').resolve()}"
+
+    @property
+    def sync_queue_limit(self) -> int:
+        """Synchronous calls that may wait for a slot (``max_sync_queue`` or 4 per slot)."""
+        if self.max_sync_queue is not None:
+            return self.max_sync_queue
+        return 4 * self.max_sync_requests
+
+    @property
+    def auth_enabled(self) -> bool:
+        """True when any API key is configured."""
+        return bool(self.api_keys or self.admin_api_keys)
 
     @property
     def models_dir(self) -> Path:

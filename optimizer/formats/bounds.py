@@ -30,6 +30,7 @@ __all__ = [
     "MAX_WEIGHT_RATIO",
     "MIN_SEGMENT_LENGTH_MM",
     "coordinate_problem",
+    "discontinuity_problem",
     "weight_ratio_problem",
     "zero_length_problem",
 ]
@@ -92,3 +93,36 @@ def zero_length_problem(curve: Nurbs, index: int) -> str | None:
         return None
     return (f"cutting segment {index + 1} has zero length ({length_mm:.3g} mm, at least "
             f"{MIN_SEGMENT_LENGTH_MM:g} mm needed): nothing to cut")
+
+
+def discontinuity_problem(curve: Nurbs, index: int) -> str | None:
+    """Where cutting segment ``index`` (0-based) jumps in position, or None if it does not.
+
+    An interior knot of multiplicity ``degree + 1`` ends one piece of the curve
+    at control point ``P[k-1]`` and starts the next at ``P[k]`` (``k`` the
+    knot's first index): the curve is discontinuous there unless the two
+    points coincide (then it is a corner, position-continuous). No machine
+    follows a jump; the segment must be split at that knot.
+    """
+    p = int(curve.degree)
+    t = np.asarray(curve.knots, dtype=float)
+    cp = np.asarray(curve.control_points, dtype=float)
+    n = cp.shape[0]
+    lo, hi = t[p], t[n]
+    k = p + 1
+    while k < n:
+        if t[k] <= lo or t[k] >= hi:
+            k += 1
+            continue
+        m = 1
+        while k + m < t.shape[0] and t[k + m] == t[k]:
+            m += 1
+        if m >= p + 1:
+            gap_mm = float(np.linalg.norm(cp[k] - cp[k - 1]))
+            if gap_mm > MIN_SEGMENT_LENGTH_MM:
+                return (f"cutting segment {index + 1} jumps at knot {t[k]:.9g} "
+                        f"(knots[{k}..{k + m - 1}], multiplicity {m} = degree + 1): the "
+                        f"curve ends at control point {k - 1} and restarts at control point "
+                        f"{k}, {gap_mm:.6g} mm away; split the segment at that knot")
+        k += m
+    return None

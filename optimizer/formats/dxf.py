@@ -22,7 +22,12 @@ import numpy as np
 
 from optimizer.errors import ToolpathError
 from optimizer.examples import arc_nurbs, line_nurbs
-from optimizer.formats.bounds import coordinate_problem, weight_ratio_problem, zero_length_problem
+from optimizer.formats.bounds import (
+    coordinate_problem,
+    discontinuity_problem,
+    weight_ratio_problem,
+    zero_length_problem,
+)
 from optimizer.nurbs import Nurbs
 from optimizer.program import Program, RapidMove, Segment
 
@@ -80,7 +85,8 @@ class _Reader:
         return 1.0 if ex[2] > 0 else -1.0
 
     def add(self, curve: Nurbs, kind: str, entity: Any) -> None:
-        problem = zero_length_problem(curve, len(self.segments))
+        problem = (zero_length_problem(curve, len(self.segments))
+                   or discontinuity_problem(curve, len(self.segments)))
         if problem:
             raise self.fail(problem, entity)
         u0, u1 = curve.domain

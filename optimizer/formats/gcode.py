@@ -48,6 +48,7 @@ from optimizer.examples import arc_nurbs, line_nurbs
 from optimizer.formats.bounds import (
     MAX_DEGREE,
     coordinate_problem,
+    discontinuity_problem,
     weight_ratio_problem,
     zero_length_problem,
 )
@@ -803,7 +804,8 @@ class _Interpreter:
         return np.asarray(mid + offset * np.array([math.cos(theta), math.sin(theta)]))
 
     def add_segment(self, curve: Nurbs, kind: str, feed: float | None, line: int) -> None:
-        problem = zero_length_problem(curve, len(self.segments))
+        problem = (zero_length_problem(curve, len(self.segments))
+                   or discontinuity_problem(curve, len(self.segments)))
         if problem:
             self.fail(problem, line=line)
         self.segments.append(Segment(curve, kind=kind, feed_mm_min=feed, source_line=line))

@@ -34,6 +34,7 @@ from optimizer.errors import ToolpathError
 from optimizer.formats.bounds import (
     MAX_DEGREE,
     coordinate_problem,
+    discontinuity_problem,
     weight_ratio_problem,
     zero_length_problem,
 )
@@ -172,6 +173,9 @@ class _Reader:
         problem = zero_length_problem(curve, index)
         if problem:
             raise self.fail(problem, path or None)
+        problem = discontinuity_problem(curve, index)
+        if problem:
+            raise self.fail(problem, f"{prefix}knots")
         return Segment(curve, kind="nurbs", feed_mm_min=feed, source_line=None)
 
     def units(self, obj: dict[str, Any]) -> float:

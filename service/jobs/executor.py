@@ -11,15 +11,13 @@ workers on other hosts (``dask.distributed.Client(address)``).
 from __future__ import annotations
 
 import logging
-import multiprocessing
 import threading
-from concurrent.futures import Executor as _FuturesExecutor
-from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
-from concurrent.futures.process import BrokenProcessPool
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any, Protocol
 
-from service.jobs.kinds import run_item, warm_up
+from service.jobs.kinds import item_time_limit_s, run_item, warm_up
+from service.jobs.procpool import ProcessPool
 
 __all__ = ["ItemFuture", "Executor", "PoolExecutor", "DaskExecutor", "make_executor"]
 
@@ -61,21 +59,26 @@ class PoolExecutor:
     processes : bool
         Use a process pool (spawned interpreters: true parallelism for
         CPU-bound solves, isolation from the API process) instead of threads.
+    grace_s : float
+        Processes only: an item still running ``grace_s`` after its time limit
+        (:func:`service.jobs.kinds.item_time_limit_s`) has its process killed
+        and ends with error kind ``time_limit``; cancelling its future kills it
+        too (:class:`service.jobs.procpool.ProcessPool`). Threads cannot be
+        stopped: a thread item runs to its end.
     """
 
-    def __init__(self, workers: int = 2, processes: bool = False) -> None:
+    def __init__(self, workers: int = 2, processes: bool = False, grace_s: float = 15.0) -> None:
         self.capacity = workers
         self.processes = processes
+        self.grace_s = grace_s
         self.name = "processes" if processes else "threads"
         self._lock = threading.Lock()
         self._closed = False
         self._pool = self._new_pool()
 
-    def _new_pool(self) -> _FuturesExecutor:
+    def _new_pool(self) -> ProcessPool | ThreadPoolExecutor:
         if self.processes:
-            return ProcessPoolExecutor(
-                max_workers=self.capacity, mp_context=multiprocessing.get_context("spawn")
-            )
+            return ProcessPool(self.capacity, grace_s=self.grace_s)
         return ThreadPoolExecutor(max_workers=self.capacity, thread_name_prefix="job-item")
 
     def _reopen(self) -> None:
@@ -86,31 +89,38 @@ class PoolExecutor:
     def submit_item(self, kind: str, item: dict[str, Any], options: dict[str, Any]) -> ItemFuture:
         with self._lock:
             self._reopen()
-            try:
-                return self._pool.submit(run_item, kind, item, options)
-            except BrokenProcessPool:
-                # a child died (native crash, OOM kill): start a fresh pool and go on
-                logger.error("process pool broken; starting a new one")
-                self._pool.shutdown(wait=False, cancel_futures=True)
-                self._pool = self._new_pool()
-                return self._pool.submit(run_item, kind, item, options)
+            if isinstance(self._pool, ProcessPool):
+                return self._pool.submit("run_item", (kind, item, options),
+                                         limit_s=item_time_limit_s(kind, item, options))
+            return self._pool.submit(run_item, kind, item, options)
 
     def warm_up(self, model_id: str, models_dir: Path | None = None) -> list[Future[Any]]:
         """Run :func:`service.jobs.kinds.warm_up` in every worker (once for threads: they
-        share the process). Returns the futures; nothing waits for them."""
+        share the process). Returns the futures; nothing waits for them. A process that
+        replaces a killed one warms up the same way before its first item."""
         with self._lock:
             self._reopen()
-            n = self.capacity if self.processes else 1
-            # a process pool spawns a worker per submission while none is idle, so these
-            # start all of them; each takes seconds, so each lands in its own process
-            return [self._pool.submit(warm_up, model_id, models_dir) for _ in range(n)]
+            if isinstance(self._pool, ProcessPool):
+                self._pool.set_warm_up((model_id, models_dir))
+                # the pool hands each call to an idle process: one per process
+                return [self._pool.submit("warm_up", (model_id, models_dir))
+                        for _ in range(self.capacity)]
+            return [self._pool.submit(warm_up, model_id, models_dir)]
+
+    @property
+    def pids(self) -> list[int]:
+        """Pids of the live solver processes (none for threads)."""
+        return self._pool.pids if isinstance(self._pool, ProcessPool) else []
 
     def shutdown(self, wait: bool = False) -> None:
-        """Stop the pool; ``wait`` for the running items (and the workers to exit: a
-        process pool left running warns of leaked semaphores at exit) or abandon them."""
+        """Stop the pool; ``wait`` for the running items (and the workers to exit) or
+        abandon them (processes are killed)."""
         with self._lock:
             self._closed = True
-            self._pool.shutdown(wait=wait, cancel_futures=True)
+            if isinstance(self._pool, ProcessPool):
+                self._pool.shutdown(wait=wait)
+            else:
+                self._pool.shutdown(wait=wait, cancel_futures=True)
 
 
 class DaskExecutor:
@@ -141,10 +151,11 @@ class DaskExecutor:
         self._client.close()  # type: ignore[no-untyped-call]
 
 
-def make_executor(kind: str, workers: int = 2, dask_address: str | None = None) -> Executor:
+def make_executor(kind: str, workers: int = 2, dask_address: str | None = None,
+                  grace_s: float = 15.0) -> Executor:
     """The executor named by the settings (``threads``, ``processes`` or ``dask``)."""
     if kind == "dask":
         if not dask_address:
             raise ValueError("executor 'dask' needs CONTOURFEED_DASK_ADDRESS")
         return DaskExecutor(dask_address)
-    return PoolExecutor(workers=workers, processes=kind == "processes")
+    return PoolExecutor(workers=workers, processes=kind == "processes", grace_s=grace_s)

@@ -20,7 +20,7 @@ from typing import Any
 from models.errors import ContourfeedError
 from service import engine
 
-__all__ = ["JOB_KINDS", "run_item", "warm_up"]
+__all__ = ["JOB_KINDS", "item_time_limit_s", "run_item", "warm_up"]
 
 logger = logging.getLogger(__name__)
 
@@ -57,6 +57,23 @@ JOB_KINDS: dict[str, Callable[[dict[str, Any], dict[str, Any]], dict[str, Any]]]
     "predict": _predict,
     "train": _train,
 }
+
+
+def item_time_limit_s(kind: str, item: dict[str, Any], options: dict[str, Any]) -> float | None:
+    """The time limit of one item, s, after which (plus a grace period) its process is
+    killed: an optimize item's own ``time_limit_s`` (else the options'), the options'
+    ``time_limit_s`` for predict and path-info items, ``train_time_limit_s`` for training
+    (None: no limit)."""
+    value: Any
+    if kind == "optimize":
+        value = item.get("time_limit_s")
+        if value is None:
+            value = options.get("time_limit_s")
+    elif kind == "train":
+        value = options.get("train_time_limit_s")
+    else:
+        value = options.get("time_limit_s")
+    return None if value is None else float(value)
 
 
 def run_item(kind: str, item: dict[str, Any], options: dict[str, Any]) -> dict[str, Any]:

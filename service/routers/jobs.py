@@ -100,6 +100,8 @@ def submit(
         for index, data in enumerate(items):
             try:
                 length_mm = engine.program_length_mm(data["toolpath"])
+            except engine.ToolpathTooLarge as err:
+                raise TooLarge(f"item {index}: {err.message}") from None
             except ContourfeedError:
                 continue  # a bad toolpath fails its own item, with its message
             motion_s = engine.min_motion_time_s(length_mm, data.get("limits"))
@@ -208,7 +210,7 @@ def _plot(services: Services, job_id: str, item: int, request: dict[str, Any],
     if motion_s > settings.sync_max_motion_s:
         raise TooLarge(f"item {item} has {motion_s:.0f} s of motion; figures are drawn for "
                        f"at most {settings.sync_max_motion_s:g} s (use format=json or csv)")
-    if not services.sync_slots.acquire(blocking=False):
+    if not services.sync_slots.take(settings.sync_queue_s):
         raise ServiceBusy("all synchronous solver slots are busy; retry later",
                           retry_after_s=settings.retry_after_s)
     try:

@@ -17,6 +17,7 @@ from service.deps import ServicesDep
 from service.errors import responses
 from service.routers.jobs import submit_job
 from service.schemas import JobStatus, ModelInfo, ModelList
+from service.trace_check import check_trace
 
 __all__ = ["router"]
 
@@ -60,7 +61,10 @@ def train_model(
     """Store the trace, check it, and queue a training job; the model appears under its id.
 
     The trace format is the twin's (columns ``t_s, x_ref_mm, y_ref_mm, x_mm,
-    y_mm``); a malformed one answers 422 naming the column or row.
+    y_mm``); a malformed one answers 422 naming the column or row, one beyond
+    ``max_trace_rows`` rows 422 naming the cap (a Parquet file from its
+    metadata, before any data is read). The upload is read and checked in a
+    child process with a memory limit (``trace_check_memory_bytes``).
     """
     settings = services.settings
     filename = trace.filename or "trace"
@@ -82,8 +86,10 @@ def train_model(
     finally:
         if os.path.exists(tmp_name):
             os.unlink(tmp_name)
-    try:
-        engine.validate_trace(stored)
+    try:  # in a child process with a memory limit: an upload never grows the API process
+        check_trace(stored, name=filename, max_rows=settings.max_trace_rows,
+                    memory_bytes=settings.trace_check_memory_bytes,
+                    timeout_s=settings.trace_check_timeout_s)
     except TraceError as err:
         stored.unlink(missing_ok=True)
         raise TraceError(err.message, file=filename, line=err.line, field=err.field) from None

@@ -13,7 +13,14 @@ from fastapi.responses import JSONResponse
 
 from service import engine
 from service.deps import ServicesDep
-from service.errors import ServiceBusy, SolverFailed, TooLarge, outcome_or_raise, responses
+from service.errors import (
+    ServiceBusy,
+    SolverFailed,
+    SolverTimeLimit,
+    TooLarge,
+    outcome_or_raise,
+    responses,
+)
 from service.routers.jobs import submit_job
 from service.schemas import JobStatus, OptimizeRequest, OptimizeResult
 
@@ -29,7 +36,7 @@ router = APIRouter(prefix="/v1/optimize", tags=["optimize"])
     response_model=OptimizeResult,
     responses={
         202: {"model": JobStatus, "description": "Too large to answer now: queued as a job."},
-        **responses(400, 401, 404, 413, 422, 500, 501, 503),
+        **responses(400, 401, 404, 413, 422, 500, 501, 503, 504),
     },
     summary="Optimize the feedrate of a toolpath",
 )
@@ -42,12 +49,16 @@ def optimize(body: OptimizeRequest, services: ServicesDep, response: Response) -
     or queued as a job (202) when ``oversize`` (or the server) says ``job``.
     A plain ``def`` route: the solve runs in a pool of solver processes (or
     threads, by setting), never on the event loop; at most
-    ``max_sync_requests`` run at once (503 beyond).
+    ``max_sync_requests`` run at once; a call waits up to ``sync_queue_s`` for a
+    slot (503 with ``Retry-After`` after that, or at once when ``max_sync_queue``
+    calls wait already). A solve still running ``solver_grace_s`` after its time
+    limit has its process killed and answers 504 (``status``: ``time_limit``).
     """
     settings = services.settings
     item = body.model_dump(mode="json", exclude_none=True, exclude={"oversize"})
     item["model"] = body.model or settings.default_model
-    length_mm = engine.program_length_mm(item["toolpath"])  # 422 on a bad toolpath
+    size = engine.program_size(item["toolpath"])  # 422 on a bad toolpath, 413 beyond the caps
+    length_mm, n_segments = size["length_mm"], size["n_segments"]
     engine.get_model(item["model"], settings.models_dir)  # 404 before any solver work
     motion_s = engine.min_motion_time_s(length_mm, item.get("limits"))
     if motion_s > settings.max_motion_s:
@@ -56,36 +67,46 @@ def optimize(body: OptimizeRequest, services: ServicesDep, response: Response) -
             f"({length_mm:.0f} mm); at most {settings.max_motion_s:.0f} s are accepted "
             f"(the server setting CONTOURFEED_MAX_MOTION_S raises it)"
         )
-    if length_mm > settings.sync_max_length_mm or motion_s > settings.sync_max_motion_s:
+    if (length_mm > settings.sync_max_length_mm or motion_s > settings.sync_max_motion_s
+            or n_segments > settings.sync_max_segments):
         policy = body.oversize or settings.oversize_policy
         if policy == "job":
             status = submit_job(services, "optimize", [item], response)
             return JSONResponse(status_code=202, content=status.model_dump(mode="json"),
                                 headers={"Location": response.headers["Location"]})
         raise TooLarge(
-            f"the toolpath is {length_mm:.0f} mm long (at least {motion_s:.1f} s of motion); "
-            f"synchronous optimization takes at most {settings.sync_max_length_mm:.0f} mm and "
-            f"{settings.sync_max_motion_s:.0f} s: submit it to POST /v1/jobs "
+            f"the toolpath is {length_mm:.0f} mm long in {n_segments} segments (at least "
+            f"{motion_s:.1f} s of motion); synchronous optimization takes at most "
+            f"{settings.sync_max_length_mm:.0f} mm, {settings.sync_max_motion_s:.0f} s and "
+            f"{settings.sync_max_segments} segments (CONTOURFEED_SYNC_MAX_SEGMENTS): submit it "
+            "to POST /v1/jobs "
             '({"kind": "optimize", "items": [<this body>]}) or send "oversize": "job"',
             jobs_url="/v1/jobs",
         )
     limit_s = settings.sync_time_limit_s
     item["time_limit_s"] = min(body.time_limit_s or limit_s, limit_s)
-    if not services.sync_slots.acquire(blocking=False):
+    if not services.sync_slots.take(settings.sync_queue_s):
         raise ServiceBusy("all synchronous solver slots are busy; retry later or use /v1/jobs",
                           retry_after_s=settings.retry_after_s)
     t0 = time.perf_counter()
     status_label = "error"
     options = {"models_dir": str(settings.models_dir.resolve())}
+    # the solver process is killed at time limit + grace; beyond that the route gives up too
+    # (a process that does not even start), and cancelling the future stops the solve
+    route_timeout_s = item["time_limit_s"] + settings.solver_grace_s + 60.0
     try:
         future = services.solver.submit_item("optimize", item, options)
         try:
-            outcome = future.result(timeout=2 * limit_s + 120.0)
+            outcome = future.result(timeout=route_timeout_s)
         except FuturesTimeout:
-            raise ServiceBusy(f"the solver did not answer within {2 * limit_s + 120.0:.0f} s",
-                              retry_after_s=settings.retry_after_s) from None
+            future.cancel()
+            status_label = "time_limit"
+            raise SolverTimeLimit(f"time_limit: the solver did not answer within "
+                                  f"{route_timeout_s:.0f} s and was stopped") from None
         except BrokenProcessPool:
             raise SolverFailed("the solver process died") from None
+        if outcome.get("error_kind") == "time_limit":
+            status_label = "time_limit"
         result = outcome_or_raise(outcome)
         status_label = str(result.get("status", "ok"))
         return result

@@ -85,6 +85,7 @@ def settings(tmp_path: Path) -> Settings:
         executor="threads",
         sync_solver="threads",
         warm_up=False,  # tests/service/test_solver_routes.py tests it
+        sync_queue_s=0.2,  # a busy slot answers 503 quickly in tests
     )
 
 
