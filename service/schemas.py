@@ -11,7 +11,15 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, model_validator
+from pydantic import (
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Discriminator,
+    Field,
+    Tag,
+    model_validator,
+)
 from pydantic_core import PydanticCustomError
 
 __all__ = [
@@ -67,6 +75,15 @@ MAX_DEGREE = 15
 #: Largest weight (with weights > 0; the readers also bound largest / smallest by it).
 MAX_WEIGHT = 1e6
 
+def _integral_float(value: Any) -> Any:
+    """``14.0`` as ``14``: JSON Schema's ``integer`` is any number with a zero fraction."""
+    if isinstance(value, float) and value.is_integer():
+        return int(value)
+    return value
+
+
+#: An integer as JSON Schema means it: ``14`` and ``14.0`` (the bodies are strict otherwise).
+JsonInt = Annotated[int, BeforeValidator(_integral_float)]
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 Coordinate = Annotated[
@@ -104,7 +121,7 @@ class NurbsSegment(_Body):
         extra="forbid", strict=True, json_schema_extra={"examples": [_SEGMENT_EXAMPLE]}
     )
 
-    degree: int = Field(ge=1, le=MAX_DEGREE, description="Polynomial degree (order - 1).")
+    degree: JsonInt = Field(ge=1, le=MAX_DEGREE, description="Polynomial degree (order - 1).")
     control_points: list[Point] = Field(
         min_length=2, max_length=MAX_CONTROL_POINTS, description="Control points [x, y], mm."
     )

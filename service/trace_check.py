@@ -84,6 +84,11 @@ def _limit_memory(memory_bytes: int) -> None:
     resource.setrlimit(resource.RLIMIT_AS, (limit, hard))
 
 
+def _too_big(memory_bytes: str) -> str:
+    return (f"the trace needs more than {int(memory_bytes) / 2**20:.0f} MiB of memory to read "
+            "(server setting CONTOURFEED_TRACE_CHECK_MEMORY_BYTES)")
+
+
 def main(argv: list[str] | None = None) -> int:
     """Child entry point: ``path max_rows memory_bytes parent_pid``; prints one JSON line."""
     path, max_rows, memory_bytes, parent_pid = (argv or sys.argv[1:])[:4]
@@ -99,9 +104,10 @@ def main(argv: list[str] | None = None) -> int:
                                          "sample_period_s": float(trace.sample_period_s)}}
     except TraceError as err:
         answer = {"error": err.to_dict()}
+        if isinstance(err.__context__, MemoryError):  # pyarrow's ArrowMemoryError
+            answer = {"error": {"message": _too_big(memory_bytes)}}
     except MemoryError:
-        answer = {"error": {"message": f"the trace needs more than {int(memory_bytes) / 2**20:.0f} "
-                            "MiB of memory to read"}}
+        answer = {"error": {"message": _too_big(memory_bytes)}}
     sys.stdout.write(json.dumps(answer) + "\n")
     sys.stdout.flush()
     return 0

@@ -99,6 +99,8 @@ class _JobRow(_Base):
     finished_s: Mapped[float | None] = mapped_column(Float, nullable=True)
     result_json: Mapped[str | None] = mapped_column(Text, nullable=True)
     error: Mapped[str | None] = mapped_column(Text, nullable=True)
+    #: Fingerprint of the API key that submitted the job (None: auth off).
+    owner: Mapped[str | None] = mapped_column(String(32), nullable=True, index=True)
 
 
 class _ItemRow(_Base):
@@ -119,15 +121,22 @@ def canonical_json(obj: Any) -> str:
     return json.dumps(obj, sort_keys=True, separators=(",", ":"), allow_nan=False)
 
 
-def job_id_for(kind: str, items: Sequence[Any]) -> str:
-    """Content hash naming a job: the same kind and items give the same id.
+def job_id_for(kind: str, items: Sequence[Any], owner: str | None = None) -> str:
+    """Content hash naming a job: the same kind, items and owner give the same id.
+
+    ``owner`` (the submitting key's fingerprint) is part of the hash, so two
+    keys submitting the same batch get two jobs with unrelated ids: an id
+    never tells one tenant what another submitted.
 
     Returns
     -------
     str
         32 hex digits (128 bits of SHA-256 of the canonical JSON).
     """
-    digest = hashlib.sha256(canonical_json({"kind": kind, "items": list(items)}).encode())
+    scope: dict[str, Any] = {"kind": kind, "items": list(items)}
+    if owner is not None:
+        scope["owner"] = owner
+    digest = hashlib.sha256(canonical_json(scope).encode())
     return digest.hexdigest()[:32]
 
 
@@ -153,6 +162,7 @@ class JobRecord:
     finished_s: float | None
     result: dict[str, Any] | None
     error: str | None
+    owner: str | None = None
 
     @classmethod
     def _from_row(cls, row: _JobRow) -> JobRecord:
@@ -175,6 +185,7 @@ class JobRecord:
             finished_s=row.finished_s,
             result=json.loads(row.result_json) if row.result_json is not None else None,
             error=row.error,
+            owner=row.owner,
         )
 
 
@@ -233,6 +244,18 @@ class JobStore:
         self._sessions = sessionmaker(self.engine, expire_on_commit=False)
         self._clock = clock
         _Base.metadata.create_all(self.engine)
+        self._add_owner_column()
+
+    def _add_owner_column(self) -> None:
+        """Give a job table made before jobs had owners its ``owner`` column."""
+        from sqlalchemy import inspect, text
+
+        columns = {column["name"] for column in inspect(self.engine).get_columns("jobs")}
+        if "owner" not in columns:
+            with self.engine.begin() as connection:
+                connection.execute(text("ALTER TABLE jobs ADD COLUMN owner VARCHAR(32)"))
+                connection.execute(text("CREATE INDEX IF NOT EXISTS ix_jobs_owner ON jobs (owner)"))
+            logger.info("job store: added the owner column")
 
     def close(self) -> None:
         """Release the connection pool."""
@@ -245,9 +268,9 @@ class JobStore:
 
     # --- submission and queries -----------------------------------------------
     def submit(
-        self, kind: str, items: Sequence[Any], max_attempts: int = 3
+        self, kind: str, items: Sequence[Any], max_attempts: int = 3, owner: str | None = None
     ) -> tuple[JobRecord, bool]:
-        """Create the job for ``kind`` and ``items`` unless it exists.
+        """Create the job for ``kind`` and ``items`` (of ``owner``) unless it exists.
 
         A job that exists and failed or was cancelled is queued again (fresh
         attempts); any other existing job is returned as it is.
@@ -257,7 +280,7 @@ class JobStore:
         (JobRecord, bool)
             The job and whether this call created or re-queued it.
         """
-        job_id = job_id_for(kind, items)
+        job_id = job_id_for(kind, items, owner)
         now = self._clock()
         try:
             with self._session() as session:
@@ -273,6 +296,7 @@ class JobStore:
                         max_attempts=max_attempts,
                         created_s=now,
                         updated_s=now,
+                        owner=owner,
                     )
                 )
             created = True
@@ -313,12 +337,15 @@ class JobStore:
             return JobRecord._from_row(row) if row is not None else None
 
     def list_jobs(
-        self, state: JobState | None = None, limit: int = 100, offset: int = 0
+        self, state: JobState | None = None, limit: int = 100, offset: int = 0,
+        owner: str | None = None,
     ) -> list[JobRecord]:
-        """Jobs, newest first, optionally of one state."""
+        """Jobs, newest first, optionally of one state and of one ``owner``."""
         query = select(_JobRow).order_by(_JobRow.created_s.desc(), _JobRow.id)
         if state is not None:
             query = query.where(_JobRow.state == state.value)
+        if owner is not None:
+            query = query.where(_JobRow.owner == owner)
         with self._session() as session:
             rows = session.scalars(query.limit(limit).offset(offset)).all()
             return [JobRecord._from_row(row) for row in rows]

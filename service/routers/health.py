@@ -5,9 +5,10 @@ from __future__ import annotations
 import logging
 from importlib.metadata import PackageNotFoundError, version
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Depends
 from fastapi.responses import JSONResponse, Response
 
+from service.auth import require_api_key
 from service.deps import Services, ServicesDep
 from service.errors import ERROR_RESPONSES
 from service.jobs.store import JobState
@@ -66,11 +67,16 @@ def _solver_warm(services: Services) -> bool | None:
 
 @router.get(
     "/metrics",
+    dependencies=[Depends(require_api_key)],
     response_class=Response,
     responses={200: {"content": {CONTENT_TYPE.split(";")[0]: {"schema": {"type": "string"}}},
-                     "description": "Prometheus text exposition."}},
+                     "description": "Prometheus text exposition."},
+               401: ERROR_RESPONSES[401]},
     summary="Prometheus metrics",
 )
 def metrics(services: ServicesDep) -> Response:
-    """Requests by route and status, latency, solve times, jobs by state (queue depth)."""
+    """Requests by route and status, latency, solve times, jobs by state (queue depth).
+
+    Needs an API key when the server has keys (the counts tell what the service
+    is used for); ``/health`` stays open for load balancers and compose."""
     return Response(services.metrics.render(), media_type=CONTENT_TYPE)

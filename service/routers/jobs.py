@@ -10,6 +10,7 @@ from fastapi.responses import PlainTextResponse
 
 from models.errors import ContourfeedError
 from service import engine
+from service.auth import Caller, CallerDep
 from service.deps import Services, ServicesDep
 from service.errors import ServiceBusy, TooLarge, responses
 from service.jobs.store import JobRecord, JobState, JobStore
@@ -47,9 +48,11 @@ def job_status(record: JobRecord, store: JobStore | None = None) -> JobStatus:
 
 
 def submit_job(
-    services: Services, kind: str, items: list[dict[str, Any]], response: Response
+    services: Services, kind: str, items: list[dict[str, Any]], response: Response,
+    caller: Caller | None = None,
 ) -> JobStatus:
-    """Queue a job (or find the same one) and set status 201/200 and ``Location``."""
+    """Queue a job (or find the same one of the same caller) and set status 201/200 and
+    ``Location``."""
     settings = services.settings
     queued = services.store.counts()[JobState.QUEUED]
     if queued >= settings.max_queued_jobs:
@@ -57,15 +60,18 @@ def submit_job(
             f"the job queue is full ({queued} queued jobs); retry later",
             retry_after_s=settings.retry_after_s,
         )
-    record, created = services.store.submit(kind, items, max_attempts=settings.max_attempts)
+    owner = caller.owner if caller is not None else None
+    record, created = services.store.submit(kind, items, max_attempts=settings.max_attempts,
+                                            owner=owner)
     response.status_code = 201 if created else 200
     response.headers["Location"] = f"/v1/jobs/{record.id}"
     return job_status(record)
 
 
-def _get(services: Services, job_id: str) -> JobRecord:
+def _get(services: Services, job_id: str, caller: Caller) -> JobRecord:
+    """The job, if ``caller`` may see it (another key's job is 404, as if there were none)."""
     record = services.store.get(job_id)
-    if record is None:
+    if record is None or not caller.may_see(record.owner):
         raise HTTPException(status_code=404, detail=f"no job {job_id}")
     return record
 
@@ -79,13 +85,15 @@ def _get(services: Services, job_id: str) -> JobRecord:
     summary="Submit a batch job",
 )
 def submit(
-    batch: Annotated[JobSubmit, Body()], services: ServicesDep, response: Response
+    batch: Annotated[JobSubmit, Body()], services: ServicesDep, response: Response,
+    caller: CallerDep,
 ) -> JobStatus:
     """Queue a batch (many optimize, predict or path-info items).
 
-    The job id is the content hash of the batch: submitting the same batch
-    again returns the same job (200) instead of creating one (201); a failed
-    or cancelled job is queued again.
+    The job id is the content hash of the batch (and of the submitting key,
+    when the server has keys): submitting the same batch again returns the
+    same job (200) instead of creating one (201); a failed or cancelled job
+    is queued again. A job belongs to the key that submitted it.
     """
     settings = services.settings
     items: list[dict[str, Any]] = []
@@ -109,30 +117,32 @@ def submit(
                 raise TooLarge(f"item {index}: the toolpath needs at least {motion_s:.0f} s of "
                                f"motion; at most {settings.max_motion_s:.0f} s are accepted (the "
                                f"server setting CONTOURFEED_MAX_MOTION_S raises it)")
-    return submit_job(services, batch.kind, items, response)
+    return submit_job(services, batch.kind, items, response, caller)
 
 
 @router.get("", response_model=list[JobStatus], responses=responses(401, 422),
             summary="List jobs")
 def list_jobs(
     services: ServicesDep,
+    caller: CallerDep,
     state: Annotated[
         Literal["queued", "running", "succeeded", "failed", "cancelled"] | None, Query()
     ] = None,
     limit: Annotated[int, Query(ge=1, le=500)] = 50,
     offset: Annotated[int, Query(ge=0, le=1_000_000)] = 0,
 ) -> list[JobStatus]:
-    """Jobs, newest first."""
+    """Jobs of the calling key, newest first (every job for an admin key)."""
+    owner = None if caller.admin else caller.owner
     records = services.store.list_jobs(JobState(state) if state else None, limit=limit,
-                                        offset=offset)
+                                        offset=offset, owner=owner)
     return [job_status(record) for record in records]
 
 
 @router.get("/{job_id}", response_model=JobStatus, responses=responses(401, 404, 422),
             summary="State and progress of a job")
-def get_job(job_id: str, services: ServicesDep) -> JobStatus:
+def get_job(job_id: str, services: ServicesDep, caller: CallerDep) -> JobStatus:
     """State, attempts, progress and, once finished, each item's outcome."""
-    return job_status(_get(services, job_id), services.store)
+    return job_status(_get(services, job_id, caller), services.store)
 
 
 @router.get(
@@ -152,6 +162,7 @@ def get_job(job_id: str, services: ServicesDep) -> JobStatus:
 def get_result(
     job_id: str,
     services: ServicesDep,
+    caller: CallerDep,
     format: Annotated[Literal["json", "csv", "gcode", "png"], Query()] = "json",
     item: Annotated[int | None, Query(ge=0, le=1_000_000)] = None,
 ) -> Any:
@@ -162,7 +173,7 @@ def get_result(
     the figure of ``contourfeed optimize --plot`` (the profile run on the twin
     for it: about as long as the optimization took).
     """
-    record = _get(services, job_id)
+    record = _get(services, job_id, caller)
     if record.state not in (JobState.SUCCEEDED, JobState.FAILED) or record.result is None:
         raise HTTPException(status_code=409, detail=f"job {job_id} is {record.state.value}, "
                             "results exist once it succeeded or failed")
@@ -225,9 +236,10 @@ def _plot(services: Services, job_id: str, item: int, request: dict[str, Any],
 
 @router.delete("/{job_id}", response_model=JobStatus, responses=responses(401, 404, 409),
                summary="Cancel a job")
-def cancel_job(job_id: str, services: ServicesDep) -> JobStatus:
-    """Cancel a queued or running job (a running one stops at its worker's next heartbeat)."""
-    before = _get(services, job_id)
+def cancel_job(job_id: str, services: ServicesDep, caller: CallerDep) -> JobStatus:
+    """Cancel a queued or running job (a running one stops at its worker's next heartbeat;
+    its items' solver processes are stopped)."""
+    before = _get(services, job_id, caller)
     if before.state.is_final and before.state != JobState.CANCELLED:
         raise HTTPException(status_code=409, detail=f"job {job_id} already {before.state.value}")
     after = services.store.cancel(job_id)

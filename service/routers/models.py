@@ -13,6 +13,7 @@ from fastapi import APIRouter, File, Form, HTTPException, Response, UploadFile
 
 from models.errors import TraceError
 from service import engine
+from service.auth import CallerDep
 from service.deps import ServicesDep
 from service.errors import responses
 from service.routers.jobs import submit_job
@@ -52,6 +53,7 @@ def get_model(model_id: str, services: ServicesDep) -> ModelInfo:
 def train_model(
     services: ServicesDep,
     response: Response,
+    caller: CallerDep,
     trace: Annotated[UploadFile, File(description="Trace file (.parquet or .csv).")],
     name: Annotated[
         str | None,
@@ -105,7 +107,7 @@ def train_model(
         "fit": {"series_parallel_epochs": settings.train_series_parallel_epochs,
                 "parallel_epochs": settings.train_parallel_epochs},
     }
-    status = submit_job(services, "train", [item], response)
+    status = submit_job(services, "train", [item], response, caller)
     if response.status_code == 201:
         response.status_code = 202
     return status

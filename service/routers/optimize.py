@@ -12,6 +12,7 @@ from fastapi import APIRouter, Response
 from fastapi.responses import JSONResponse
 
 from service import engine
+from service.auth import CallerDep
 from service.deps import ServicesDep
 from service.errors import (
     ServiceBusy,
@@ -40,7 +41,8 @@ router = APIRouter(prefix="/v1/optimize", tags=["optimize"])
     },
     summary="Optimize the feedrate of a toolpath",
 )
-def optimize(body: OptimizeRequest, services: ServicesDep, response: Response) -> Any:
+def optimize(body: OptimizeRequest, services: ServicesDep, response: Response,
+             caller: CallerDep) -> Any:
     """The fastest profile whose predicted contour error stays within ``tolerance_mm``.
 
     Solved here within the server's synchronous time limit (a result with
@@ -71,7 +73,7 @@ def optimize(body: OptimizeRequest, services: ServicesDep, response: Response) -
             or n_segments > settings.sync_max_segments):
         policy = body.oversize or settings.oversize_policy
         if policy == "job":
-            status = submit_job(services, "optimize", [item], response)
+            status = submit_job(services, "optimize", [item], response, caller)
             return JSONResponse(status_code=202, content=status.model_dump(mode="json"),
                                 headers={"Location": response.headers["Location"]})
         raise TooLarge(

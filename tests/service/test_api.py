@@ -129,7 +129,8 @@ def test_api_keys_guard_every_v1_route(settings: Settings) -> None:
         assert client.get("/v1/models", headers={"Authorization": "Bearer other"}
                           ).status_code == 200
         assert client.get("/health").status_code == 200  # probes need no key
-        assert client.get("/metrics").status_code == 200
+        assert client.get("/metrics").status_code == 401  # the counts tell what is run here
+        assert client.get("/metrics", headers={"X-API-Key": "other"}).status_code == 200
 
 
 def test_cors_allows_the_configured_origin(settings: Settings) -> None:
