@@ -273,6 +273,13 @@ def test_page_optimizes_a_program_and_offers_the_job_files(page: Page, server: s
     p.locator("#path-svg").focus()
     p.keyboard.press("+")
     assert abs(first_x() - before) > 5.0  # px
+    zoomed = first_x()
+    area = p.locator("#path-svg").bounding_box()
+    p.mouse.move(area["x"] + 40, area["y"] + 40)
+    p.mouse.down()
+    p.mouse.move(area["x"] + 140, area["y"] + 60, steps=4)
+    p.mouse.up()
+    assert first_x() == pytest.approx(zoomed + 100.0, abs=1.0)  # dragged 100 px right
     p.get_by_role("button", name="Fit").click()
     assert first_x() == pytest.approx(before, abs=1.0)
     p.mouse.move(box["x"] + 0.6 * box["width"], box["y"] + 0.5 * box["height"])

@@ -416,13 +416,15 @@ function drawPath() {
   svg.setAttribute("viewBox", `0 0 ${T.W} ${T.H}`);
   drawScaleBar(svg, T);
   const pts = state.points;
-  const lines = el("g", { "stroke-width": 3, "stroke-linecap": "round" }, svg);
+  // everything that moves with the view (a drag translates this group, then redraws)
+  const root = el("g", { id: "path-root" }, svg);
+  const lines = el("g", { "stroke-width": 3, "stroke-linecap": "round" }, root);
   lines.id = "path-lines";
   for (let k = 1; k < pts.length; k++) {
     const a = pts[k - 1], b = pts[k];
     if (a.seg !== b.seg) {
       el("line", { class: "rapid", x1: T.sx(a.x), y1: T.sy(a.y), x2: T.sx(b.x), y2: T.sy(b.y) },
-         svg);
+         root);
       continue;
     }
     el("line", { x1: T.sx(a.x).toFixed(1), y1: T.sy(a.y).toFixed(1), x2: T.sx(b.x).toFixed(1),
@@ -432,7 +434,7 @@ function drawPath() {
   const worst = worstSegment();
   if (worst && worst.worst) {
     const w = worst.worst, X = T.sx(w.x_mm), Y = T.sy(w.y_mm);
-    const g = el("g", { id: "worst-marker" }, svg);
+    const g = el("g", { id: "worst-marker" }, root);
     el("circle", { class: "worst", cx: X, cy: Y, r: 11 }, g);
     el("line", { class: "worst", x1: X - 17, y1: Y, x2: X - 6, y2: Y }, g);
     el("line", { class: "worst", x1: X + 6, y1: Y, x2: X + 17, y2: Y }, g);
@@ -443,7 +445,7 @@ function drawPath() {
                                "text-anchor": right ? "start" : "end" }, g);
     label.textContent = `worst predicted error ${Math.abs(w.contour_mm).toFixed(4)} mm`;
   }
-  el("circle", { id: "path-hover", class: "hover-dot", r: 8, cx: -100, cy: -100 }, svg);
+  el("circle", { id: "path-hover", class: "hover-dot", r: 8, cx: -100, cy: -100 }, root);
 }
 
 function drawScaleBar(svg, T) {
@@ -646,10 +648,9 @@ function pathEvents() {
     const T = pathTransform(svg);
     const r = svg.getBoundingClientRect();
     if (drag) {
-      state.view.x = drag.vx - (ev.clientX - drag.x) / T.k;
-      state.view.y = drag.vy + (ev.clientY - drag.y) / T.k;
-      drawPath();
-      showCursor(state.cursor);
+      drag.dx = ev.clientX - drag.x;
+      drag.dy = ev.clientY - drag.y;
+      $("path-root").setAttribute("transform", `translate(${drag.dx},${drag.dy})`);
       return;
     }
     const mx = ev.clientX - r.left, my = ev.clientY - r.top;
@@ -661,10 +662,20 @@ function pathEvents() {
     if (best >= 0) showCursor(best);
   });
   svg.addEventListener("mousedown", (ev) => {
-    drag = { x: ev.clientX, y: ev.clientY, vx: state.view.x, vy: state.view.y };
+    if (!state.points.length || ev.button !== 0) return;
+    drag = { x: ev.clientX, y: ev.clientY, dx: 0, dy: 0 };
     svg.classList.add("dragging");
   });
-  window.addEventListener("mouseup", () => { drag = null; svg.classList.remove("dragging"); });
+  window.addEventListener("mouseup", () => {
+    if (!drag) return;
+    const k = pathTransform(svg).k;
+    state.view.x -= drag.dx / k;
+    state.view.y += drag.dy / k;
+    drag = null;
+    svg.classList.remove("dragging");
+    drawPath();
+    showCursor(state.cursor);
+  });
   svg.addEventListener("wheel", (ev) => {
     if (!state.points.length) return;
     ev.preventDefault();
