@@ -324,6 +324,8 @@ def test_page_shows_a_bad_file_s_message_and_stays_usable(page: Page, server: st
     p.get_by_label("Tolerance (mm)").fill("50")
     p.get_by_role("button", name="Optimize").click()
     p.wait_for_function("document.getElementById('error').textContent.includes('tolerance_mm')")
+    assert p.get_by_role("alert").inner_text() == (
+        "Tolerance (mm), items.0.tolerance_mm: Input should be less than or equal to 10")
     assert p.get_by_role("button", name="Optimize").is_enabled()
     p.get_by_label("Toolpath", exact=True).set_input_files(str(TOOLPATHS / "g5_nurbs-xy.ngc"))
     p.get_by_label("Tolerance (mm)").fill("0.05")

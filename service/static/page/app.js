@@ -56,10 +56,23 @@ async function api(path, options = {}, retried = false) {
   return response;
 }
 
+// The form's label of a request field pydantic names in a 422 answer.
+const FIELD_LABELS = {
+  tolerance_mm: "Tolerance (mm)", v_max_mm_s: "Axis velocity max (mm/s)",
+  a_max_mm_s2: "Axis acceleration max (mm/s²)", jerk_max_mm_s3: "Axis jerk max (mm/s³)",
+  feed_max_mm_s: "Feed max (entered in mm/min, checked in mm/s)", model: "Model",
+  toolpath: "Toolpath",
+};
+
 function fieldName(loc) {
-  // pydantic's location, without the body/union plumbing: "tolerance_mm", "items.0.limits"
-  return (loc || []).filter((p) => p !== "body" && !/^(function-|tagged-union|json-or)/.test(p))
-    .join(".");
+  // pydantic's location without the plumbing (body, the batch kind, union tags):
+  // "items.0.tolerance_mm", prefixed with the form's label of the field when it has one
+  const parts = (loc || []).filter((p, i) => p !== "body" &&
+    !(i === 1 && ["optimize", "path_info", "predict"].includes(p)) &&
+    !/^(function-|tagged-union|json-or)/.test(String(p)));
+  const path = parts.join(".");
+  const label = FIELD_LABELS[parts[parts.length - 1]];
+  return label ? `${label}, ${path}` : path;
 }
 
 function located(e) {
