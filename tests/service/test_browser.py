@@ -22,6 +22,7 @@ from typing import Any
 
 import httpx
 import pytest
+from playwright import sync_api
 
 ROOT = Path(__file__).resolve().parents[2]
 TOOLPATHS = Path(__file__).resolve().parents[1] / "data" / "linuxcnc"
@@ -35,8 +36,6 @@ TOLERANCE_MM = 0.02
 SCREENSHOTS = os.environ.get("CONTOURFEED_SCREENSHOTS")
 LAUNCH_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                "--disable-background-networking", "--disable-component-update", "--disable-sync"]
-
-sync_api = pytest.importorskip("playwright.sync_api", reason="pip install playwright (test extra)")
 
 
 def _free_port() -> int:

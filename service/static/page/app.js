@@ -333,7 +333,9 @@ async function loadOverride(jobId) {
     if (state.jobId !== jobId) return;
     if (o.cycle_time_s == null) {
       setNumber("override-time", null, "none holds");
-      $("override-time").title = o.message || "";
+      const note = document.createElement("p");
+      note.textContent = `Feed override: ${o.message}`;
+      $("segment-notes").append(note);
       return;
     }
     setNumber("override-time", o.cycle_time_s, fmtS(o.cycle_time_s));
@@ -350,8 +352,11 @@ async function loadOverride(jobId) {
     pct.textContent = `(${(100 * saved / o.cycle_time_s).toFixed(1)} %)`;
     $("saved").append(pct);
   } catch (err) {
+    if (state.jobId !== jobId) return;
     setNumber("override-time", null, "not available");
-    $("override-time").title = err.message;
+    const note = document.createElement("p");
+    note.textContent = `Feed override: ${err.message}`;
+    $("segment-notes").append(note);
   }
 }
 
