@@ -141,3 +141,14 @@ def test_the_page_and_its_files_are_served(settings: Settings) -> None:
         assert client.get("/page/index.html").status_code == 404
         assert client.get("/page/..%2Fswagger%2FLICENSE").status_code == 404
         assert "/" not in client.get("/openapi.json").json()["paths"]
+
+
+def test_the_new_routes_are_plain_functions() -> None:
+    """No solver or database call on the event loop (as every other route)."""
+    import inspect
+
+    from service.routers import page, preview
+
+    endpoints = [route.endpoint for module in (page, preview) for route in module.router.routes]
+    assert len(endpoints) == 4
+    assert not [e.__name__ for e in endpoints if inspect.iscoroutinefunction(e)]
