@@ -22,6 +22,7 @@ from typing import Any
 
 import httpx
 import pytest
+from playwright import sync_api
 
 ROOT = Path(__file__).resolve().parents[2]
 TOOLPATHS = Path(__file__).resolve().parents[1] / "data" / "linuxcnc"
@@ -35,8 +36,6 @@ TOLERANCE_MM = 0.02
 SCREENSHOTS = os.environ.get("CONTOURFEED_SCREENSHOTS")
 LAUNCH_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                "--disable-background-networking", "--disable-component-update", "--disable-sync"]
-
-sync_api = pytest.importorskip("playwright.sync_api", reason="pip install playwright (test extra)")
 
 
 def _free_port() -> int:
@@ -273,6 +272,13 @@ def test_page_optimizes_a_program_and_offers_the_job_files(page: Page, server: s
     p.locator("#path-svg").focus()
     p.keyboard.press("+")
     assert abs(first_x() - before) > 5.0  # px
+    zoomed = first_x()
+    area = p.locator("#path-svg").bounding_box()
+    p.mouse.move(area["x"] + 40, area["y"] + 40)
+    p.mouse.down()
+    p.mouse.move(area["x"] + 140, area["y"] + 60, steps=4)
+    p.mouse.up()
+    assert first_x() == pytest.approx(zoomed + 100.0, abs=1.0)  # dragged 100 px right
     p.get_by_role("button", name="Fit").click()
     assert first_x() == pytest.approx(before, abs=1.0)
     p.mouse.move(box["x"] + 0.6 * box["width"], box["y"] + 0.5 * box["height"])
@@ -317,6 +323,8 @@ def test_page_shows_a_bad_file_s_message_and_stays_usable(page: Page, server: st
     p.get_by_label("Tolerance (mm)").fill("50")
     p.get_by_role("button", name="Optimize").click()
     p.wait_for_function("document.getElementById('error').textContent.includes('tolerance_mm')")
+    assert p.get_by_role("alert").inner_text() == (
+        "Tolerance (mm), items.0.tolerance_mm: Input should be less than or equal to 10")
     assert p.get_by_role("button", name="Optimize").is_enabled()
     p.get_by_label("Toolpath", exact=True).set_input_files(str(TOOLPATHS / "g5_nurbs-xy.ngc"))
     p.get_by_label("Tolerance (mm)").fill("0.05")
