@@ -108,21 +108,14 @@ def discontinuity_problem(curve: Nurbs, index: int) -> str | None:
     t = np.asarray(curve.knots, dtype=float)
     cp = np.asarray(curve.control_points, dtype=float)
     n = cp.shape[0]
-    lo, hi = t[p], t[n]
-    k = p + 1
-    while k < n:
-        if t[k] <= lo or t[k] >= hi:
-            k += 1
-            continue
-        m = 1
-        while k + m < t.shape[0] and t[k + m] == t[k]:
-            m += 1
-        if m >= p + 1:
-            gap_mm = float(np.linalg.norm(cp[k] - cp[k - 1]))
-            if gap_mm > MIN_SEGMENT_LENGTH_MM:
-                return (f"cutting segment {index + 1} jumps at knot {t[k]:.9g} "
-                        f"(knots[{k}..{k + m - 1}], multiplicity {m} = degree + 1): the "
-                        f"curve ends at control point {k - 1} and restarts at control point "
-                        f"{k}, {gap_mm:.6g} mm away; split the segment at that knot")
-        k += m
+    starts = np.flatnonzero(np.concatenate([[True], np.diff(t) > 0]))  # first index of a value
+    counts = np.diff(np.concatenate([starts, [t.shape[0]]]))
+    inside = (t[starts] > t[p]) & (t[starts] < t[n]) & (counts >= p + 1)
+    for k, m in zip(starts[inside].tolist(), counts[inside].tolist(), strict=True):
+        gap_mm = float(np.linalg.norm(cp[k] - cp[k - 1]))
+        if gap_mm > MIN_SEGMENT_LENGTH_MM:
+            return (f"cutting segment {index + 1} jumps at knot {t[k]:.9g} "
+                    f"(knots[{k}..{k + m - 1}], multiplicity {m} = degree + 1): the "
+                    f"curve ends at control point {k - 1} and restarts at control point "
+                    f"{k}, {gap_mm:.6g} mm away; split the segment at that knot")
     return None
