@@ -180,7 +180,8 @@ def main() -> None:
             regs["x"], regs["y"], name=args.save.name, training_data_sha256=sig.sha256,
             training_data={**describe(), "n_samples": sig.n, "n_train": sig.n_train,
                            "n_validate": sig.n - sig.n_train,
-                           "machine_fingerprint": sig.machine_fingerprint},
+                           "machine_fingerprint": sig.machine_fingerprint,
+                           "excitation_sha256": sig.excitation_sha256},
             notes="trained by bench/bench_narx.py --save")
         model.card["training_settings"] = {k: list(v) if isinstance(v, tuple) else v
                                            for k, v in DEFAULT_SETTINGS.items()}

@@ -5,10 +5,16 @@ steady-state current vs velocity) and cogging plot (fig. 6, current vs
 position at 5 mm/s), and the breakaway current found by a slow open-loop
 current ramp. Every figure comes from running the twin, not from evaluating
 the friction formula.
+
+The measurements are of the guideway's friction law and the motor's cogging,
+as the paper's figures are: the position-dependent disturbances of a mounted
+axis (the cable carrier, the friction variation along the stroke) and the
+frame mode are switched off for them (:func:`bare_axis`).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -17,6 +23,12 @@ import numpy as np
 from models.constants import COMMAND_PERIOD_S
 from models.twin.params import AxisParams
 from models.twin.simulate import simulate_axis, simulate_axis_current
+
+
+def bare_axis(axis_params: AxisParams) -> AxisParams:
+    """The axis without cable carrier, friction variation along the stroke and frame mode."""
+    return dataclasses.replace(axis_params, cable_force_n=0.0, friction_stroke_variation=0.0,
+                               frame_mode_hz=0.0)
 
 __all__ = [
     "CoggingMap",
@@ -168,7 +180,8 @@ def friction_map(axis_params: AxisParams, velocities_mm_s: np.ndarray | None = N
         for m, x0 in enumerate(starts):
             ref, k0 = constant_velocity_reference(v, settle_s + window, start_mm=x0,
                                                   command_period_s=command_period_s)
-            run = simulate_axis(axis_params, ref, command_period_s, seed=seed + 3 * n + m)
+            run = simulate_axis(bare_axis(axis_params), ref, command_period_s,
+                                seed=seed + 3 * n + m)
             k1 = k0 + int(round(settle_s / command_period_s))
             k2 = k1 + int(round(window / command_period_s))
             parts.append(run.current_a[k1:k2])
@@ -210,7 +223,7 @@ def cogging_map(axis_params: AxisParams, velocity_mm_s: float = 5.0, length_mm: 
     hold_s = settle_s + length_mm / abs(velocity_mm_s)
     ref, k0 = constant_velocity_reference(velocity_mm_s, hold_s,
                                           command_period_s=command_period_s)
-    run = simulate_axis(axis_params, ref, command_period_s, seed=seed)
+    run = simulate_axis(bare_axis(axis_params), ref, command_period_s, seed=seed)
     k1 = k0 + int(round(settle_s / command_period_s))
     x = run.position_mm[k1:]
     cur = run.current_a[k1:]
@@ -263,7 +276,8 @@ def breakaway_current(axis_params: AxisParams, direction: int = 1, *,
     i_end = 3.0 * axis_params.static_friction_a if max_current_a is None else max_current_a
     n = int(math.ceil(i_end / ramp_a_per_s / command_period_s))
     cmd = direction * ramp_a_per_s * command_period_s * np.arange(n)
-    run = simulate_axis_current(axis_params, cmd, command_period_s, seed=seed, x0_mm=x0_mm)
+    run = simulate_axis_current(bare_axis(axis_params), cmd, command_period_s, seed=seed,
+                                x0_mm=x0_mm)
     moved = np.flatnonzero(np.abs(run.position_true_mm - x0_mm) > 0.0)
     if moved.size == 0:
         raise RuntimeError(f"axis did not move up to {i_end:g} A")

@@ -20,6 +20,51 @@ stribeck_exponent``, ``b = viscous_friction_a_per_m_s / 1000`` (A per mm/s),
 ``v_k = viscous_knee_mm_s`` and ``n = viscous_knee_exponent``. The viscous part
 is linear well below ``v_k`` and droops above it. At rest the friction is
 set-valued: it holds any applied force in ``[-(1-a) I_s, (1+a) I_s]``.
+
+What varies from run to run ("another day")
+-------------------------------------------
+A real machine is not the same machine every day, and a model that sees only
+the velocity demand cannot see why. :meth:`MachineParams.day` draws, from the
+run's seed, the state of the machine on that day; the ranges are parameters
+of the machine JSON (zero turns a variation off):
+
+* ``payload_max_kg`` (default 1.0 kg): the fixture and workpiece on the
+  table, drawn uniform in ``[0, payload_max_kg]``, added to the moving mass
+  of both axes (the table rides on Y, which rides on X). The drives keep the
+  gains tuned for the empty carriage. 1 kg on the 3.61 kg carriage is a
+  vise or fixture plate with a small aluminium part (28 % of the moving
+  mass; the heavy machine of the tests, 6 kg, is far outside).
+* ``friction_day_variation`` and ``viscous_day_variation`` (default 0.20):
+  the breakaway/Coulomb level and the viscous slope of each axis are
+  multiplied by factors drawn uniform in ``1 +/- 0.20``. Temperature and
+  lubrication change guideway friction by tens of percent (Armstrong-
+  Helouvry, Dupont, Canudas de Wit, "A survey of models, analysis tools and
+  compensation methods for the control of machines with friction",
+  Automatica 30(7), 1994); grease viscosity roughly halves per 15..20 K.
+* ``friction_stroke_variation`` (per axis, default 0.10,
+  ``friction_stroke_wavelength_mm`` 400): the friction level varies along
+  the stroke as rail straightness and preload vary along a mounted rail
+  (THK and HIWIN catalogues give the running-parallelism tolerance that
+  causes it); the phase is drawn per day. Ours: 10 %.
+* ``cable_force_n`` (per axis, default 2 N): the cable carrier (energy chain)
+  pulls back towards mid-stroke, linearly in the distance, with this force at
+  the ends of the travel; igus states push/pull forces of a few newton for
+  small plastic chains. Not varied per day.
+* ``stacked_friction_coefficient`` (default 0.003): Y rides on X, so Y's
+  inertial force ``(m_y + payload) a_y`` loads X's guideways across their
+  rails; with the rolling-friction coefficient of profile rail guides
+  (0.002..0.003 in THK's LM Guide catalogue) it adds
+  ``mu |F_y| / Kf_x`` of friction to X.
+* ``frame_mode_hz``, ``frame_mass_kg``, ``frame_damping_ratio`` (per axis,
+  defaults 45 Hz, 300 kg, 3 %): the motor's reaction force acts on the frame
+  that carries the magnet track and the linear scale; its first mode moves
+  the scale and shakes the carriage (machine-base modes of 20..100 Hz,
+  Altintas, "Manufacturing Automation", ch. 3). Not varied per day.
+* ``timing_jitter_s`` (default 1 us, standard deviation): the instant at
+  which the drive takes over each position command moves against the
+  interpolator's clock; EtherCAT distributed clocks keep it below 1 us
+  (Beckhoff), a setup without them has tens of microseconds. Drawn per
+  command.
 """
 
 from __future__ import annotations
@@ -36,7 +81,7 @@ from typing import Any
 from models.constants import COMMAND_PERIOD_S
 from models.errors import MachineParamsError, not_utf8_message
 
-__all__ = ["AxisParams", "MachineParams", "INTERPOLATION_MODES"]
+__all__ = ["AxisParams", "INTERPOLATION_MODES", "MachineDay", "MachineParams"]
 
 #: How the drive turns the 250 us position commands into its fast reference:
 #: ``"linear"`` interpolates from the previous to the newest command over one
@@ -146,6 +191,22 @@ class AxisParams:
     current_noise_a: float = _num(
         0.003, "Std. dev. of a white force disturbance, in amps, held per command period.",
         0.0)
+    # --- along the stroke, and the frame (see the module docstring for sources) ------
+    friction_stroke_variation: float = _num(
+        0.10, "Relative amplitude of the friction level's variation along the stroke "
+        "(rail straightness and preload): level x (1 + A sin(2 pi x / L + phase)).", 0.0, 0.9)
+    friction_stroke_wavelength_mm: float = _num(
+        400.0, "Wavelength L of the friction variation along the stroke.", 1.0)
+    cable_force_n: float = _num(
+        2.0, "Cable-carrier force at the ends of the travel, linear in the distance "
+        "from mid-stroke (600 mm), pulling back towards it.", 0.0, 100.0)
+    frame_mode_hz: float = _num(
+        45.0, "First mode of the machine frame along this axis, excited by the motor's "
+        "reaction force (0 = rigid frame).", 0.0, 2000.0)
+    frame_mass_kg: float = _num(
+        300.0, "Modal mass of that frame mode.", 1.0)
+    frame_damping_ratio: float = _num(
+        0.03, "Damping ratio of the frame mode.", 0.0, 1.0)
 
     def __post_init__(self) -> None:
         self._validate("")
@@ -217,7 +278,49 @@ _MACHINE_SCALARS: dict[str, str] = {
     "servo_substeps": "int",
     "physics_substeps": "int",
     "interpolation": "str",
+    "payload_max_kg": "float",
+    "friction_day_variation": "float",
+    "viscous_day_variation": "float",
+    "stacked_friction_coefficient": "float",
+    "timing_jitter_s": "float",
 }
+#: Allowed ranges of the float machine scalars.
+_MACHINE_RANGES: dict[str, dict[str, float]] = {
+    "command_period_s": {"lo": 1e-6, "hi": 0.1},
+    "payload_max_kg": {"lo": 0.0, "hi": 1000.0},
+    "friction_day_variation": {"lo": 0.0, "hi": 0.9},
+    "viscous_day_variation": {"lo": 0.0, "hi": 0.9},
+    "stacked_friction_coefficient": {"lo": 0.0, "hi": 0.5},
+    "timing_jitter_s": {"lo": 0.0, "hi": 1e-4},
+}
+
+
+@dataclass(frozen=True)
+class MachineDay:
+    """The state of the machine on one run, drawn from the seed by :meth:`MachineParams.day`.
+
+    Attributes
+    ----------
+    payload_kg : float
+        Mass on the table (moves with both axes), kg.
+    friction_factor : tuple[float, float]
+        Multiplier of the static and Coulomb friction of X and Y.
+    viscous_factor : tuple[float, float]
+        Multiplier of the viscous slope of X and Y.
+    stroke_phase_rad : tuple[float, float]
+        Phase of the friction variation along the stroke of X and Y.
+    """
+
+    payload_kg: float = 0.0
+    friction_factor: tuple[float, float] = (1.0, 1.0)
+    viscous_factor: tuple[float, float] = (1.0, 1.0)
+    stroke_phase_rad: tuple[float, float] = (0.0, 0.0)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict."""
+        return {"payload_kg": self.payload_kg, "friction_factor": list(self.friction_factor),
+                "viscous_factor": list(self.viscous_factor),
+                "stroke_phase_rad": list(self.stroke_phase_rad)}
 
 
 @dataclass(frozen=True)
@@ -238,6 +341,12 @@ class MachineParams:
         Integration steps of the mechanics per servo cycle (2 -> 31.25 us).
     interpolation : str
         ``"linear"`` or ``"hold"``, see :data:`INTERPOLATION_MODES`.
+    payload_max_kg, friction_day_variation, viscous_day_variation : float
+        Ranges of the per-day draws, see the module docstring.
+    stacked_friction_coefficient : float
+        Friction on X per newton of Y's inertial force (Y rides on X).
+    timing_jitter_s : float
+        Standard deviation of the instant the drive takes over a command, s.
     """
 
     x: AxisParams = field(default_factory=AxisParams)
@@ -246,13 +355,18 @@ class MachineParams:
     servo_substeps: int = 4
     physics_substeps: int = 2
     interpolation: str = "linear"
+    payload_max_kg: float = 1.0
+    friction_day_variation: float = 0.20
+    viscous_day_variation: float = 0.20
+    stacked_friction_coefficient: float = 0.003
+    timing_jitter_s: float = 1e-6
 
     def __post_init__(self) -> None:
         for name, ax in (("x", self.x), ("y", self.y)):
             if not isinstance(ax, AxisParams):
                 raise MachineParamsError("must be an AxisParams", field=name)
-        _check_number("command_period_s", self.command_period_s,
-                      {"lo": 1e-6, "hi": 0.1}, "")
+        for name, bounds in _MACHINE_RANGES.items():
+            _check_number(name, getattr(self, name), bounds, "")
         for name in ("servo_substeps", "physics_substeps"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= 64:
@@ -267,6 +381,25 @@ class MachineParams:
     def servo_period_s(self) -> float:
         """Period of the position and velocity loops, s."""
         return self.command_period_s / self.servo_substeps
+
+    def day(self, seed: int) -> MachineDay:
+        """The machine's state on the run of ``seed`` (payload, friction, phases).
+
+        Drawn from the third child of ``SeedSequence(seed)`` (the first two seed
+        the axes' noise) with ``Generator.random`` only, and scaled in Python:
+        the same bits on every platform.
+        """
+        import numpy as np
+
+        child = np.random.SeedSequence(seed).spawn(3)[2]
+        u = np.random.default_rng(child).random(7).tolist()
+        fv, vv = self.friction_day_variation, self.viscous_day_variation
+        return MachineDay(
+            payload_kg=self.payload_max_kg * u[0],
+            friction_factor=(1.0 + fv * (2.0 * u[1] - 1.0), 1.0 + fv * (2.0 * u[2] - 1.0)),
+            viscous_factor=(1.0 + vv * (2.0 * u[3] - 1.0), 1.0 + vv * (2.0 * u[4] - 1.0)),
+            stroke_phase_rad=(2.0 * math.pi * u[5], 2.0 * math.pi * u[6]),
+        )
 
     @classmethod
     def default(cls) -> MachineParams:
@@ -320,6 +453,8 @@ class MachineParams:
             "servo_substeps": int(self.servo_substeps),
             "physics_substeps": int(self.physics_substeps),
             "interpolation": self.interpolation,
+            **{name: float(getattr(self, name)) for name in _MACHINE_RANGES
+               if name != "command_period_s"},
         }
 
     def to_json(self, path: str | Path | None = None) -> str:
@@ -410,7 +545,7 @@ def _merge(base: MachineParams, data: Mapping[str, Any]) -> MachineParams:
         elif key in _MACHINE_SCALARS:
             kind = _MACHINE_SCALARS[key]
             if kind == "float":
-                value = _check_number(key, value, {"lo": 1e-6, "hi": 0.1}, "")
+                value = _check_number(key, value, _MACHINE_RANGES[key], "")
             elif kind == "int" and (isinstance(value, bool) or not isinstance(value, int)):
                 raise MachineParamsError(f"must be an integer, got {value!r}", field=key)
             elif kind == "str" and not isinstance(value, str):

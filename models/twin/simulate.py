@@ -37,6 +37,23 @@ the current command held:
   friction terms;
 * position: ``x += h (v + v') / 2`` (exact for constant acceleration).
 
+Beyond the cascade and the rigid mechanics (parameters and their sources:
+:mod:`models.twin.params`): the friction levels are multiplied by
+``1 + A_s sin(2 pi x / L + phase)`` along the stroke and raised by
+``mu (m_y + payload) |a_y| / Kf`` on X (Y rides on X); a cable carrier adds
+``-F_c (x - 600) / 600 / Kf``; a frame mode (``omega_f``, ``zeta_f``, modal
+mass ``M_f``) moves with ``a_f = -m/(M_f + m) a_rel - omega_f^2 x_f -
+2 zeta_f omega_f v_f`` and adds ``-a_f / g`` to the carriage (the scale sits on
+the frame: the positions are relative to it); the drive takes over command
+``k`` late by a Gaussian ``d_k`` (``timing_jitter_s``), so its linear
+interpolation reads ``r[k-1] + (r[k] - r[k-1]) (j / n - d_k / T)``. The
+payload adds to the moving mass; the drive's gains stay those of the empty
+carriage.
+
+Every transcendental function of the kernel comes from :mod:`models.twin.detmath`
+(IEEE-exact operations only, no libm): a run gives the same bits on x86-64
+and arm64.
+
 Cogging ``i_cog(x) = A1 sin(2 pi x / P + phi1) + A2 sin(4 pi x / P + phi2)`` is
 the current that balances the magnet-track force (evaluated once per servo
 cycle); the drive's table adds ``c A1 sin(2 pi x_m / P + phi1 + dphi)`` so a
@@ -53,10 +70,13 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from models.twin.params import AxisParams, MachineParams
+from models.constants import WORK_AREA_MM
+from models.twin.detmath import det_exp, det_pow, det_sin, fill_standard_normal
+from models.twin.params import AxisParams, MachineDay, MachineParams
 
 __all__ = [
     "AxisRun",
+    "stacked_friction_a",
     "TwinRun",
     "simulate_axis",
     "simulate_axis_current",
@@ -69,28 +89,35 @@ logger = logging.getLogger(__name__)
 _G, _IS_POS, _IS_NEG, _IC, _DI, _INV_VS, _DELTA, _STRIB_CUT, _B, _INV_VK, _NK, _ASYM = range(12)
 _BIAS, _KC, _A1, _PHI1, _A2, _PHI2, _CA, _CPHI, _ILIM, _EI, _CAVG = range(12, 23)
 _KV, _KP, _KIH, _KVFF, _KAFF, _AVF, _RES, _HC, _HP, _T = range(23, 33)
-_NPARAM = 33
+_FSV, _KFS, _PHIFS, _CABLE, _STROKE_MID, _FW2, _FZW, _FMU = range(33, 41)
+_NPARAM = 41
 #: Runs at least this long simulate the two axes in two threads.
 _PARALLEL_MIN_SAMPLES = 20_000
+#: Middle of the travel, mm: where the cable carrier's force is zero.
+_STROKE_MID_MM = 0.5 * (WORK_AREA_MM[0] + WORK_AREA_MM[1])
+_HALF_STROKE_MM = 0.5 * (WORK_AREA_MM[1] - WORK_AREA_MM[0])
 
 
 def _pack(ax: AxisParams, command_period_s: float, servo_substeps: int,
-          physics_substeps: int) -> np.ndarray:
+          physics_substeps: int, *, payload_kg: float = 0.0, friction_factor: float = 1.0,
+          viscous_factor: float = 1.0, stroke_phase_rad: float = 0.0) -> np.ndarray:
+    """The kernel's parameter vector (the drive's gains use the nominal, empty mass)."""
     h_c = command_period_s / servo_substeps
     h_p = h_c / physics_substeps
     tau = 1.0 / (2.0 * math.pi * ax.current_loop_bandwidth_hz)
-    e_i = math.exp(-h_p / tau)
+    e_i = det_exp(-h_p / tau)
+    mass_kg = ax.moving_mass_kg + payload_kg
     p = np.zeros(_NPARAM)
-    p[_G] = ax.accel_per_a_mm_s2
-    p[_IS_POS] = (1.0 + ax.friction_asymmetry) * ax.static_friction_a
-    p[_IS_NEG] = (1.0 - ax.friction_asymmetry) * ax.static_friction_a
-    p[_IC] = ax.coulomb_friction_a
-    p[_DI] = ax.static_friction_a - ax.coulomb_friction_a
+    p[_G] = 1000.0 * ax.force_constant_n_per_a / mass_kg
+    p[_IS_POS] = (1.0 + ax.friction_asymmetry) * ax.static_friction_a * friction_factor
+    p[_IS_NEG] = (1.0 - ax.friction_asymmetry) * ax.static_friction_a * friction_factor
+    p[_IC] = ax.coulomb_friction_a * friction_factor
+    p[_DI] = (ax.static_friction_a - ax.coulomb_friction_a) * friction_factor
     p[_INV_VS] = 1.0 / ax.stribeck_velocity_mm_s
     p[_DELTA] = ax.stribeck_exponent
     # beyond this |v|/v_s the Stribeck term exp(-(.)^delta) is below 1e-16
-    p[_STRIB_CUT] = 37.0 ** (1.0 / ax.stribeck_exponent)
-    p[_B] = ax.viscous_friction_a_per_m_s / 1000.0
+    p[_STRIB_CUT] = det_pow(37.0, 1.0 / ax.stribeck_exponent)
+    p[_B] = ax.viscous_friction_a_per_m_s / 1000.0 * viscous_factor
     p[_INV_VK] = 1.0 / ax.viscous_knee_mm_s
     p[_NK] = ax.viscous_knee_exponent
     p[_ASYM] = ax.friction_asymmetry
@@ -110,19 +137,29 @@ def _pack(ax: AxisParams, command_period_s: float, servo_substeps: int,
     p[_KIH] = ax.velocity_p_gain_a_per_mm_s * h_c / ax.velocity_integral_time_s
     p[_KVFF] = ax.velocity_feedforward
     p[_KAFF] = ax.acceleration_feedforward / ax.accel_per_a_mm_s2
-    p[_AVF] = (1.0 - math.exp(-2.0 * math.pi * ax.velocity_filter_hz * h_c)
+    p[_AVF] = (1.0 - det_exp(-2.0 * math.pi * ax.velocity_filter_hz * h_c)
                if ax.velocity_filter_hz > 0.0 else 1.0)
     p[_RES] = ax.encoder_resolution_mm
     p[_HC] = h_c
     p[_HP] = h_p
     p[_T] = command_period_s
+    p[_FSV] = ax.friction_stroke_variation
+    p[_KFS] = 2.0 * math.pi / ax.friction_stroke_wavelength_mm
+    p[_PHIFS] = stroke_phase_rad
+    p[_CABLE] = ax.cable_force_n / ax.force_constant_n_per_a / _HALF_STROKE_MM
+    p[_STROKE_MID] = _STROKE_MID_MM
+    w_f = 2.0 * math.pi * ax.frame_mode_hz
+    p[_FW2] = w_f * w_f
+    p[_FZW] = 2.0 * ax.frame_damping_ratio * w_f
+    p[_FMU] = mass_kg / (ax.frame_mass_kg + mass_kg) if ax.frame_mode_hz > 0.0 else 0.0
     return p
 
 
 @njit(cache=True, nogil=True)
 def _axis_kernel(ref: np.ndarray, current_mode: bool, p: np.ndarray, n_servo: int, n_phys: int,
                  interp_linear: bool, meas_noise: np.ndarray, force_noise: np.ndarray,
-                 x0: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                 x0: float, extra_friction: np.ndarray,
+                 jitter: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,
                                      np.ndarray]:  # pragma: no cover - compiled
     n = ref.shape[0]
     out_meas = np.empty(n)
@@ -165,11 +202,26 @@ def _axis_kernel(ref: np.ndarray, current_mode: bool, p: np.ndarray, n_servo: in
     period = p[_T]
     hg = h * g
     inv_hg = 1.0 / hg
+    inv_g = 1.0 / g
     inv_nk = 1.0 / nk
     delta_is_2 = delta == 2.0
     nk_is_4 = nk == 4.0
     has_mnoise = meas_noise.shape[0] > 0
     has_fnoise = force_noise.shape[0] > 0
+    has_extra = extra_friction.shape[0] > 0
+    has_jitter = jitter.shape[0] > 0
+    fsv = p[_FSV]
+    kfs = p[_KFS]
+    phifs = p[_PHIFS]
+    cable = p[_CABLE]
+    stroke_mid = p[_STROKE_MID]
+    fw2 = p[_FW2]
+    fzw = p[_FZW]
+    fmu = p[_FMU]
+    has_frame = fmu > 0.0
+    xf = 0.0   # frame displacement, mm
+    vfr = 0.0  # frame velocity, mm/s
+    af = 0.0   # frame acceleration, mm/s^2
 
     x = x0
     v = 0.0
@@ -188,6 +240,8 @@ def _axis_kernel(ref: np.ndarray, current_mode: bool, p: np.ndarray, n_servo: in
         w = bias
         if has_fnoise:
             w += force_noise[k]
+        extra = extra_friction[k] if has_extra else 0.0
+        lag = jitter[k] / period if has_jitter else 0.0
         for j in range(n_servo):
             # --- servo cycle: measure, control ---
             xn = x
@@ -202,7 +256,7 @@ def _axis_kernel(ref: np.ndarray, current_mode: bool, p: np.ndarray, n_servo: in
             vm = (meas - meas_prev) / h_c
             meas_prev = meas
             vf += avf * (vm - vf)
-            comp = ca * math.sin(kc * meas + cphi)
+            comp = ca * det_sin(kc * meas + cphi)
             if current_mode:
                 ic = rk + comp
                 if ic > ilim:
@@ -211,7 +265,7 @@ def _axis_kernel(ref: np.ndarray, current_mode: bool, p: np.ndarray, n_servo: in
                     ic = -ilim
             else:
                 if interp_linear:
-                    ri = r_prev + (rk - r_prev) * (j / n_servo)
+                    ri = r_prev + (rk - r_prev) * (j / n_servo - lag)
                 else:
                     ri = rk
                 vc = kv * (ri - meas) + kvff * vr
@@ -231,15 +285,22 @@ def _axis_kernel(ref: np.ndarray, current_mode: bool, p: np.ndarray, n_servo: in
             if j == 0:
                 out_cmd[k] = ic
             idx += 1
-            cog = a1 * math.sin(kc * x + phi1) + a2 * math.sin(2.0 * kc * x + phi2)
+            cog = a1 * det_sin(kc * x + phi1) + a2 * det_sin(2.0 * kc * x + phi2)
+            # friction level along the stroke, the stacked axis' load, the cable carrier
+            sf = 1.0 + fsv * det_sin(kfs * x + phifs) if fsv > 0.0 else 1.0
+            is_pos_k = is_pos * sf + (1.0 + asym) * extra
+            is_neg_k = is_neg * sf + (1.0 - asym) * extra
+            ic_k = i_c0 * sf + extra
+            di_k = d_i * sf
+            ext = w - cog - cable * (x - stroke_mid)
             # --- mechanics substeps ---
             for _ in range(n_phys):
                 dc = cur - ic
                 i_mean = ic + dc * c_avg
                 cur = ic + dc * e_i
-                ia = i_mean + w - cog
+                ia = i_mean + ext - af * inv_g
                 i_req = ia + v * inv_hg
-                if i_req <= is_pos and i_req >= -is_neg:
+                if i_req <= is_pos_k and i_req >= -is_neg_k:
                     v_new = 0.0
                 else:
                     s = 1.0 if i_req > 0.0 else -1.0
@@ -251,24 +312,30 @@ def _axis_kernel(ref: np.ndarray, current_mode: bool, p: np.ndarray, n_servo: in
                             if delta_is_2:
                                 zd = z * z
                             else:
-                                zd = z ** delta
-                            strib = i_c0 + d_i * math.exp(-zd)
+                                zd = det_pow(z, delta)
+                            strib = ic_k + di_k * det_exp(-zd)
                         else:
-                            strib = i_c0
+                            strib = ic_k
                         zk = av * inv_vk
                         if zk > 0.05:
                             if nk_is_4:
                                 zk2 = zk * zk
                                 b_eff = b / math.sqrt(math.sqrt(1.0 + zk2 * zk2))
                             else:
-                                b_eff = b / (1.0 + zk ** nk) ** inv_nk
+                                b_eff = b / det_pow(1.0 + det_pow(zk, nk), inv_nk)
                         else:
                             b_eff = b
                     else:
-                        strib = i_c0 + d_i
+                        strib = ic_k + di_k
                         b_eff = b
                     v_new = (v + hg * (ia - s * fac * strib)) / (1.0 + hg * fac * b_eff)
                 x += 0.5 * h * (v + v_new)
+                if has_frame:
+                    # frame mode driven by the carriage's reaction (explicit coupling:
+                    # the frame is slow against the 31 us step)
+                    af = -fmu * (v_new - v) / h - fw2 * xf - fzw * vfr
+                    vfr += h * af
+                    xf += h * vfr
                 v = v_new
         r_prev = rk
         vr_prev = vr
@@ -323,6 +390,8 @@ class TwinRun:
         Seed of the noise.
     machine_fingerprint : str
         :meth:`MachineParams.fingerprint` of the parameters used.
+    day : MachineDay
+        The machine's state on this run (payload, friction factors), drawn from the seed.
     """
 
     x: AxisRun
@@ -330,6 +399,7 @@ class TwinRun:
     command_period_s: float
     seed: int
     machine_fingerprint: str
+    day: MachineDay = MachineDay()
 
     @property
     def x_mm(self) -> np.ndarray:
@@ -369,19 +439,43 @@ def _as_1d(name: str, values: object) -> np.ndarray:
 def _noise(rng: np.random.Generator, std: float, size: int) -> np.ndarray:
     if std <= 0.0:
         return np.empty(0)
-    return rng.standard_normal(size) * std
+    return fill_standard_normal(rng, size) * std
 
 
 def _run_axis(ax: AxisParams, drive: np.ndarray, current_mode: bool, command_period_s: float,
               servo_substeps: int, physics_substeps: int, interpolation: str,
-              rng: np.random.Generator, x0_mm: float) -> AxisRun:
-    p = _pack(ax, command_period_s, servo_substeps, physics_substeps)
+              rng: np.random.Generator, x0_mm: float, *, day_axis: int = 0,
+              day: MachineDay | None = None, extra_friction_a: np.ndarray | None = None,
+              timing_jitter_s: float = 0.0) -> AxisRun:
+    day = MachineDay() if day is None else day
+    p = _pack(ax, command_period_s, servo_substeps, physics_substeps,
+              payload_kg=day.payload_kg, friction_factor=day.friction_factor[day_axis],
+              viscous_factor=day.viscous_factor[day_axis],
+              stroke_phase_rad=day.stroke_phase_rad[day_axis])
     m = drive.shape[0] * servo_substeps
     mnoise = _noise(rng, ax.measurement_noise_mm, m)
     fnoise = _noise(rng, ax.current_noise_a, drive.shape[0])
+    jitter = _noise(rng, timing_jitter_s, drive.shape[0])
+    extra = np.empty(0) if extra_friction_a is None else extra_friction_a
     out = _axis_kernel(drive, current_mode, p, servo_substeps, physics_substeps,
-                       interpolation == "linear", mnoise, fnoise, float(x0_mm))
+                       interpolation == "linear", mnoise, fnoise, float(x0_mm), extra, jitter)
     return AxisRun(*out, command_period_s=command_period_s)
+
+
+def stacked_friction_a(params: MachineParams, day: MachineDay, y_ref_mm: np.ndarray) -> np.ndarray:
+    """Friction added to X by Y's inertial force across X's rails (Y rides on X), A.
+
+    ``mu (m_y + payload) |a_y| / Kf_x`` with ``a_y`` the commanded acceleration
+    (second backward difference of the Y commands; what Y's drive pushes), shape (N,).
+    """
+    mu = params.stacked_friction_coefficient
+    if mu <= 0.0:
+        return np.empty(0)
+    T = params.command_period_s
+    a_y = np.zeros_like(y_ref_mm)
+    a_y[2:] = ((y_ref_mm[2:] - y_ref_mm[1:-1]) - (y_ref_mm[1:-1] - y_ref_mm[:-2])) / (T * T)
+    force_n = (params.y.moving_mass_kg + day.payload_kg) * np.abs(a_y) / 1000.0
+    return mu * force_n / params.x.force_constant_n_per_a
 
 
 def simulate_axis(axis_params: AxisParams, ref_mm: object,
@@ -466,7 +560,10 @@ def simulate_machine(params: MachineParams, x_ref_mm: object, y_ref_mm: object,
         Position commands, mm, sampled at ``params.command_period_s``; each
         axis starts at rest at its first command.
     seed : int
-        Seed of the noise; the same seed gives bit-identical runs.
+        Seed of the noise and of the day (:meth:`MachineParams.day`: payload,
+        friction factors, phase of the friction along the stroke). The same seed
+        gives bit-identical runs on every IEEE-754 machine (:mod:`models.twin.detmath`);
+        another seed is the same machine on another day.
 
     Returns
     -------
@@ -487,16 +584,20 @@ def simulate_machine(params: MachineParams, x_ref_mm: object, y_ref_mm: object,
     if xr.shape != yr.shape:
         raise ValueError(f"x_ref_mm and y_ref_mm differ in length: {xr.shape} vs {yr.shape}")
     rng_x, rng_y = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
+    day = params.day(seed)
     common = (params.command_period_s, params.servo_substeps, params.physics_substeps,
               params.interpolation)
+    kw_x = {"day_axis": 0, "day": day, "timing_jitter_s": params.timing_jitter_s,
+            "extra_friction_a": stacked_friction_a(params, day, yr)}
+    kw_y = {"day_axis": 1, "day": day, "timing_jitter_s": params.timing_jitter_s}
     if xr.shape[0] >= _PARALLEL_MIN_SAMPLES:
-        # the axes are independent and the kernel releases the GIL: one thread each
+        # the axes are independent given the commands and the kernel releases the GIL
         with ThreadPoolExecutor(max_workers=2) as pool:
-            fut_x = pool.submit(_run_axis, params.x, xr, False, *common, rng_x, xr[0])
-            fut_y = pool.submit(_run_axis, params.y, yr, False, *common, rng_y, yr[0])
+            fut_x = pool.submit(_run_axis, params.x, xr, False, *common, rng_x, xr[0], **kw_x)
+            fut_y = pool.submit(_run_axis, params.y, yr, False, *common, rng_y, yr[0], **kw_y)
             run_x, run_y = fut_x.result(), fut_y.result()
     else:
-        run_x = _run_axis(params.x, xr, False, *common, rng_x, xr[0])
-        run_y = _run_axis(params.y, yr, False, *common, rng_y, yr[0])
+        run_x = _run_axis(params.x, xr, False, *common, rng_x, xr[0], **kw_x)
+        run_y = _run_axis(params.y, yr, False, *common, rng_y, yr[0], **kw_y)
     return TwinRun(x=run_x, y=run_y, command_period_s=params.command_period_s, seed=int(seed),
-                   machine_fingerprint=params.fingerprint())
+                   machine_fingerprint=params.fingerprint(), day=day)
