@@ -17,10 +17,14 @@ Usage::
     .venv/bin/python bench/bench_narx.py                        # train + figures
     .venv/bin/python bench/bench_narx.py --save models/registry/default
     .venv/bin/python bench/bench_narx.py --model models/registry/default  # no training
+    .venv/bin/python bench/bench_narx.py --calibrate models/registry/default --coverage 0.99
     .venv/bin/python bench/bench_narx.py --sysidentpy --sysidentpy-epochs 20
 
 ``--save`` writes the model with its card (training-data hash of the default
-run), which is how the shipped default model is made.
+run) and calibrates its margin (``calibrate_model``: split-conformal over
+windows of another identification run and of jerk-limited runs of the shared
+LinuxCNC programs, each on another day of the twin), which is how the shipped
+default model is made; ``--calibrate DIR`` redoes only the calibration.
 """
 
 from __future__ import annotations
@@ -107,10 +111,71 @@ def sysidentpy_axis(sig: IdentSignals, ax: str, epochs: int, norm: tuple[float, 
             "samples_per_s": uv.size / t_pred, "free_run_mse_mm2": free_run_mse(ev, yhat, 5)}
 
 
+#: Calibration data of the default model: another identification run on another day,
+#: and the jerk-limited profiles of every other shared LinuxCNC program (scaled to
+#: 1000 mm) at three feed overrides, each on its own day of the twin.
+CALIBRATION_IDENT_SEED = 1
+CALIBRATION_OVERRIDES = (1.0, 0.5, 0.2)
+CALIBRATION_DAY0 = 101
+
+
+def calibration_traces(progress: bool = True):
+    """(label, Trace) pairs the model never trained on, for its split-conformal margin."""
+    from models.traces import Trace
+    from models.twin import MachineParams, simulate_machine
+    from optimizer.excitation import identification_run
+    from optimizer.limits import MachineLimits
+    from optimizer.pipeline import jerk_limited_segment
+    from optimizer.verify import verify_on_twin
+
+    params = MachineParams.default()
+    sp = identification_run(seed=CALIBRATION_IDENT_SEED).setpoints
+    run = simulate_machine(params, sp.x_mm, sp.y_mm, seed=CALIBRATION_IDENT_SEED)
+    yield (f"identification run seed {CALIBRATION_IDENT_SEED}, day {CALIBRATION_IDENT_SEED}",
+           Trace.from_run(sp.x_mm, sp.y_mm, run))
+    from bench_optimize import DEFAULT_FILES, LINUXCNC, scaled_program
+
+    from optimizer.formats import load_toolpath
+
+    day = CALIBRATION_DAY0
+    for name in DEFAULT_FILES[::2]:
+        program = scaled_program(load_toolpath(LINUXCNC / name))
+        for factor in CALIBRATION_OVERRIDES:
+            limits = MachineLimits().scaled(factor)
+            for k, seg in enumerate(program.segments):
+                profile = jerk_limited_segment(seg.curve, limits, use_nlp=False)
+                check = verify_on_twin(seg.curve, profile, params, seed=day)
+                yield f"{name} segment {k} override {factor:g} day {day}", check.trace
+                day += 1
+        if progress:
+            print(f"  calibration: {name} done", flush=True)
+
+
+def calibrate_model(model: MachineModel, coverage: float, progress: bool = True) -> dict:
+    """The card's ``calibration`` entry for ``model`` from :func:`calibration_traces`."""
+    from models.calibration import calibrate, trace_residual
+
+    scores, sources, sq, n = [], [], 0.0, 0
+    for label, tr in calibration_traces(progress):
+        res = trace_residual(model, tr.x_ref_mm, tr.y_ref_mm, tr.x_mm, tr.y_mm,
+                             tr.sample_period_s)
+        scores.append(res.window_scores_mm)
+        sources.append(label)
+        sq += float(np.sum(res.contour_residual_mm ** 2))
+        n += res.contour_residual_mm.size
+    cal = calibrate(scores, coverage=coverage, sources=sources,
+                    residual_rms_mm=float(np.sqrt(sq / n)))
+    return cal.to_dict()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--model", type=Path, help="evaluate this model directory, no training")
     ap.add_argument("--save", type=Path, help="write the trained model (card + safetensors)")
+    ap.add_argument("--calibrate", type=Path, help="only (re)calibrate the margin of this "
+                    "model directory (writes its card's calibration) and exit")
+    ap.add_argument("--coverage", type=float, default=0.99,
+                    help="coverage of the calibrated margin (per 0.25 s window)")
     ap.add_argument("--sysidentpy", action="store_true", help="also run SysIdentPy NARXNN")
     ap.add_argument("--sysidentpy-epochs", type=int, default=20)
     ap.add_argument("--no-progress", action="store_true")
@@ -118,6 +183,9 @@ def main() -> None:
                     help="closed-loop LM epochs per axis (early stopping may end sooner)")
     args = ap.parse_args()
     DEFAULT_SETTINGS["parallel_epochs"] = args.parallel_epochs
+    if args.calibrate is not None:
+        write_calibration(args.calibrate, args.coverage)
+        return
 
     sig = default_identification_signals()
     print(f"identification data: {sig.n} samples/axis, {sig.n_train} train, "
@@ -191,6 +259,7 @@ def main() -> None:
                 "arx_free_run_mse_mm2"]
         out = model.save(args.save)
         print(f"saved to {out}")
+        write_calibration(out, args.coverage)
 
     if args.sysidentpy:
         print(f"\nSysIdentPy NARXNN, {args.sysidentpy_epochs} Adam epochs (limited so the run "
@@ -209,6 +278,22 @@ def main() -> None:
                   f"{r['free_run_s']:.4f} |")
             results[ax]["sysidentpy"] = s
     Path("/tmp/bench_narx.json").write_text(json.dumps(results, indent=1, default=str))
+
+
+def write_calibration(directory: Path, coverage: float) -> None:
+    """Calibrate the model in ``directory`` and write the entry into its card."""
+    t0 = time.process_time()
+    model = load_model(directory)
+    cal = calibrate_model(model, coverage)
+    card_path = directory / "card.json"
+    card = json.loads(card_path.read_text())
+    card["calibration"] = cal
+    card_path.write_text(json.dumps(card, indent=2) + "\n")
+    print(f"calibration ({time.process_time() - t0:.0f} s CPU): margin "
+          f"{cal['margin_mm'] * 1e3:.2f} um at coverage {cal['coverage']:g} over "
+          f"{cal['n_calibration']} windows of {cal['window_s']:g} s; residual RMS "
+          f"{cal['residual_rms_mm'] * 1e3:.3f} um; largest window "
+          f"{cal['scores_mm'][-1] * 1e3:.2f} um")
 
 
 if __name__ == "__main__":

@@ -59,6 +59,9 @@ __all__ = [
     "list_models",
     "load_model",
     "axis_signals",
+    "check_model_period",
+    "machine_mismatch_warning",
+    "model_margin",
     "training_data_sha256",
 ]
 
@@ -478,3 +481,67 @@ def get_model(name: str = "default", registry_dir: str | Path = REGISTRY_DIR) ->
         raise ModelFileError(f"no model named {name!r} in the registry; known: "
                              f"{list_models(root)}", file=str(root / name))
     return MachineModel.load(root / name)
+
+
+def _period_text(period_s: float) -> str:
+    return f"{period_s * 1e3:g} ms" if period_s >= 1e-3 else f"{period_s * 1e6:g} us"
+
+
+def check_model_period(model: Any, command_period_s: float = COMMAND_PERIOD_S, *,
+                       name: str | None = None) -> None:
+    """Refuse a model whose sample period is not the command period.
+
+    A NARX's delays are samples: a model trained on a 1 ms trace maps the
+    velocity of the last 5 ms to the error, and fed 250 us samples it answers
+    for another machine. It is refused wherever it would plan or predict
+    (``optimize``, ``predict``, the REST routes).
+
+    Raises
+    ------
+    ModelFileError
+        Naming both periods and what to do.
+    """
+    period = float(getattr(model, "sample_period_s", COMMAND_PERIOD_S))
+    if abs(period - command_period_s) <= 1e-9 * command_period_s:
+        return
+    card = getattr(model, "card", {}) or {}
+    label = name if name is not None else card.get("name", "model")
+    raise ModelFileError(
+        f"the model {label!r} was trained at a sample period of {_period_text(period)}, "
+        f"the command period is {_period_text(command_period_s)}: its delays would mean "
+        f"other times; train it on a trace recorded at every command "
+        f"({_period_text(command_period_s)})", field="sample_period_s")
+
+
+def machine_mismatch_warning(card: dict[str, Any], machine_fingerprint: str,
+                             machine_source: str | None = None) -> str | None:
+    """One line when the card's training machine is not ``machine_fingerprint`` (else None).
+
+    The card's ``training_data.machine_fingerprint`` is the fingerprint of the
+    machine its training trace was recorded on (the trace's Parquet metadata);
+    a card without one is reported too: nothing can tell whether it fits.
+    """
+    trained = (card.get("training_data") or {}).get("machine_fingerprint")
+    where = f" ({machine_source})" if machine_source else ""
+    if trained is None:
+        return (f"the model {card.get('name', 'model')!r} does not record the machine it was "
+                f"trained on; the machine{where} is {machine_fingerprint}: run "
+                "`contourfeed check-model` on a trace of this machine")
+    if trained != machine_fingerprint:
+        return (f"the model {card.get('name', 'model')!r} was trained on machine {trained}, "
+                f"the machine{where} is {machine_fingerprint}: the prediction may not hold; "
+                "run `contourfeed check-model` on a trace of this machine or retrain")
+    return None
+
+
+def model_margin(card: dict[str, Any], coverage: float | None = None) -> tuple[float, float] | None:
+    """The card's calibrated margin and its coverage, ``None`` without a calibration.
+
+    See :mod:`models.calibration` (split-conformal quantile of the contour-error
+    residual over held-out windows).
+    """
+    from models.calibration import card_calibration, margin_at
+
+    if card_calibration(card) is None:
+        return None
+    return margin_at(card, coverage)

@@ -250,3 +250,92 @@ def margin_at(card: Mapping[str, Any], coverage: float | None = None) -> tuple[f
             f"the card's {cal['n_calibration']} calibration windows are too few for "
             f"coverage {coverage:g}")
     return q, float(coverage)
+
+
+#: Below this commanded speed, mm/s, the motion has no direction: the whole residual
+#: vector counts (a point-to-point error at a stop).
+STANDSTILL_MM_S = 1.0
+
+
+def motion_normal(vx_mm_s: np.ndarray, vy_mm_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unit normal of the commanded motion (velocity demand rotated +90 deg), and moving mask.
+
+    Returns
+    -------
+    normal : ndarray, shape (N, 2)
+        ``(-vy, vx) / |v|`` where moving, 0 elsewhere.
+    moving : ndarray of bool, shape (N,)
+        ``|v| >= STANDSTILL_MM_S``.
+    """
+    speed = np.hypot(vx_mm_s, vy_mm_s)
+    moving = speed >= STANDSTILL_MM_S
+    inv = np.where(moving, 1.0 / np.maximum(speed, STANDSTILL_MM_S), 0.0)
+    return np.column_stack([-vy_mm_s * inv, vx_mm_s * inv]), moving
+
+
+@dataclass(frozen=True)
+class TraceResidual:
+    """The free-run residual of a model on a trace, per sample and per window.
+
+    Attributes
+    ----------
+    contour_residual_mm : ndarray, shape (N,)
+        ``|(e_pred - e) . n|`` while moving (``n`` the normal of the commanded
+        motion: the residual of the first-order contour error), ``|e_pred - e|``
+        at a standstill.
+    window_scores_mm : ndarray, shape (N // window,)
+        Worst ``contour_residual_mm`` per window.
+    following_mse_mm2 : dict
+        Free-run MSE of the following error per axis (``x``, ``y``), mm^2.
+    following_max_mm : dict
+        Largest absolute following-error residual per axis, mm.
+    window : int
+        Samples per window.
+    """
+
+    contour_residual_mm: np.ndarray
+    window_scores_mm: np.ndarray
+    following_mse_mm2: dict[str, float]
+    following_max_mm: dict[str, float]
+    window: int
+
+    @property
+    def rms_mm(self) -> float:
+        """RMS of the contour residual, mm."""
+        return float(np.sqrt(np.mean(self.contour_residual_mm**2)))
+
+
+def trace_residual(model: Any, x_ref_mm: np.ndarray, y_ref_mm: np.ndarray, x_mm: np.ndarray,
+                   y_mm: np.ndarray, sample_period_s: float, *,
+                   window_s: float = DEFAULT_WINDOW_S, score_from: int = 0) -> TraceResidual:
+    """Run ``model`` free on a recorded run and score its residual per window.
+
+    Parameters
+    ----------
+    model : models.artifacts.MachineModel
+        Anything with ``simulate(u_x_mm_s, u_y_mm_s) -> (ex_mm, ey_mm)``.
+    x_ref_mm, y_ref_mm, x_mm, y_mm : ndarray, shape (N,)
+        Commanded and measured positions, mm (the run starts at rest).
+    sample_period_s : float
+        Sample period, s.
+    window_s : float
+        Window length, s.
+    score_from : int
+        First sample scored (the model runs free from sample 0, so a held-out
+        second half is scored with the history of the first).
+    """
+    from models.artifacts import axis_signals
+
+    ux, ex, uy, ey = axis_signals(x_ref_mm, y_ref_mm, x_mm, y_mm, sample_period_s)
+    px, py = model.simulate(ux, uy)
+    d = np.column_stack([px - ex, py - ey])[score_from:]
+    normal, moving = motion_normal(ux[score_from:], uy[score_from:])
+    residual = np.where(moving, np.abs(np.sum(d * normal, axis=1)), np.hypot(d[:, 0], d[:, 1]))
+    window = max(1, int(round(window_s / sample_period_s)))
+    m = residual.size // window
+    scores = residual[: m * window].reshape(m, window).max(axis=1) if m else np.empty(0)
+    return TraceResidual(
+        contour_residual_mm=residual, window_scores_mm=scores,
+        following_mse_mm2={"x": float(np.mean(d[:, 0] ** 2)), "y": float(np.mean(d[:, 1] ** 2))},
+        following_max_mm={"x": float(np.abs(d[:, 0]).max()), "y": float(np.abs(d[:, 1]).max())},
+        window=window)

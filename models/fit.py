@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from models.artifacts import MachineModel, axis_signals, training_data_sha256
+from models.calibration import DEFAULT_COVERAGE, CalibrationError, calibrate, trace_residual
 from models.errors import TraceError
 from models.linear_arx import ArxRegressor
 from models.narx import NarxRegressor
@@ -56,6 +57,8 @@ def fit_machine_model(
     random_state: int = 0,
     progress: bool = True,
     source: str | None = None,
+    coverage: float = DEFAULT_COVERAGE,
+    machine_fingerprint: str | None = None,
     **narx_params: Any,
 ) -> tuple[MachineModel, FitReport]:
     """Fit X and Y NARX models on the first half of ``trace``, validate on the second.
@@ -72,6 +75,12 @@ def fit_machine_model(
         Seed of the initial weights.
     source : str, optional
         Where the trace came from (file name), for the card.
+    coverage : float
+        Coverage of the calibrated margin (:mod:`models.calibration`), computed on
+        windows of the validation half (the model runs free over the whole trace;
+        the second half only chose when to stop training).
+    machine_fingerprint : str, optional
+        The machine the trace was recorded on, when the trace does not carry it.
     **narx_params
         Further :class:`NarxRegressor` hyperparameters (delays, hidden size, ...).
 
@@ -127,11 +136,21 @@ def fit_machine_model(
             "n_train": half,
             "n_validation": n - half,
             "split": "first half trains, second half validates",
-            "machine_fingerprint": trace.machine_fingerprint,
+            "machine_fingerprint": trace.machine_fingerprint or machine_fingerprint,
             "arx_free_run_mse_mm2": arx,
         },
         sample_period_s=trace.sample_period_s,
     )
+    res = trace_residual(model, trace.x_ref_mm, trace.y_ref_mm, trace.x_mm, trace.y_mm,
+                         trace.sample_period_s, score_from=half)
+    try:
+        cal = calibrate([res.window_scores_mm], coverage=coverage,
+                        window_s=res.window * trace.sample_period_s,
+                        sources=[f"validation half of the training trace ({source or 'trace'})"],
+                        residual_rms_mm=res.rms_mm)
+        model.card["calibration"] = cal.to_dict()
+    except CalibrationError as err:
+        logger.warning("no calibrated margin: %s", err)
     report = FitReport(fr, sp, arx, times, half, n - half)
     return model, report
 

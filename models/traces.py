@@ -150,15 +150,17 @@ def _validate(columns: Mapping[str, np.ndarray], file: str | None = None,
         bad = np.flatnonzero(~np.isfinite(arr))
         if bad.size:
             r = int(bad[0])
-            raise TraceError(f"value {arr[r]!r} at row {r + 1} is not finite", field=name,
-                             **_where(file, r, csv))
+            raise TraceError(f"value {float(arr[r])} at row {r + 1} is not finite",
+                             field=name, **_where(file, r, csv))
     t = columns["t_s"]
     dt = np.diff(t)
+    _check_duplicates(dt, file, csv)
     bad = np.flatnonzero(dt <= 0.0)
     if bad.size:
         r = int(bad[0]) + 1
-        raise TraceError(f"time is not increasing at row {r + 1} ({t[r - 1]!r} -> {t[r]!r})",
-                         field="t_s", **_where(file, r, csv))
+        raise TraceError(
+            f"time is not increasing at row {r + 1} ({float(t[r - 1]):.9g} s -> "
+            f"{float(t[r]):.9g} s)", field="t_s", **_where(file, r, csv))
     period = float(np.median(dt))
     bad = np.flatnonzero(np.abs(dt - period) > TIME_STEP_TOLERANCE * period)
     if bad.size:
@@ -183,6 +185,18 @@ def _validate(columns: Mapping[str, np.ndarray], file: str | None = None,
             raise TraceError(
                 f"inconsistent with the base columns at row {r + 1}: {given[r]:.9g}, "
                 f"expected {want[r]:.9g}", field=name, **_where(file, r, csv))
+
+
+def _check_duplicates(dt: np.ndarray, file: str | None, csv: bool) -> None:
+    """One message for rows that repeat the time of the row before (a common export fault)."""
+    dup = np.flatnonzero(dt == 0.0)
+    if dup.size == 0:
+        return
+    r = int(dup[0]) + 1
+    raise TraceError(
+        f"{dup.size} duplicate row(s) with the time of the row before, the first at row "
+        f"{r + 1}: export one row per sample, or drop the repeated rows (keep the first of "
+        "each time)", field="t_s", **_where(file, r, csv))
 
 
 def _derive(columns: Mapping[str, np.ndarray], period: float) -> dict[str, np.ndarray]:

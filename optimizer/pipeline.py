@@ -191,7 +191,10 @@ MARGIN_SIGMAS = 3.0
 def model_margin_mm(model: Any, *, n_sigma: float = MARGIN_SIGMAS) -> float:
     """Margin kept inside the tolerance for the model's prediction error, mm.
 
-    The larger of two figures from the model card:
+    A card with a ``calibration`` entry gives its calibrated margin: the
+    split-conformal quantile, at the card's coverage, of the contour-error
+    residual over held-out windows (:func:`models.artifacts.model_margin`).
+    Otherwise the larger of two figures from the model card:
 
     * ``n_sigma`` times the RMS validation error: the contour-error prediction
       MSE when the card has one (``card["metrics"]["contour_mse_mm2"]``), else
@@ -210,6 +213,12 @@ def model_margin_mm(model: Any, *, n_sigma: float = MARGIN_SIGMAS) -> float:
     warning) when the card has no metrics.
     """
     card = _card(model)
+    from models.artifacts import model_margin
+
+    calibrated = model_margin(card)
+    if calibrated is not None:
+        # split-conformal quantile of the contour-error residual (models.calibration)
+        return calibrated[0]
     axes = card.get("axes", {}) if isinstance(card.get("axes"), dict) else {}
 
     def axis_metric(ax: str, key: str) -> float | None:

@@ -40,6 +40,7 @@ __all__ = [
     "export_result",
     "validate_trace",
     "train_model",
+    "check_model",
     "list_models",
     "get_model",
     "UnknownModel",
@@ -276,6 +277,8 @@ def optimize(request: dict[str, Any], models_dir: Path | None = None) -> dict[st
     limits = machine_limits.from_dict(request.get("limits") or {}, source="limits", checked=True)
     tolerance_mm = check_tolerance_mm(request["tolerance_mm"])
     model = _load_model(request.get("model") or "default", models_dir)
+    _require("models.artifacts", "check_model_period")(model, name=request.get("model")
+                                                       or "default")
     result = optimize_program(
         program,
         tolerance_mm,
@@ -369,6 +372,8 @@ def predict(request: dict[str, Any], models_dir: Path | None = None) -> dict[str
     program = load_program(request["toolpath"])
     limits = machine_limits.from_dict(request.get("limits") or {}, source="limits", checked=True)
     model = _load_model(request.get("model") or "default", models_dir)
+    _require("models.artifacts", "check_model_period")(model, name=request.get("model")
+                                                       or "default")
     profiles = [
         timed_profile.from_dict(profile, source=f"profiles[{index}]",
                                 sample_period_s=_model_period_s(model),
@@ -397,10 +402,24 @@ def predict(request: dict[str, Any], models_dir: Path | None = None) -> dict[str
             **errors.to_dict(),
             "limits": report,
         })
+    judged: dict[str, Any] = {}
+    tolerance_mm = request.get("tolerance_mm")
+    if tolerance_mm is not None:
+        worst = max(({"segment": s["index"], "sample": int(np.argmax(np.abs(s["contour_mm"])))}
+                     for s in segments),
+                    key=lambda w: abs(segments[w["segment"]]["contour_mm"][w["sample"]]))
+        seg, k = segments[worst["segment"]], worst["sample"]
+        value = float(abs(seg["contour_mm"][k]))
+        profile = profiles[worst["segment"]]
+        judged = {"within_tolerance": value <= tolerance_mm, "worst": {
+            "segment": seg["index"], "at_sample": k, "at_t_s": float(profile.t_s[k]),
+            "at_s_mm": float(profile.s_mm[k]), "contour_error_mm": value,
+            "excess_mm": value - float(tolerance_mm), "ratio": value / float(tolerance_mm)}}
     return {
         "max_contour_error_mm": max((s["max_contour_error_mm"] for s in segments), default=0.0),
         "within_limits": not warnings,
         "warnings": warnings,
+        **judged,
         "segments": segments,
     }
 
@@ -468,6 +487,18 @@ def validate_trace(trace_path: str | Path) -> dict[str, Any]:
     read_trace = _require("models.traces", "read_trace")
     trace = read_trace(Path(trace_path))
     return {"n_samples": int(len(trace.t_s)), "sample_period_s": float(trace.sample_period_s)}
+
+
+def check_model(model_id: str, trace_path: str | Path, models_dir: Path | None = None,
+                *, source: str | None = None) -> dict[str, Any]:
+    """Whether model ``model_id`` still fits the machine ``trace_path`` was recorded on
+    (:func:`models.model_check.check_model`)."""
+    read_trace = _require("models.traces", "read_trace")
+    check = _require("models.model_check", "check_model")
+    model = _load_model(model_id, models_dir)
+    trace = read_trace(Path(trace_path))
+    out: dict[str, Any] = check(model, trace, source=source).to_dict()
+    return out
 
 
 def train_model(

@@ -437,6 +437,9 @@ class PredictRequest(_Body):
         default=None, description="Axis limits the profiles are checked against (the "
         "response's `limits`); default the machine's."
     )
+    tolerance_mm: float | None = Field(
+        default=None, gt=0.0, le=100.0, description="Contour tolerance, mm: the answer then "
+        "judges the predicted contour error against it (`within_tolerance`, `worst`).")
 
     @model_validator(mode="after")
     def _total_samples(self) -> PredictRequest:
@@ -475,7 +478,27 @@ class PredictResult(_Open):
         default=None, description="Every profile within the axis limits (a profile beyond "
         "them is outside anything the model was trained on: see `warnings`).")
     warnings: list[str] = Field(default_factory=list)
+    within_tolerance: bool | None = Field(
+        default=None, description="With `tolerance_mm`: every predicted sample within it.")
+    worst: dict[str, Any] | None = Field(
+        default=None, description="With `tolerance_mm`: the worst sample (segment, t, s, "
+        "contour error, excess over the tolerance, ratio).")
     segments: list[PredictedSegment]
+
+
+class ModelCheckResult(_Open):
+    """Whether a model still fits the machine a trace was recorded on."""
+
+    verdict: Literal["fits", "does_not_fit"]
+    fits: bool
+    reason: str
+    margin_mm: float
+    coverage: float
+    n_windows: int
+    n_exceeding: int
+    allowed_exceeding: int
+    worst_window_mm: float
+    rms_mm: float
 
 
 # --- jobs -----------------------------------------------------------------------------------

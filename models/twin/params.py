@@ -28,8 +28,9 @@ the velocity demand cannot see why. :meth:`MachineParams.day` draws, from the
 run's seed, the state of the machine on that day; the ranges are parameters
 of the machine JSON (zero turns a variation off):
 
-* ``payload_max_kg`` (default 1.0 kg): the fixture and workpiece on the
-  table, drawn uniform in ``[0, payload_max_kg]``, added to the moving mass
+* ``payload_max_kg`` (default 1.0 kg): the workpiece on the table, drawn
+  uniform in ``[0, payload_max_kg]`` on top of the fixed ``payload_kg``
+  (default 0: a fixture that stays), added to the moving mass
   of both axes (the table rides on Y, which rides on X). The drives keep the
   gains tuned for the empty carriage. 1 kg on the 3.61 kg carriage is a
   vise or fixture plate with a small aluminium part (28 % of the moving
@@ -278,6 +279,7 @@ _MACHINE_SCALARS: dict[str, str] = {
     "servo_substeps": "int",
     "physics_substeps": "int",
     "interpolation": "str",
+    "payload_kg": "float",
     "payload_max_kg": "float",
     "friction_day_variation": "float",
     "viscous_day_variation": "float",
@@ -287,6 +289,7 @@ _MACHINE_SCALARS: dict[str, str] = {
 #: Allowed ranges of the float machine scalars.
 _MACHINE_RANGES: dict[str, dict[str, float]] = {
     "command_period_s": {"lo": 1e-6, "hi": 0.1},
+    "payload_kg": {"lo": 0.0, "hi": 1000.0},
     "payload_max_kg": {"lo": 0.0, "hi": 1000.0},
     "friction_day_variation": {"lo": 0.0, "hi": 0.9},
     "viscous_day_variation": {"lo": 0.0, "hi": 0.9},
@@ -341,6 +344,8 @@ class MachineParams:
         Integration steps of the mechanics per servo cycle (2 -> 31.25 us).
     interpolation : str
         ``"linear"`` or ``"hold"``, see :data:`INTERPOLATION_MODES`.
+    payload_kg : float
+        Mass always on the table (a fixture), kg; the day's payload adds to it.
     payload_max_kg, friction_day_variation, viscous_day_variation : float
         Ranges of the per-day draws, see the module docstring.
     stacked_friction_coefficient : float
@@ -355,6 +360,7 @@ class MachineParams:
     servo_substeps: int = 4
     physics_substeps: int = 2
     interpolation: str = "linear"
+    payload_kg: float = 0.0
     payload_max_kg: float = 1.0
     friction_day_variation: float = 0.20
     viscous_day_variation: float = 0.20
@@ -395,7 +401,7 @@ class MachineParams:
         u = np.random.default_rng(child).random(7).tolist()
         fv, vv = self.friction_day_variation, self.viscous_day_variation
         return MachineDay(
-            payload_kg=self.payload_max_kg * u[0],
+            payload_kg=self.payload_kg + self.payload_max_kg * u[0],
             friction_factor=(1.0 + fv * (2.0 * u[1] - 1.0), 1.0 + fv * (2.0 * u[2] - 1.0)),
             viscous_factor=(1.0 + vv * (2.0 * u[3] - 1.0), 1.0 + vv * (2.0 * u[4] - 1.0)),
             stroke_phase_rad=(2.0 * math.pi * u[5], 2.0 * math.pi * u[6]),

@@ -28,12 +28,45 @@ def train(
     name: Annotated[str | None, typer.Option(help="Model name in its card.")] = None,
     seed: Annotated[int, typer.Option(help="Seed of the initial weights.")] = 0,
     progress: Annotated[bool, typer.Option(help="Progress bars on stderr.")] = True,
+    coverage: Annotated[
+        float, typer.Option(min=0.5, max=0.9999, help="Coverage of the calibrated margin, "
+                            "per 0.25 s window of the validation half.")
+    ] = 0.99,
+    machine: Annotated[
+        Path | None,
+        typer.Option("--machine", help="Machine JSON the trace was recorded on, when the "
+                     "trace does not carry its fingerprint (a CSV; identify's Parquet does)."),
+    ] = None,
 ) -> None:
-    """Train one NARX per axis on the first half of TRACES, validate on the second half."""
+    """Train one NARX per axis on the first half of TRACES, validate on the second half.
+
+    Says first (stderr) at which sample period the trace is: the model works at
+    that period only, and optimize/predict refuse a model whose period is not the
+    command period (250 us). The second half also calibrates the margin
+    (split-conformal, --coverage).
+    """
+    from models.constants import COMMAND_PERIOD_S
     from models.fit import fit_machine_model
     from models.traces import read_trace
 
     trace = read_trace(traces)
+    fingerprint = None
+    if machine is not None:
+        from service.cli.twin_cmd import machine_params
+
+        fingerprint = machine_params(machine).fingerprint()
+    period = trace.sample_period_s
+    seconds = trace.n_samples * period
+    if abs(period - COMMAND_PERIOD_S) <= 1e-6 * COMMAND_PERIOD_S:
+        typer.echo(f"trace {traces}: {trace.n_samples} samples at {period * 1e6:.6g} us "
+                   f"({seconds:.1f} s), the command period: the model will plan and "
+                   "predict at it", err=True)
+    else:
+        typer.echo(f"warning: trace {traces}: {trace.n_samples} samples at "
+                   f"{period * 1e6:.6g} us ({seconds:.1f} s), not the command period "
+                   f"{COMMAND_PERIOD_S * 1e6:g} us: the model's delays will mean "
+                   f"{period * 1e6:.6g} us steps and optimize/predict will refuse it; record "
+                   "every command for a model they can use", err=True)
     model, report = fit_machine_model(
         trace,
         name=name or out.name,
@@ -42,9 +75,44 @@ def train(
         random_state=seed,
         progress=progress,
         source=str(traces),
+        coverage=coverage,
+        machine_fingerprint=fingerprint,
     )
     model.save(out)
-    echo_json({"out": str(out), **report.to_dict()})
+    cal = model.card.get("calibration") or {}
+    echo_json({"out": str(out), "sample_period_s": period, **report.to_dict(),
+               "machine_fingerprint": model.card["training_data"].get("machine_fingerprint"),
+               "calibration": {k: cal.get(k) for k in ("method", "coverage", "margin_mm",
+                                                       "n_calibration")}})
+
+
+@app.command("check-model")
+@user_errors
+def check_model_cmd(
+    trace: Annotated[Path, typer.Argument(help="Trace recorded on the machine (.parquet or "
+                                          ".csv): the identification run or any program.")],
+    model: Annotated[
+        Path | None, typer.Option("--model", help="Model folder (default: the shipped model).")
+    ] = None,
+) -> None:
+    """Does the model still fit the machine? Exit 0 fits, 1 does not fit, 2 bad input.
+
+    Runs the model free on TRACE and compares its contour-error residual, per 0.25 s
+    window, with the card's calibrated margin (models.model_check): run it after a
+    maintenance, a new fixture, a season.
+    """
+    from models.artifacts import get_model, load_model
+    from models.model_check import check_model
+    from models.traces import read_trace
+
+    mdl = get_model() if model is None else load_model(model)
+    tr = read_trace(trace)
+    result = check_model(mdl, tr, source=str(trace))
+    echo_json({"model": mdl.card.get("name"), "trace": str(trace), **result.to_dict()})
+    if not result.fits:
+        typer.echo(f"the model does not fit this machine: {result.reason}", err=True)
+        raise typer.Exit(code=1)
+    typer.echo(f"the model fits: {result.reason}", err=True)
 
 
 @app.command()
@@ -79,7 +147,7 @@ def predict(
     limits (--machine-limits): beyond them the prediction is outside anything the
     model was trained on, which is said in the output and on stderr.
     """
-    from models.artifacts import get_model, load_model
+    from models.artifacts import check_model_period, get_model, load_model
     from optimizer.contour import predict_errors
     from optimizer.formats import load_toolpath
     from optimizer.limits import MachineLimits
@@ -88,6 +156,7 @@ def predict(
 
     limits = MachineLimits() if machine_limits is None else MachineLimits.from_json(machine_limits)
     mdl = get_model() if model is None else load_model(model)
+    check_model_period(mdl, name=None if model is None else str(model))
     program = load_toolpath(path)
     runs = segment_runs(program, path, profile, segment,
                         sample_period_s=float(mdl.sample_period_s),

@@ -26,13 +26,13 @@ class ExportFormat(str, Enum):  # noqa: UP042  (typer needs a str mixin)
 
 
 def _load_model(model_dir: Path | None) -> Any:
+    """The model, refused (exit 2) when its sample period is not the command period."""
+    from models.artifacts import MachineModel, check_model_period
     from optimizer.pipeline import load_default_model
 
-    if model_dir is None:
-        return load_default_model()
-    from models.artifacts import MachineModel
-
-    return MachineModel.load(model_dir)
+    model = load_default_model() if model_dir is None else MachineModel.load(model_dir)
+    check_model_period(model, name=None if model_dir is None else str(model_dir))
+    return model
 
 
 @app.command("optimize")
@@ -71,8 +71,9 @@ def optimize(
     ] = None,
     machine: Annotated[
         Path | None,
-        typer.Option("--machine", help="With --plot: JSON file overriding any subset of the "
-                     "twin's parameters (the machine the model was trained for; default the "
+        typer.Option("--machine", help="The machine the program is for (JSON overriding any "
+                     "subset of the twin's parameters): warns when the model was trained on "
+                     "another machine; with --plot, the twin of the figure (default the "
                      "paper's)."),
     ] = None,
     programmed_feed: Annotated[
@@ -115,16 +116,29 @@ def optimize(
     if not (math.isfinite(max_motion) and max_motion > 0):
         raise ProfileError(f"must be a number of seconds > 0, got {max_motion}",
                            field="--max-motion")
-    if machine is not None and plot is None:
-        raise ProfileError("the twin's machine is only used for the figure: add --plot DIR",
-                           field="--machine")
     params = None if machine is None else machine_params(machine)  # fails before the solve
     program = load_toolpath(path)
     limits = MachineLimits() if machine_limits is None else MachineLimits.from_json(machine_limits)
     _check_motion(program, limits, programmed_feed, max_motion, str(path))
-    result = optimize_program(program, tolerance, limits, _load_model(model), time_limit,
+    mdl = _load_model(model)
+    warnings: list[str] = []
+    if params is not None:
+        from models.artifacts import machine_mismatch_warning
+
+        mismatch = machine_mismatch_warning(mdl.card, params.fingerprint(), str(machine))
+        if mismatch is not None:
+            warnings.append(mismatch)
+    result = optimize_program(program, tolerance, limits, mdl, time_limit,
                               use_nlp=nlp, programmed_feed=programmed_feed)
     data = result.to_dict()
+    if warnings:
+        data["warnings"] = list(data.get("warnings", [])) + warnings
+    from models.artifacts import model_margin
+
+    calibrated = model_margin(mdl.card)
+    data["margin"] = ({"method": "split-conformal", "margin_mm": calibrated[0],
+                       "coverage": calibrated[1]} if calibrated is not None
+                      else {"method": "validation worst case", "coverage": None})
     out.write_text(json.dumps(data, allow_nan=False))
     reason = not_ok_reason(data)
     export_note = ""
@@ -142,6 +156,9 @@ def optimize(
                            "(--export-anyway writes it)")
     summary = dict(data["totals"])
     summary["out"] = str(out)
+    summary["margin"] = data["margin"]
+    if warnings:
+        summary["warnings"] = warnings
     if export is not None:
         summary["export"] = str(export) if reason is None or export_anyway else None
     if plot is not None:
@@ -158,6 +175,8 @@ def optimize(
         for s in data["segments"]
     ]
     echo_json(summary)
+    for warning in warnings:
+        typer.echo(f"warning: {warning}", err=True)
     if reason is not None:
         typer.echo(f"error: result status {reason}; the result is in {out}{export_note}",
                    err=True)

@@ -41,14 +41,21 @@ def identify(
     seed: Annotated[int, typer.Option(help="Seed of the random path, feed and noise.")] = 0,
     machine: MachineOpt = None,
 ) -> None:
-    """Run the paper's identification excitation on the twin and record the trace."""
+    """Run the paper's identification excitation on the twin and record the trace.
+
+    A Parquet trace carries the machine's fingerprint in its metadata; a model
+    trained on it records the fingerprint on its card.
+    """
+    import dataclasses
+
     from models.traces import write_trace
     from optimizer.excitation import identification_run
     from optimizer.verify import run_identification
 
     params = machine_params(machine)
     run = identification_run(samples, seed=seed)
-    trace = run_identification(run, params, seed=seed)
+    trace = dataclasses.replace(run_identification(run, params, seed=seed),
+                                machine_fingerprint=params.fingerprint())
     write_trace(trace, out)
     echo_json(
         {
@@ -82,36 +89,81 @@ def simulate(
         typer.Option("--out", help="Write the trace here (several segments: one file per "
                      "segment, OUT's name + .segK)."),
     ] = None,
-    seed: Annotated[int, typer.Option(help="Seed of the measurement noise.")] = 0,
+    seed: Annotated[int, typer.Option(help="Seed of the measurement noise and of the "
+                                     "machine's day (payload, friction).")] = 0,
+    tolerance: Annotated[
+        float | None,
+        typer.Option("--tolerance", help="Contour tolerance, mm: judge the run (exit 1 with "
+                     "the place and size of the worst excess when the twin exceeds it)."),
+    ] = None,
 ) -> None:
     """Run a timed profile on the twin; print the exact contour and following errors.
 
     A whole optimization result runs every segment, each on its own curve (one
     entry per segment, and the totals: the largest contour error, the total
     duration), unless --segment picks one. Profiles are sampled at the twin's
-    command period.
+    command period. With --tolerance: exit 0 when every sample is within it, 1
+    (the worst excess on stderr) when not.
     """
     from models.traces import write_trace
     from optimizer.formats import load_toolpath
     from optimizer.verify import verify_on_twin
     from service.cli._profiles import segment_runs, totals
 
+    if tolerance is not None:
+        from optimizer.limits import check_tolerance_mm
+
+        check_tolerance_mm(tolerance, field="--tolerance")
     params = machine_params(machine)
     program = load_toolpath(path)
     runs = segment_runs(program, path, profile, segment,
                         sample_period_s=float(params.command_period_s),
                         period_of="the twin")
     summaries = []
+    worst: dict[str, float | int] | None = None
     for run in runs:
         check = verify_on_twin(run.curve, run.profile, params, seed=seed)
         summary = {"segment": run.index, **check.summary()}
+        if tolerance is not None:
+            judged = judge_contour(check.contour_error_mm, run.profile, tolerance, run.index)
+            summary["within_tolerance"] = judged["within_tolerance"]
+            if worst is None or judged["excess_mm"] > worst["excess_mm"]:
+                worst = judged
         if out is not None:
             target = out if len(runs) == 1 else out.with_name(
                 f"{out.stem}.seg{run.index}{out.suffix}")
             write_trace(check.trace, target)
             summary["out"] = str(target)
         summaries.append(summary)
-    echo_json(summaries[0] if len(summaries) == 1 else totals(summaries))
+    result = summaries[0] if len(summaries) == 1 else totals(summaries)
+    if worst is not None:
+        result = {**result, "tolerance_mm": tolerance,
+                  "within_tolerance": bool(worst["within_tolerance"]), "worst": worst}
+    echo_json(result)
+    if worst is not None and not worst["within_tolerance"]:
+        typer.echo(
+            f"the twin exceeds the tolerance {tolerance:g} mm: segment {worst['segment']}, "
+            f"t = {worst['at_t_s']:.6g} s, s = {worst['at_s_mm']:.6g} mm: contour error "
+            f"{worst['contour_error_mm']:.6g} mm, {worst['excess_mm'] * 1e3:.4g} um over "
+            f"({worst['ratio']:.3f} x the tolerance)", err=True)
+        raise typer.Exit(code=1)
+
+
+def judge_contour(contour_mm: np.ndarray, profile: object, tolerance_mm: float,
+                  segment: int) -> dict[str, float | int | bool]:
+    """The worst sample of a run against a tolerance: where, how large, by how much over."""
+    k = int(np.argmax(np.abs(contour_mm)))
+    worst = float(abs(contour_mm[k]))
+    return {
+        "segment": segment,
+        "within_tolerance": worst <= tolerance_mm,
+        "contour_error_mm": worst,
+        "excess_mm": worst - tolerance_mm,
+        "ratio": worst / tolerance_mm,
+        "at_sample": k,
+        "at_t_s": float(profile.t_s[k]),  # type: ignore[attr-defined]
+        "at_s_mm": float(profile.s_mm[k]),  # type: ignore[attr-defined]
+    }
 
 
 class PlotKind(StrEnum):

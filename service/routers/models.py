@@ -16,7 +16,7 @@ from service import engine
 from service.deps import ServicesDep
 from service.errors import responses
 from service.routers.jobs import submit_job
-from service.schemas import JobStatus, ModelInfo, ModelList
+from service.schemas import JobStatus, ModelCheckResult, ModelInfo, ModelList
 
 __all__ = ["router"]
 
@@ -105,3 +105,40 @@ def train_model(
     return status
 
 
+
+
+@router.post("/{model_id}/check", response_model=ModelCheckResult,
+             responses=responses(400, 401, 404, 413, 422),
+             summary="Does the model still fit the machine a trace was recorded on?")
+def check_model(
+    model_id: str,
+    services: ServicesDep,
+    trace: Annotated[UploadFile, File(description="Trace recorded on the machine "
+                                      "(.parquet or .csv).")],
+) -> ModelCheckResult:
+    """Run the model free on the trace and compare its contour-error residual, per window,
+    with the card's calibrated margin: ``fits`` true or false, with the figures (the
+    answer of ``contourfeed check-model``). A bad trace answers 422."""
+    settings = services.settings
+    engine.get_model(model_id, settings.models_dir)  # 404 before any work
+    filename = trace.filename or "trace"
+    suffix = Path(filename).suffix.lower()
+    if suffix not in _TRACE_SUFFIXES:
+        raise TraceError(f"expected a .parquet or .csv trace, got {suffix or 'no extension'!r}",
+                         file=filename)
+    settings.uploads_dir.mkdir(parents=True, exist_ok=True)
+    fd, tmp_name = tempfile.mkstemp(dir=settings.uploads_dir, suffix=suffix)
+    try:
+        with os.fdopen(fd, "wb") as out:
+            while chunk := trace.file.read(_CHUNK_BYTES):
+                out.write(chunk)
+        try:
+            result = engine.check_model(model_id, tmp_name, settings.models_dir,
+                                        source=filename)
+        except TraceError as err:
+            raise TraceError(err.message, file=filename, line=err.line,
+                             field=err.field) from None
+    finally:
+        if os.path.exists(tmp_name):
+            os.unlink(tmp_name)
+    return ModelCheckResult.model_validate(result)

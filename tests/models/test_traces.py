@@ -211,3 +211,28 @@ def test_constructor_validates() -> None:
         Trace(t[::-1], t, t, t, t)
     with pytest.raises(TraceError, match="not finite"):
         Trace(t, t, t, np.full(5, np.nan), t)
+
+
+def test_duplicate_rows_give_one_message_with_the_count_and_a_hint(tmp_path: Path) -> None:
+    tr = _trace(100)
+    rows = list(range(100))
+    for r in (70, 30, 10):   # three rows exported twice
+        rows.insert(r + 1, r)
+    cols = {c: [repr(float(getattr(tr, c)[r])) for r in rows] for c in BASE_COLUMNS}
+    path = _write_csv(tmp_path / "dup.csv", cols)
+    with pytest.raises(TraceError) as info:
+        read_trace(path)
+    err = info.value
+    assert err.message.startswith("3 duplicate row(s) with the time of the row before, "
+                                  "the first at row 12")
+    assert "drop the repeated rows" in err.message
+    assert err.field == "t_s" and err.line == 13
+    assert "np.float64" not in str(err)
+
+
+def test_time_going_back_names_plain_numbers() -> None:
+    t = np.arange(5) * T
+    t[3] = t[1]
+    with pytest.raises(TraceError, match=r"row 4 \(0.0005 s -> 0.00025 s\)") as info:
+        Trace(t, t, t, t, t)
+    assert "np.float64" not in str(info.value)

@@ -26,7 +26,8 @@ def test_default_axes_differ_and_params_are_frozen() -> None:
 
 
 def test_every_axis_field_is_documented_and_names_a_unit_or_is_dimensionless() -> None:
-    units = ("_kg", "_a", "_n", "_n_per_a", "_mm_s", "_a_per_m_s", "_mm", "_rad", "_hz", "_1_s", "_s")
+    units = ("_kg", "_a", "_n", "_n_per_a", "_mm_s", "_a_per_m_s", "_mm", "_rad", "_hz", "_1_s",
+             "_s")
     dimensionless = {"stribeck_exponent", "viscous_knee_exponent", "friction_asymmetry",
                      "cogging_comp_gain", "velocity_feedforward", "acceleration_feedforward",
                      "friction_stroke_variation", "frame_damping_ratio"}
