@@ -26,9 +26,13 @@ two tangent discontinuities, planned as stops), and the work free of the machine
 drift: the samples checked (``stages.samples_checked``: every evaluation of the curve,
 the differences and the NARX), in all and per sample of motion.
 
+Every twin figure is the worst of ``--days`` days of the twin (seeds 0..N-1, default
+10: payload, friction and timing differ per day, models.twin.params); ``holds`` counts
+the days within the tolerance, ``m/tol`` is the margin over the tolerance.
+
 Run: .venv/bin/python bench/bench_optimize.py [--model DIR] [--files a.ngc ...]
      [--tolerances 0.02 0.05 0.1] [--nlp] [--no-override] [--no-scaling] [--only-scaling]
-     [--scaling-repeats 5]
+     [--scaling-repeats 5] [--days 10]
 
 Without ``--files``, every program in the shared folder (the README's table: most of the
 time is the feed-override bisection on the twin; split over two processes it took 5 min
@@ -69,17 +73,29 @@ def scaled_program(program: Program, extent_mm: float = 1000.0) -> Program:
     return program.fitted(extent_mm, (centre, centre))
 
 
-def twin_max(curves, profiles) -> float:
-    return max(verify_on_twin(c, p).max_contour_error_mm for c, p in zip(curves, profiles,
-                                                                          strict=True))
+#: Days (seeds) of the twin every twin figure is the worst of (``--days``).
+DAYS = 10
 
 
-def feed_override(curves, limits: MachineLimits, tol: float, use_nlp: bool, steps: int = 12):
-    """Largest one-factor override whose jerk-limited profiles hold ``tol`` on the twin."""
+def twin_days(curves, profiles, days: int = DAYS) -> list[float]:
+    """The twin's max contour error of the program on each of ``days`` days (seeds 0..)."""
+    return [max(verify_on_twin(c, p, seed=day).max_contour_error_mm
+                for c, p in zip(curves, profiles, strict=True)) for day in range(days)]
+
+
+def twin_max(curves, profiles, days: int = DAYS) -> float:
+    """Worst of ``days`` days of the twin (payload, friction and timing vary per day)."""
+    return max(twin_days(curves, profiles, days))
+
+
+def feed_override(curves, limits: MachineLimits, tol: float, use_nlp: bool, steps: int = 12,
+                  days: int = DAYS):
+    """Largest one-factor override whose jerk-limited profiles hold ``tol`` on the twin
+    (on every one of ``days`` days)."""
     def run(f: float):
         lim = limits.scaled(f)
         profs = [jerk_limited_segment(c, lim, use_nlp=use_nlp) for c in curves]
-        return twin_max(curves, profs), profs
+        return twin_max(curves, profs, days), profs
 
     err, profs = run(1.0)
     if err <= tol:
@@ -127,6 +143,9 @@ def main() -> None:
     ap.add_argument("--no-override", action="store_true", help="skip the feed-override bisection")
     ap.add_argument("--scaling-tolerances", nargs="*", type=float, default=[0.05, 0.02])
     ap.add_argument("--scaling-repeats", type=int, default=5)
+    ap.add_argument("--days", type=int, default=DAYS,
+                    help="days (seeds) of the twin: every twin figure is the worst of them, "
+                    "'holds' counts the days within the tolerance")
     args = ap.parse_args()
     use_nlp = args.nlp and not args.no_nlp
     if args.arx:
@@ -145,7 +164,15 @@ def main() -> None:
         cases.append((name, scaled_program(load_toolpath(LINUXCNC / name))))
     head = (f"{'path':28s} {'tol':>5s} {'kin s':>7s} {'jerk s':>7s} {'ovr s':>7s} {'ovr f':>5s} "
             f"{'ours s':>7s} {'pred mm':>8s} {'twin mm':>8s} {'holds':>5s} {'solve s':>7s} "
-            f"{'RTF':>5s} {'o/ovr':>5s} {'status':>10s} {'margin':>7s} {'jl by':>10s}")
+            f"{'RTF':>5s} {'o/ovr':>5s} {'status':>10s} {'margin':>7s} {'m/tol':>5s} "
+            f"{'cover':>5s} {'jl by':>10s}")
+    print(f"(twin mm: worst of {args.days} days of the twin; holds: days within the "
+          "tolerance; margin: the model's, m/tol: margin / tolerance; cover: its coverage)",
+          flush=True)
+    from models.artifacts import model_margin
+
+    calibrated = model_margin(getattr(model, "card", {}) or {})
+    cover = "-" if calibrated is None else f"{calibrated[1]:g}"
     print(head, flush=True)
     for name, program in [] if args.only_scaling else cases:
         curves = [s.curve for s in program.segments]
@@ -154,16 +181,19 @@ def main() -> None:
             t0 = time.perf_counter()
             res = optimize_program(program, tol, limits, model, use_nlp=use_nlp)
             solve = time.perf_counter() - t0
-            twin = twin_max(curves, [s.profile.timed for s in res.segments])
+            per_day = twin_days(curves, [s.profile.timed for s in res.segments], args.days)
+            twin = max(per_day)
+            holding = sum(e <= tol for e in per_day)
             f, t_ovr, _ = ((math.nan, math.nan, math.nan) if args.no_override
-                           else feed_override(curves, limits, tol, use_nlp))
+                           else feed_override(curves, limits, tol, use_nlp, days=args.days))
             jl = res.jerk_limited_cycle_time_s
             print(f"{name[:28]:28s} {tol:5.2f} {kin:7.3f} {jl:7.3f} {t_ovr:7.3f} {f:5.3f} "
                   f"{res.cycle_time_s:7.3f} {res.max_contour_error_mm:8.5f} {twin:8.5f} "
-                  f"{'yes' if twin <= tol else 'NO':>5s} "
+                  f"{f'{holding}/{args.days}':>5s} "
                   f"{solve:7.2f} {solve / res.cycle_time_s:5.2f} "
                   f"{res.cycle_time_s / t_ovr:5.2f} {res.status.value:>10s} "
                   f"{res.segments[0].margin_mm:7.4f} "
+                  f"{res.segments[0].margin_mm / tol:5.3f} {cover:>5s} "
                   f"{res.segments[0].stages.get('jerk_limited_method', '?'):>10s}", flush=True)
     if args.no_scaling:
         return

@@ -21,6 +21,7 @@ from models.artifacts import (
 from models.errors import ModelFileError
 from models.linear_arx import ArxRegressor
 from models.narx import NarxRegressor
+from models.twin import MachineParams
 
 
 def narx(seed: int, arch=((0, 1, 2, 3, 4), (1, 2, 3, 4), 6)) -> NarxRegressor:
@@ -200,12 +201,36 @@ def test_shipped_default_model_loads() -> None:
     assert DEFAULT_MODEL_DIR.name == "default"
 
 
+def test_shipped_excitation_reference_is_the_one_the_model_was_trained_on() -> None:
+    """The default model's commands are a shipped file (models.excitation_reference), not
+    recomputed: its hash, over the integer nanometre columns, is the same on every machine."""
+    from models.excitation_reference import read_reference
+
+    ref = read_reference()
+    card = get_model("default").card
+    assert ref.n_samples == card["training_data"]["n_samples"] == 455_559
+    assert ref.sample_period_s == 250e-6
+    assert card["training_data"]["excitation_sha256"] == ref.sha256
+    assert card["training_data"]["machine_fingerprint"] == MachineParams.default().fingerprint()
+
+
 @pytest.mark.slow
 def test_shipped_default_model_matches_default_twin() -> None:
-    """Fails when the twin or the excitation changed since the default model was trained.
+    """Fails when the twin or the shipped excitation changed since the default model was trained.
 
-    Regenerates the default identification run on the default twin (about 15 s
-    of CPU) and compares its hash with the card's. On failure: retrain with
+    What is compared, and why it holds on any x86-64 or arm64 machine: the
+    commands are the shipped reference (integers, exact); the twin's answer to
+    them is bit-reproducible, because its kernel uses no libm function and no
+    fastmath (models.twin.detmath: exp, log, pow, sin from IEEE-exact operations
+    in a fixed order; Gaussian noise by Box-Muller on the PCG64 stream) and the
+    two axes run independently (no threaded reduction). The velocity demand and
+    following error are elementwise differences, exact too. So the card's
+    training-data hash (velocity to 0.1 mm/s, error to 1e-4 mm) must match
+    exactly; tests/models/test_twin_reproducible.py checks the same bits with
+    the kernel compiled for a generic CPU and run as plain Python. The trained
+    weights are not compared: torch training is not bit-reproducible across CPUs.
+
+    Regenerating costs about 6 s of CPU. On failure: retrain with
     ``python bench/bench_narx.py --save models/registry/default``.
     """
     import sys
@@ -215,6 +240,10 @@ def test_shipped_default_model_matches_default_twin() -> None:
 
     sig = default_identification_signals()
     card = get_model("default").card
+    assert card["training_data"]["excitation_sha256"] == sig.excitation_sha256
     assert card["training_data"]["sha256"] == sig.sha256, (
         "the shipped model was trained on other data than the default twin produces now: "
         "retrain it with `python bench/bench_narx.py --save models/registry/default`")
+    cal = card["calibration"]
+    assert cal["method"] == "split-conformal" and cal["coverage"] == 0.99
+    assert cal["n_calibration"] >= 99 and 0.0 < cal["margin_mm"] < 0.01

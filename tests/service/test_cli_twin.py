@@ -160,8 +160,9 @@ def test_optimize_writes_a_plot_of_the_result(tmp_path):
 
 def test_optimize_plot_runs_the_twin_of_the_machine_given(tmp_path):
     """``--machine`` is the twin of the figure: twice the static friction of X draws another
-    twin curve (the same result, another PNG); without ``--plot`` or with a bad file it is
-    a usage error naming the option or the field, before any solve."""
+    twin curve (the same result, another PNG); without ``--plot`` it only warns that the
+    model was trained on another machine; a bad file is a usage error naming the field,
+    before any solve."""
     path = TOOLPATHS / "g5_leto-xy.ngc"
     machine = tmp_path / "m.json"
     machine.write_text(json.dumps({"x": {"static_friction_a": 1.2}}))
@@ -175,8 +176,12 @@ def test_optimize_plot_runs_the_twin_of_the_machine_given(tmp_path):
                 for f in ("default", "heavier")]
     assert profiles[0] == profiles[1]
     assert pngs[0] != pngs[1]
-    _fails(["optimize", str(path), "--tolerance", "0.1", "--out", str(tmp_path / "r.json"),
-            "--machine", str(machine)], "--machine", "--plot")
+    # without --plot, --machine is the machine the program is for: a warning, no figure
+    result = runner.invoke(app, ["optimize", str(path), "--tolerance", "0.1", "--out",
+                                 str(tmp_path / "w.json"), "--machine", str(machine)])
+    assert result.exit_code == 0, result.output
+    assert "warning: the model 'default' was trained on machine" in result.stderr
+    assert "plot" not in json.loads(result.stdout)
     machine.write_text(json.dumps({"x": {"static_friction_a": -1}}))
     _fails(["optimize", str(path), "--tolerance", "0.1", "--out", str(tmp_path / "r.json"),
             "--plot", str(tmp_path / "bad"), "--machine", str(machine)],
