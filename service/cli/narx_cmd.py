@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import math
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
 
@@ -80,6 +81,12 @@ def train(
     )
     model.save(out)
     cal = model.card.get("calibration") or {}
+    if not cal:
+        typer.echo(f"warning: no calibrated margin: the validation half holds "
+                   f"{(trace.n_samples - trace.n_samples // 2) * period / 0.25:.0f} windows of "
+                   f"0.25 s, coverage {coverage:g} needs at least "
+                   f"{math.ceil(coverage / (1.0 - coverage))}; the optimizer keeps the "
+                   "validation worst case as its margin", err=True)
     echo_json({"out": str(out), "sample_period_s": period, **report.to_dict(),
                "machine_fingerprint": model.card["training_data"].get("machine_fingerprint"),
                "calibration": {k: cal.get(k) for k in ("method", "coverage", "margin_mm",

@@ -142,6 +142,22 @@ def test_train_writes_a_loadable_model(short_trace, tmp_path):
     model = load_model(out)
     assert model.card["name"] == "mymachine"
     assert model.card["axes"]["x"]["metrics"]["free_run_max_abs_error_mm"] > 0.0
+    # identify's Parquet carries the machine; the card records it, and a calibrated margin
+    from models.twin import MachineParams
+
+    fingerprint = MachineParams.default().fingerprint()
+    assert read_trace(short_trace).machine_fingerprint == fingerprint
+    assert model.card["training_data"]["machine_fingerprint"] == fingerprint
+    assert report["machine_fingerprint"] == fingerprint
+    # 12 windows of 0.25 s are too few for coverage 0.99 (99 needed): said, no calibration
+    assert "calibration" not in model.card and report["calibration"]["margin_mm"] is None
+    result = runner.invoke(app, ["train", str(short_trace), "--out", str(tmp_path / "m2"),
+                                 "--epochs", "1", "--no-progress", "--coverage", "0.9"])
+    assert result.exit_code == 0, result.output
+    cal = load_model(tmp_path / "m2").card["calibration"]
+    assert cal["method"] == "split-conformal" and cal["coverage"] == 0.9
+    assert cal["n_calibration"] == 12 and cal["margin_mm"] > 0
+    assert "no calibrated margin" not in result.stderr
 
 
 def test_optimize_writes_a_plot_of_the_result(tmp_path):
