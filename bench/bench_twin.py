@@ -3,6 +3,7 @@
 Usage::
 
     .venv/bin/python bench/bench_twin.py [--samples 455559] [--repeat 5] [--excitation]
+    .venv/bin/python bench/bench_twin.py --days 10      # the spread between days only
 
 Prints the first-call time (numba compile, or load from its on-disk cache)
 separately from the steady run time (best and median of ``--repeat`` runs), and
@@ -10,6 +11,12 @@ the peak following errors on the reference used. The default reference is a
 stand-in excitation (random jerk-limited moves within 2500 mm/s, 25000 mm/s^2,
 500000 mm/s^3 per axis); ``--excitation`` uses the project's identification run
 (optimizer.excitation.identification_run) instead.
+
+``--days N`` prints how much the twin varies from day to day (seeds 0..N-1 draw the
+payload, friction factors and stroke phase, models.twin.params): the jerk-limited
+profile of the scaled g5_leto-xy program run on each day, its max contour error and the
+free-run residual of the shipped model, against the same with every variation off
+(noise only).
 """
 
 from __future__ import annotations
@@ -151,5 +158,45 @@ def physics(params: MachineParams) -> None:
           f"mean {err.mean() * 1e3:.2f} um")
 
 
+def days(n_days: int) -> None:
+    """Spread of the twin over ``n_days`` days, against noise only."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from bench_optimize import LINUXCNC, scaled_program
+
+    from models.artifacts import get_model
+    from models.calibration import trace_residual
+    from optimizer.formats import load_toolpath
+    from optimizer.limits import MachineLimits
+    from optimizer.pipeline import jerk_limited_segment
+    from optimizer.verify import verify_on_twin
+
+    model = get_model()
+    curve = scaled_program(load_toolpath(LINUXCNC / "g5_leto-xy.ngc")).segments[0].curve
+    profile = jerk_limited_segment(curve, MachineLimits().scaled(0.5), use_nlp=False)
+    fixed = MachineParams.from_json({"payload_max_kg": 0.0, "friction_day_variation": 0.0,
+                                     "viscous_day_variation": 0.0})
+    print(f"g5_leto-xy scaled to 1000 mm, jerk-limited at override 0.5 "
+          f"({profile.duration_s:.3f} s), {n_days} days:")
+    for label, params in (("noise only", fixed), ("another day", MachineParams.default())):
+        errs, rms = [], []
+        for day in range(n_days):
+            check = verify_on_twin(curve, profile, params, seed=day)
+            tr = check.trace
+            errs.append(check.max_contour_error_mm)
+            rms.append(trace_residual(model, tr.x_ref_mm, tr.y_ref_mm, tr.x_mm, tr.y_mm,
+                                      tr.sample_period_s).rms_mm)
+        print(f"  {label:11s}: twin max contour error {min(errs) * 1e3:.3f}..{max(errs) * 1e3:.3f}"
+              f" um (spread {(max(errs) - min(errs)) * 1e3:.3f} um); default model's residual "
+              f"RMS {min(rms) * 1e3:.3f}..{max(rms) * 1e3:.3f} um")
+
+
 if __name__ == "__main__":
-    main()
+    import sys as _sys
+
+    if "--days" in _sys.argv:
+        days(int(_sys.argv[_sys.argv.index("--days") + 1]))
+    else:
+        main()

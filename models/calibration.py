@@ -59,6 +59,9 @@ CALIBRATION_METHOD = "split-conformal"
 DEFAULT_COVERAGE = 0.99
 #: Length of one calibration window, s (a corner, a reversal and what follows).
 DEFAULT_WINDOW_S = 0.25
+#: What a window's score is (stored on the card).
+SCORE = ("max over the window of |(e_pred - e) . n|, the residual of the first-order contour "
+         "error (n: normal of the commanded motion; |e_pred - e| at a stop), mm")
 
 
 class CalibrationError(ContourfeedError):
@@ -184,7 +187,7 @@ class Calibration:
 def calibrate(scores: Sequence[np.ndarray], *, coverage: float = DEFAULT_COVERAGE,
               window_s: float = DEFAULT_WINDOW_S, sources: Sequence[str] = (),
               residual_rms_mm: float = math.nan,
-              score: str = "max |predicted - actual contour error| per window") -> Calibration:
+              score: str = SCORE) -> Calibration:
     """Pool the window scores of several calibration runs into a :class:`Calibration`.
 
     Raises
