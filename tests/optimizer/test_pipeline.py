@@ -52,6 +52,19 @@ class ArxMachine:
     card: Any = None
 
 
+#: A NARX trained on an earlier twin (the shipped model's format): at slow reversals it
+#: predicts friction glitches of 15..20 um that lowering the feed there does not remove.
+#: The planner's fallbacks (uniform override, creep restart, going back over a retimed
+#: corner) exist for such models; these tests keep one that triggers them.
+GLITCH_MODEL_DIR = Path(__file__).resolve().parents[1] / "data" / "models" / "narx-2026-12"
+
+
+def glitch_model():
+    from models.artifacts import load_model
+
+    return load_model(GLITCH_MODEL_DIR)
+
+
 @pytest.fixture(scope="module")
 def model() -> ArxMachine:
     us: dict[str, list[np.ndarray]] = {"x": [], "y": []}
@@ -450,16 +463,16 @@ def test_a_knot_corner_is_kept_exact_when_the_turn_samples_see_it_early():
 
 
 def test_a_segment_no_local_slow_down_holds_gets_a_uniform_override():
-    """g6_homer_v1.ngc as it is (not scaled), segment 8 at 0.02 mm, shipped model: the model
-    predicts an 18 um Y glitch at a slow Y reversal that lowering the cap there does not
+    """g6_homer_v1.ngc as it is (not scaled), segment 8 at 0.02 mm, glitch model
+    (glitch_model): the model predicts an 18 um Y glitch at a slow Y reversal that lowering the cap there does not
     remove, so every first pass stalls; the jerk-limited profile slowed as a whole holds
     (the fallback bisects the factor). It used to end ``infeasible`` with a message saying
     the model predicts at best 1.5 um, below the target."""
     from optimizer.formats import load_toolpath
-    from optimizer.pipeline import PROBE_FACTORS, load_default_model
+    from optimizer.pipeline import PROBE_FACTORS
 
     curve = load_toolpath(str(LINUXCNC_FILES / "g6_homer_v1.ngc")).segments[8].curve
-    model = load_default_model()
+    model = glitch_model()
     res = optimize_segment(curve, 0.02, LIMITS, model, use_nlp=False)
     assert res.status is ResultStatus.OK
     factor = res.stages["uniform_override"]
@@ -490,8 +503,8 @@ def test_a_cusp_just_before_the_end_is_a_corner(model):
 
 
 def test_a_pass_that_creeps_to_its_hold_is_run_again_with_harder_cuts(monkeypatch):
-    """g6_ruota_dentata_v1.ngc as it is, 0.02 mm, shipped model: at s ~ 112 mm and ~ 381 mm
-    the model predicts 16..19 um at 3..6 mm/s (friction) but < 6 um at 8..12 mm/s, so the
+    """g6_ruota_dentata_v1.ngc as it is, 0.02 mm, glitch model
+    (glitch_model): at s ~ 112 mm and ~ 381 mm the model predicts 16..19 um at 3..6 mm/s (friction) but < 6 um at 8..12 mm/s, so the
     pass cut the feed there 12 times by a few percent each and held at 24.4 s (23.5 s after
     its refinement), slower than its own result at 0.01 mm (20.1 s). The restart aims its
     repairs at half the target, cuts past that band of feeds, and is kept: faster (20.1 s;
@@ -500,7 +513,7 @@ def test_a_pass_that_creeps_to_its_hold_is_run_again_with_harder_cuts(monkeypatc
     (10.0 s): the first pass is tested here without the retime."""
     import optimizer.pipeline as pipeline
     from optimizer.formats import load_toolpath
-    from optimizer.pipeline import CREEP_ITERATIONS, load_default_model
+    from optimizer.pipeline import CREEP_ITERATIONS
     from optimizer.retime import Retimed
 
     def unchanged(curve, profile, limits, **kwargs):
@@ -508,7 +521,7 @@ def test_a_pass_that_creeps_to_its_hold_is_run_again_with_harder_cuts(monkeypatc
 
     monkeypatch.setattr(pipeline, "speed_up", unchanged)
     curve = load_toolpath(str(LINUXCNC_FILES / "g6_ruota_dentata_v1.ngc")).segments[0].curve
-    res = optimize_segment(curve, 0.02, LIMITS, load_default_model(), use_nlp=False)
+    res = optimize_segment(curve, 0.02, LIMITS, glitch_model(), use_nlp=False)
     assert res.status is ResultStatus.OK
     creep = res.stages["creep_restart"]
     assert creep["contour_repairs"] >= CREEP_ITERATIONS
@@ -548,7 +561,7 @@ def test_a_fallback_cut_short_is_a_time_limit_not_infeasible(monkeypatch):
 
     monkeypatch.setattr(pipeline, "_slowed_that_holds", lambda *a, **k: None)
     curve = load_toolpath(str(LINUXCNC_FILES / "g6_homer_v1.ngc")).segments[8].curve
-    res = optimize_segment(curve, 0.02, LIMITS, pipeline.load_default_model(), use_nlp=False)
+    res = optimize_segment(curve, 0.02, LIMITS, glitch_model(), use_nlp=False)
     assert res.status is ResultStatus.TIME_LIMIT
     assert res.min_achievable_contour_error_mm <= 0.02 - res.margin_mm
     assert "reachable by slowing the whole segment" in res.message
@@ -607,15 +620,14 @@ def test_a_feed_limit_below_the_cap_floor_is_held(model):
 
 
 def test_a_retimed_piece_that_carries_error_across_a_corner_goes_back():
-    """g6_curva_farfalla_v1.ngc as it is, 0.02 mm, shipped model: every piece holds on its
-    own, but with the retimed stop of the piece before the corner at s = 195.8 mm the model
+    """g6_curva_farfalla_v1.ngc as it is, 0.02 mm, glitch model
+    (glitch_model): every piece holds on its own, but with the retimed stop of the piece before the corner at s = 195.8 mm the model
     predicted 0.12 mm just after it (the following error at rest enters the next piece,
     whatever the dwell): that piece goes back to its first pass, and the segment holds."""
     from optimizer.formats import load_toolpath
-    from optimizer.pipeline import load_default_model
 
     curve = load_toolpath(str(LINUXCNC_FILES / "g6_curva_farfalla_v1.ngc")).segments[0].curve
-    res = optimize_segment(curve, 0.02, LIMITS, load_default_model(), use_nlp=False)
+    res = optimize_segment(curve, 0.02, LIMITS, glitch_model(), use_nlp=False)
     assert res.status is ResultStatus.OK, res.message
     assert res.stages["unretimed_pieces"] == [2]
     assert res.predicted.max_contour_error_mm <= 0.02 - res.margin_mm
