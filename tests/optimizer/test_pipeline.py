@@ -463,11 +463,11 @@ def test_a_knot_corner_is_kept_exact_when_the_turn_samples_see_it_early():
 
 
 def test_a_segment_no_local_slow_down_holds_gets_a_uniform_override():
-    """g6_homer_v1.ngc as it is (not scaled), segment 8 at 0.02 mm, glitch model
-    (glitch_model): the model predicts an 18 um Y glitch at a slow Y reversal that lowering the cap there does not
-    remove, so every first pass stalls; the jerk-limited profile slowed as a whole holds
-    (the fallback bisects the factor). It used to end ``infeasible`` with a message saying
-    the model predicts at best 1.5 um, below the target."""
+    """g6_homer_v1.ngc as it is (not scaled), segment 8 at 0.02 mm, glitch model (glitch_model): the
+    model predicts an 18 um Y glitch at a slow Y reversal that lowering the cap there does not
+    remove, so every first pass stalls; the jerk-limited profile slowed as a whole holds (the
+    fallback bisects the factor). It used to end ``infeasible`` with a message saying the model
+    predicts at best 1.5 um, below the target."""
     from optimizer.formats import load_toolpath
     from optimizer.pipeline import PROBE_FACTORS
 
@@ -503,14 +503,15 @@ def test_a_cusp_just_before_the_end_is_a_corner(model):
 
 
 def test_a_pass_that_creeps_to_its_hold_is_run_again_with_harder_cuts(monkeypatch):
-    """g6_ruota_dentata_v1.ngc as it is, 0.02 mm, glitch model
-    (glitch_model): at s ~ 112 mm and ~ 381 mm the model predicts 16..19 um at 3..6 mm/s (friction) but < 6 um at 8..12 mm/s, so the
-    pass cut the feed there 12 times by a few percent each and held at 24.4 s (23.5 s after
-    its refinement), slower than its own result at 0.01 mm (20.1 s). The restart aims its
-    repairs at half the target, cuts past that band of feeds, and is kept: faster (20.1 s;
-    since the sloped cap of stop 12 the pass still creeps, to 18.0 s, and the restart gives
-    17.7 s). Since the retime of stop 13 the jerk-limited profile holds 0.02 mm there
-    (10.0 s): the first pass is tested here without the retime."""
+    """g6_ruota_dentata_v1.ngc as it is, 0.02 mm, glitch model (glitch_model):
+    at s ~ 112 mm and ~ 381
+    mm the model predicts 16..19 um at 3..6 mm/s (friction) but < 6 um at 8..12 mm/s, so the
+    pass cut the feed there 12 times by a few percent each and held at 24.4 s (23.5 s after its
+    refinement), slower than its own result at 0.01 mm (20.1 s). The restart aims its repairs at
+    half the target, cuts past that band of feeds, and is kept: faster (20.1 s; since the sloped
+    cap of stop 12 the pass still creeps, to 18.0 s, and the restart gives 17.7 s). Since the
+    retime of stop 13 the jerk-limited profile holds 0.02 mm there (10.0 s): the first pass is
+    tested here without the retime."""
     import optimizer.pipeline as pipeline
     from optimizer.formats import load_toolpath
     from optimizer.pipeline import CREEP_ITERATIONS
@@ -620,10 +621,10 @@ def test_a_feed_limit_below_the_cap_floor_is_held(model):
 
 
 def test_a_retimed_piece_that_carries_error_across_a_corner_goes_back():
-    """g6_curva_farfalla_v1.ngc as it is, 0.02 mm, glitch model
-    (glitch_model): every piece holds on its own, but with the retimed stop of the piece before the corner at s = 195.8 mm the model
-    predicted 0.12 mm just after it (the following error at rest enters the next piece,
-    whatever the dwell): that piece goes back to its first pass, and the segment holds."""
+    """g6_curva_farfalla_v1.ngc as it is, 0.02 mm, glitch model (glitch_model): every piece holds on
+    its own, but with the retimed stop of the piece before the corner at s = 195.8 mm the model
+    predicted 0.12 mm just after it (the following error at rest enters the next piece, whatever
+    the dwell): that piece goes back to its first pass, and the segment holds."""
     from optimizer.formats import load_toolpath
 
     curve = load_toolpath(str(LINUXCNC_FILES / "g6_curva_farfalla_v1.ngc")).segments[0].curve
