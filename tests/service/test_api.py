@@ -90,8 +90,9 @@ def test_metrics_counts_requests_and_queue(idle_client: TestClient) -> None:
 def test_openapi_has_every_route_with_examples(client: TestClient) -> None:
     spec = client.get("/openapi.json").json()
     assert set(spec["paths"]) == {
-        "/v1/optimize", "/v1/predict", "/v1/models", "/v1/models/{model_id}", "/v1/jobs",
-        "/v1/jobs/{job_id}", "/v1/jobs/{job_id}/result", "/health", "/metrics"}
+        "/v1/optimize", "/v1/predict", "/v1/models", "/v1/models/{model_id}",
+        "/v1/models/{model_id}/check", "/v1/jobs", "/v1/jobs/{job_id}",
+        "/v1/jobs/{job_id}/result", "/health", "/metrics"}
     schemas = spec["components"]["schemas"]
     for name in ("OptimizeRequest", "PredictRequest", "ToolpathDocument", "JobStatus"):
         assert schemas[name].get("examples"), name
@@ -120,7 +121,7 @@ def test_api_keys_guard_every_v1_route(settings: Settings) -> None:
         for method, path in [("GET", "/v1/models"), ("GET", "/v1/jobs"),
                              ("GET", "/v1/jobs/" + "0" * 32), ("DELETE", "/v1/jobs/" + "0" * 32),
                              ("POST", "/v1/optimize"), ("POST", "/v1/predict"),
-                             ("POST", "/v1/jobs")]:
+                             ("POST", "/v1/jobs"), ("POST", "/v1/models/default/check")]:
             response = client.request(method, path, json={})
             assert response.status_code == 401, (method, path)
             assert response.headers["WWW-Authenticate"] == "Bearer"
@@ -371,7 +372,7 @@ def test_no_route_is_a_coroutine(client: TestClient) -> None:
 
     endpoints = [route.endpoint for module in (optimize, predict, models, jobs, health)
                  for route in module.router.routes]
-    assert len(endpoints) == 12  # 9 paths, 12 operations
+    assert len(endpoints) == 13  # 10 paths, 13 operations
     assert not [e.__name__ for e in endpoints if inspect.iscoroutinefunction(e)]
 
 
