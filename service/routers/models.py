@@ -17,7 +17,8 @@ from service.auth import CallerDep
 from service.deps import ServicesDep
 from service.errors import responses
 from service.routers.jobs import submit_job
-from service.schemas import JobStatus, ModelInfo, ModelList
+from service.schemas import JobStatus, ModelCheckResult, ModelInfo, ModelList
+from service.settings import Settings
 from service.trace_check import check_trace
 
 __all__ = ["router"]
@@ -74,27 +75,12 @@ def train_model(
     if suffix not in _TRACE_SUFFIXES:
         raise TraceError(f"expected a .parquet or .csv trace, got {suffix or 'no extension'!r}",
                          file=filename)
-    settings.uploads_dir.mkdir(parents=True, exist_ok=True)
-    digest = hashlib.sha256()
-    fd, tmp_name = tempfile.mkstemp(dir=settings.uploads_dir, suffix=suffix)
-    try:
-        with os.fdopen(fd, "wb") as out:
-            while chunk := trace.file.read(_CHUNK_BYTES):
-                digest.update(chunk)
-                out.write(chunk)
-        sha = digest.hexdigest()
-        stored = settings.uploads_dir / f"{sha}{suffix}"
-        shutil.move(tmp_name, stored)
-    finally:
-        if os.path.exists(tmp_name):
-            os.unlink(tmp_name)
+    stored, sha = _store_upload(trace, settings.uploads_dir, suffix)
     try:  # in a child process with a memory limit: an upload never grows the API process
-        check_trace(stored, name=filename, max_rows=settings.max_trace_rows,
-                    memory_bytes=settings.trace_check_memory_bytes,
-                    timeout_s=settings.trace_check_timeout_s)
-    except TraceError as err:
+        _check_upload(stored, filename, settings)
+    except TraceError:
         stored.unlink(missing_ok=True)
-        raise TraceError(err.message, file=filename, line=err.line, field=err.field) from None
+        raise
     model_id = name or f"trace-{sha[:12]}"
     existing = {model["id"] for model in engine.list_models(settings.models_dir)}
     if model_id in existing:
@@ -113,3 +99,72 @@ def train_model(
     return status
 
 
+
+
+@router.post("/{model_id}/check", response_model=ModelCheckResult,
+             responses=responses(400, 401, 404, 413, 422),
+             summary="Does the model still fit the machine a trace was recorded on?")
+def check_model(
+    model_id: str,
+    services: ServicesDep,
+    trace: Annotated[UploadFile, File(description="Trace recorded on the machine "
+                                      "(.parquet or .csv).")],
+) -> ModelCheckResult:
+    """Run the model free on the trace and compare its contour-error residual, per window,
+    with the card's calibrated margin: ``fits`` true or false, with the figures (the
+    answer of ``contourfeed check-model``). A bad trace answers 422."""
+    settings = services.settings
+    engine.get_model(model_id, settings.models_dir)  # 404 before any work
+    filename = trace.filename or "trace"
+    suffix = Path(filename).suffix.lower()
+    if suffix not in _TRACE_SUFFIXES:
+        raise TraceError(f"expected a .parquet or .csv trace, got {suffix or 'no extension'!r}",
+                         file=filename)
+    stored, _ = _store_upload(trace, settings.uploads_dir, suffix, by_digest=False)
+    try:
+        _check_upload(stored, filename, settings)
+        try:
+            result = engine.check_model(model_id, str(stored), settings.models_dir,
+                                        source=filename)
+        except TraceError as err:
+            raise TraceError(err.message, file=filename, line=err.line,
+                             field=err.field) from None
+    finally:
+        stored.unlink(missing_ok=True)
+    return ModelCheckResult.model_validate(result)
+
+
+def _store_upload(upload: UploadFile, uploads_dir: Path, suffix: str, *,
+                  by_digest: bool = True) -> tuple[Path, str]:
+    """Stream an upload to ``uploads_dir/<sha256><suffix>`` (or, ``by_digest=False``, to a
+    file of its own that the caller removes); return the path and the digest."""
+    uploads_dir.mkdir(parents=True, exist_ok=True)
+    digest = hashlib.sha256()
+    fd, tmp_name = tempfile.mkstemp(dir=uploads_dir, suffix=suffix)
+    try:
+        with os.fdopen(fd, "wb") as out:
+            while chunk := upload.file.read(_CHUNK_BYTES):
+                digest.update(chunk)
+                out.write(chunk)
+        sha = digest.hexdigest()
+        if not by_digest:
+            return Path(tmp_name), sha
+        stored = uploads_dir / f"{sha}{suffix}"
+        shutil.move(tmp_name, stored)
+    except BaseException:
+        Path(tmp_name).unlink(missing_ok=True)
+        raise
+    finally:
+        if by_digest and os.path.exists(tmp_name):
+            os.unlink(tmp_name)
+    return stored, sha
+
+
+def _check_upload(stored: Path, filename: str, settings: Settings) -> None:
+    """Read and check a trace in a memory-limited child process; errors name ``filename``."""
+    try:
+        check_trace(stored, name=filename, max_rows=settings.max_trace_rows,
+                    memory_bytes=settings.trace_check_memory_bytes,
+                    timeout_s=settings.trace_check_timeout_s)
+    except TraceError as err:
+        raise TraceError(err.message, file=filename, line=err.line, field=err.field) from None

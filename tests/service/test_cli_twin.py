@@ -142,6 +142,22 @@ def test_train_writes_a_loadable_model(short_trace, tmp_path):
     model = load_model(out)
     assert model.card["name"] == "mymachine"
     assert model.card["axes"]["x"]["metrics"]["free_run_max_abs_error_mm"] > 0.0
+    # identify's Parquet carries the machine; the card records it, and a calibrated margin
+    from models.twin import MachineParams
+
+    fingerprint = MachineParams.default().fingerprint()
+    assert read_trace(short_trace).machine_fingerprint == fingerprint
+    assert model.card["training_data"]["machine_fingerprint"] == fingerprint
+    assert report["machine_fingerprint"] == fingerprint
+    # 12 windows of 0.25 s are too few for coverage 0.99 (99 needed): said, no calibration
+    assert "calibration" not in model.card and report["calibration"]["margin_mm"] is None
+    result = runner.invoke(app, ["train", str(short_trace), "--out", str(tmp_path / "m2"),
+                                 "--epochs", "1", "--no-progress", "--coverage", "0.9"])
+    assert result.exit_code == 0, result.output
+    cal = load_model(tmp_path / "m2").card["calibration"]
+    assert cal["method"] == "split-conformal" and cal["coverage"] == 0.9
+    assert cal["n_calibration"] == 12 and cal["margin_mm"] > 0
+    assert "no calibrated margin" not in result.stderr
 
 
 def test_optimize_writes_a_plot_of_the_result(tmp_path):
@@ -160,8 +176,9 @@ def test_optimize_writes_a_plot_of_the_result(tmp_path):
 
 def test_optimize_plot_runs_the_twin_of_the_machine_given(tmp_path):
     """``--machine`` is the twin of the figure: twice the static friction of X draws another
-    twin curve (the same result, another PNG); without ``--plot`` or with a bad file it is
-    a usage error naming the option or the field, before any solve."""
+    twin curve (the same result, another PNG); without ``--plot`` it only warns that the
+    model was trained on another machine; a bad file is a usage error naming the field,
+    before any solve."""
     path = TOOLPATHS / "g5_leto-xy.ngc"
     machine = tmp_path / "m.json"
     machine.write_text(json.dumps({"x": {"static_friction_a": 1.2}}))
@@ -175,8 +192,12 @@ def test_optimize_plot_runs_the_twin_of_the_machine_given(tmp_path):
                 for f in ("default", "heavier")]
     assert profiles[0] == profiles[1]
     assert pngs[0] != pngs[1]
-    _fails(["optimize", str(path), "--tolerance", "0.1", "--out", str(tmp_path / "r.json"),
-            "--machine", str(machine)], "--machine", "--plot")
+    # without --plot, --machine is the machine the program is for: a warning, no figure
+    result = runner.invoke(app, ["optimize", str(path), "--tolerance", "0.1", "--out",
+                                 str(tmp_path / "w.json"), "--machine", str(machine)])
+    assert result.exit_code == 0, result.output
+    assert "warning: the model 'default' was trained on machine" in result.stderr
+    assert "plot" not in json.loads(result.stdout)
     machine.write_text(json.dumps({"x": {"static_friction_a": -1}}))
     _fails(["optimize", str(path), "--tolerance", "0.1", "--out", str(tmp_path / "r.json"),
             "--plot", str(tmp_path / "bad"), "--machine", str(machine)],
