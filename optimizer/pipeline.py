@@ -1582,6 +1582,10 @@ def optimize_program(
     margin_mm: float | None = None,
     use_nlp: bool = USE_NLP_DEFAULT,
     programmed_feed: bool = False,
+    join: bool = False,
+    path_tolerance_mm: float | None = None,
+    corner_deg: float | None = None,
+    progress: Callable[[float], None] | None = None,
 ) -> ProgramResult:
     """Optimize every cutting segment of ``program`` (rest to rest) within ``tolerance_mm``.
 
@@ -1602,9 +1606,29 @@ def optimize_program(
         ``F`` word in effect), where it has one, as well as at ``limits.feed_max_mm_s``.
         Off by default: the optimizer's feed is limited by the machine and the
         tolerance, not by a feed chosen without them.
+    join : bool
+        Plan every cutting run (blocks joined end to start, no rapid between) as one
+        path (:func:`optimizer.chains.join_program`): one result segment per run,
+        its ``path`` the planned curve, planned within ``tolerance_mm`` minus its
+        certified deviation from the program as written.
+    path_tolerance_mm, corner_deg : float, optional
+        With ``join``: the path's share of the tolerance (default chosen per run)
+        and the sharpest turn that is not a corner (default
+        :data:`optimizer.chains.CORNER_DEG`).
+    progress : callable, optional
+        Called with the fraction (0..1) of the program's length planned so far.
     """
     t0 = time.perf_counter()
     model = load_default_model() if model is None else model
+    fits: tuple[Any, ...] = ()
+    if join:
+        from optimizer import chains
+
+        margin = model_margin_mm(model) if margin_mm is None else float(margin_mm)
+        joined = chains.join_program(
+            program, tolerance_mm - margin, path_tolerance_mm=path_tolerance_mm,
+            corner_deg=chains.CORNER_DEG if corner_deg is None else corner_deg)
+        program, fits = joined.program, joined.fits
     segments = tuple(program.segments)
     lengths = np.array([seg.curve.length for seg in segments], dtype=float)
     length_left = float(lengths.sum())
@@ -1621,12 +1645,20 @@ def optimize_program(
             if limits.feed_max_mm_s is not None:
                 cap = min(cap, limits.feed_max_mm_s)
             seg_limits = dataclasses.replace(limits, feed_max_mm_s=cap)
-        results.append(
-            optimize_segment(
-                seg.curve, tolerance_mm, seg_limits, model, margin_mm=margin_mm,
-                time_limit_s=budget, index=i, source_line=seg.source_line, use_nlp=use_nlp,
-            )
+        fit = fits[i] if fits else None
+        result = optimize_segment(
+            seg.curve, tolerance_mm - (0.0 if fit is None else fit.deviation_mm), seg_limits,
+            model, margin_mm=margin_mm, time_limit_s=budget, index=i,
+            source_line=seg.source_line, use_nlp=use_nlp,
         )
+        if fit is not None:
+            from optimizer.chains import planned_path
+
+            result = dataclasses.replace(result, tolerance_mm=float(tolerance_mm),
+                                         path=planned_path(seg.curve, fit))
+        results.append(result)
+        if progress is not None:
+            progress(1.0 - length_left / max(float(lengths.sum()), 1e-12))
     return ProgramResult(tuple(results), float(tolerance_mm), getattr(program, "source", None))
 
 

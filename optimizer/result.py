@@ -18,7 +18,11 @@ JSON shape of one segment::
      "profile": {"sample_period_s": 0.00025, "t_s": [...], "s_mm": [...],
                  "feed_mm_s": [...], "x_mm": [...], "y_mm": [...]},
      "limits": {"x": {...}, "y": {...}, "feed_max_mm_s": null},
-     "stages": {"first_pass_iterations": 3, ...}}
+     "stages": {"first_pass_iterations": 3, ...},
+     "path_deviation_mm": 0.0, "dynamic_error_mm": 0.045, "path": null}
+
+``path`` is set when the segment is a joined cutting run (:class:`PlannedPath`: the
+planned curve, which source segments it replaces, its certified deviation).
 """
 
 from __future__ import annotations
@@ -39,6 +43,7 @@ from optimizer.profile import TimedProfile, axis_setpoints
 
 __all__ = [
     "BaselineTimes",
+    "PlannedPath",
     "ProgramResult",
     "ResultProfile",
     "ResultStatus",
@@ -177,6 +182,59 @@ def _finite_or_none(x: float | None) -> float | None:
 
 
 @dataclass(frozen=True, eq=False)
+class PlannedPath:
+    """The path a segment's profile runs along when it is not the program's own segment.
+
+    A cutting run of several blocks (:mod:`optimizer.chains`) is planned as one
+    curve within ``deviation_mm`` of the program as written.
+
+    Parameters
+    ----------
+    curve : optimizer.nurbs.Nurbs
+        The planned path; the profile's ``s_mm`` is arc length along it.
+    source_segments : tuple of int
+        ``(first, stop)``: the program's cutting segments ``[first, stop)`` it replaces.
+    deviation_mm : float
+        Certified two-way distance bound between the planned path and those
+        segments, mm.
+    path_tolerance_mm : float
+        The share of the tolerance the path was allowed, mm.
+    corners_mm : tuple of float
+        Corners kept as stops, mm of programmed arc length (the curve's parameter).
+    """
+
+    curve: Any
+    source_segments: tuple[int, int]
+    deviation_mm: float
+    path_tolerance_mm: float
+    corners_mm: tuple[float, ...] = ()
+
+    def to_dict(self) -> dict[str, Any]:
+        c = self.curve
+        return {
+            "source_segments": list(self.source_segments),
+            "path_deviation_mm": self.deviation_mm,
+            "path_tolerance_mm": self.path_tolerance_mm,
+            "corners_mm": list(self.corners_mm),
+            "curve": {"degree": int(c.degree),
+                      "control_points": np.asarray(c.control_points).tolist(),
+                      "weights": np.asarray(c.weights).tolist(),
+                      "knots": np.asarray(c.knots).tolist()},
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> PlannedPath:
+        from optimizer.nurbs import Nurbs
+
+        c = data["curve"]
+        first, stop = data["source_segments"]
+        return cls(Nurbs(c["control_points"], int(c["degree"]), c["weights"], c["knots"]),
+                   (int(first), int(stop)), float(data["path_deviation_mm"]),
+                   float(data["path_tolerance_mm"]),
+                   tuple(float(x) for x in data.get("corners_mm", ())))
+
+
+@dataclass(frozen=True, eq=False)
 class SegmentResult:
     """Optimization result of one cutting segment (rest to rest).
 
@@ -206,6 +264,10 @@ class SegmentResult:
         for any profile tried (the slowest screened one included).
     stages : dict
         Solver statistics (iterations of the first pass, NLP status, ...).
+    path : PlannedPath or None
+        The planned path when it is not the program's segment ``index`` (a joined
+        cutting run); the profile then runs along ``path.curve``, and the budget is
+        ``path_deviation_mm + predicted + margin <= tolerance_mm``.
     """
 
     index: int
@@ -222,6 +284,17 @@ class SegmentResult:
     message: str = ""
     min_achievable_contour_error_mm: float | None = None
     stages: dict[str, Any] = field(default_factory=dict)
+    path: PlannedPath | None = None
+
+    @property
+    def path_deviation_mm(self) -> float:
+        """Certified distance of the planned path from the program as written, mm."""
+        return 0.0 if self.path is None else self.path.deviation_mm
+
+    @property
+    def dynamic_error_mm(self) -> float:
+        """Largest predicted |contour error| from the planned path, mm."""
+        return float(self.predicted.max_contour_error_mm)
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -241,6 +314,9 @@ class SegmentResult:
             "profile": self.profile.to_dict(),
             "limits": self.limits.to_dict(),
             "stages": self.stages,
+            "path_deviation_mm": self.path_deviation_mm,
+            "dynamic_error_mm": self.dynamic_error_mm,
+            "path": None if self.path is None else self.path.to_dict(),
         }
 
     @classmethod
@@ -261,6 +337,7 @@ class SegmentResult:
             message=str(data.get("message", "")),
             min_achievable_contour_error_mm=None if mace is None else float(mace),
             stages=dict(data.get("stages", {})),
+            path=None if data.get("path") is None else PlannedPath.from_dict(data["path"]),
         )
 
 
@@ -309,6 +386,11 @@ class ProgramResult:
             return 0.0
         return float(max(s.predicted.max_contour_error_mm for s in self.segments))
 
+    @property
+    def path_deviation_mm(self) -> float:
+        """Largest certified distance of a planned path from the program as written, mm."""
+        return float(max((s.path_deviation_mm for s in self.segments), default=0.0))
+
     def totals(self) -> dict[str, Any]:
         return {
             "status": self.status.value,
@@ -318,6 +400,11 @@ class ProgramResult:
             "kinematic_cycle_time_s": self.kinematic_cycle_time_s,
             "jerk_limited_cycle_time_s": self.jerk_limited_cycle_time_s,
             "max_contour_error_mm": self.max_contour_error_mm,
+            "path_deviation_mm": self.path_deviation_mm,
+            "dynamic_error_mm": self.max_contour_error_mm,
+            "margin_mm": max((s.margin_mm for s in self.segments), default=0.0),
+            "max_budget_used_mm": max((s.path_deviation_mm + s.dynamic_error_mm + s.margin_mm
+                                       for s in self.segments), default=0.0),
         }
 
     def to_dict(self) -> dict[str, Any]:

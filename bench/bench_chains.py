@@ -1,0 +1,129 @@
+"""Programs as CAM systems post them, planned as one path per cutting run (optimizer.chains).
+
+    .venv/bin/python bench/bench_chains.py                       # every table
+    .venv/bin/python bench/bench_chains.py --tables chains --tolerances 0.05
+
+Tables (one Markdown row per program and tolerance):
+
+- ``chains``: G1 chord chains of smooth contours (the ellipse 120 x 80 and the
+  5-lobed star at 0.005 mm chord tolerance, the fine ellipse of 3174 chords,
+  g6_curva_delfino_v1 re-posted as chords by ``bench/chain_programs.py``): the
+  cycle time of the joined plan against the same contour as one exact NURBS, the
+  path deviation (certified), predicted error, margin, and the twin's max contour
+  error against the chords as written; solve CPU time and RESULT.json size.
+- ``arcs``: lines and tangent arcs (a slot, a rounded rectangle): joined against
+  block by block from rest, the twin against the program as written.
+- ``linuxcnc``: the shared multi-segment LinuxCNC programs as they are
+  (g5_butterfly-xy, g6_homer_v1, g6_unipa_v1), block by block against joined.
+
+Every twin figure is the distance from the twin's measured position to the
+program as written (chords, arcs, blocks), near the reference point.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import chain_programs as cp  # noqa: E402
+
+from optimizer.chains import source_segments_of, twin_error_to_program  # noqa: E402
+from optimizer.formats import load_toolpath  # noqa: E402
+from optimizer.limits import MachineLimits  # noqa: E402
+from optimizer.pipeline import load_default_model, optimize_program  # noqa: E402
+from optimizer.program import Program, Segment  # noqa: E402
+
+
+def _twin_mm(result, program: Program) -> float:
+    worst = 0.0
+    for seg, (first, stop) in zip(result.segments, source_segments_of(result, program),
+                                  strict=True):
+        curve = seg.path.curve if seg.path is not None else program.segments[first].curve
+        err = twin_error_to_program(curve, seg.profile.timed,
+                                    list(program.segments[first:stop]))
+        worst = max(worst, float(err.max()))
+    return worst
+
+
+def _plan(program: Program, tol: float, model, **kw):
+    t0 = time.process_time()
+    result = optimize_program(program, tol, MachineLimits(), model, **kw)
+    cpu = time.process_time() - t0
+    size = len(json.dumps(result.to_dict(), allow_nan=False))
+    return result, cpu, size
+
+
+def chains_table(folder: Path, tols: list[float], model) -> None:
+    exact = {"ellipse_chords": cp.ellipse_nurbs(), "ellipse_fine": cp.ellipse_nurbs(),
+             "star_chords": cp.star_nurbs()}
+    print("| program | chords | tol mm | exact NURBS s | joined s | ratio | path dev um | "
+          "predicted um | margin um | twin vs chords um | holds | solve CPU s | JSON MB |")
+    print("|---" * 13 + "|")
+    for name in ["ellipse_chords", "star_chords", "g6_curva_delfino_v1_chords",
+                 "ellipse_fine"]:
+        program = load_toolpath(folder / f"{name}.ngc")
+        if name in exact:
+            ref = Program((Segment(exact[name]),), source=name)
+        else:
+            ref = load_toolpath(cp.LINUXCNC / "g6_curva_delfino_v1.ngc")
+        for tol in tols:
+            ex, _, _ = _plan(ref, tol, model)
+            res, cpu, size = _plan(program, tol, model, join=True)
+            twin = _twin_mm(res, program)
+            print(f"| {name} | {program.n_segments} | {tol:g} | {ex.cycle_time_s:.3f} | "
+                  f"{res.cycle_time_s:.3f} | {res.cycle_time_s / ex.cycle_time_s:.3f} | "
+                  f"{res.path_deviation_mm * 1e3:.2f} | {res.max_contour_error_mm * 1e3:.2f} | "
+                  f"{res.segments[0].margin_mm * 1e3:.2f} | {twin * 1e3:.2f} | "
+                  f"{'yes' if twin <= tol else 'NO'} ({res.status.value}) | {cpu:.2f} | "
+                  f"{size / 1e6:.2f} |", flush=True)
+
+
+def blocks_table(programs: list[tuple[str, Program]], tols: list[float], model) -> None:
+    print("| program | blocks | runs | tol mm | block by block s | joined s | shorter | "
+          "path dev um | twin vs program um (blocks / joined) | solve CPU s (blocks / joined) |")
+    print("|---" * 10 + "|")
+    for name, program in programs:
+        for tol in tols:
+            blk, cpu_b, _ = _plan(program, tol, model)
+            res, cpu_j, _ = _plan(program, tol, model, join=True)
+            tb, tj = _twin_mm(blk, program), _twin_mm(res, program)
+            print(f"| {name} | {program.n_segments} | {len(res.segments)} | {tol:g} | "
+                  f"{blk.cycle_time_s:.3f} | {res.cycle_time_s:.3f} | "
+                  f"{1 - res.cycle_time_s / blk.cycle_time_s:.1%} | "
+                  f"{res.path_deviation_mm * 1e3:.2f} | {tb * 1e3:.2f} / {tj * 1e3:.2f} | "
+                  f"{cpu_b:.2f} / {cpu_j:.2f} |", flush=True)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--tables", nargs="*", default=["chains", "arcs", "linuxcnc"])
+    ap.add_argument("--tolerances", nargs="*", type=float, default=[0.02, 0.05, 0.1])
+    ap.add_argument("--programs", type=Path, default=None,
+                    help="folder of bench/chain_programs.py's output (default: a fresh one)")
+    args = ap.parse_args()
+    model = load_default_model()
+    folder = args.programs
+    if folder is None:
+        folder = Path(tempfile.mkdtemp(prefix="chains_"))
+        cp.write_all(folder, ["g6_curva_delfino_v1"])
+    if "chains" in args.tables:
+        chains_table(folder, args.tolerances, model)
+    if "arcs" in args.tables:
+        blocks_table([(n, load_toolpath(folder / f"{n}.ngc"))
+                      for n in ("slot", "rounded_rectangle")], [0.05], model)
+    if "linuxcnc" in args.tables:
+        blocks_table([(n, load_toolpath(cp.LINUXCNC / f"{n}.ngc"))
+                      for n in ("g5_butterfly-xy", "g6_homer_v1", "g6_unipa_v1")],
+                     args.tolerances, model)
+
+
+if __name__ == "__main__":
+    main()
