@@ -52,7 +52,9 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import sparse
 from scipy.interpolate import BSpline, make_lsq_spline
+from scipy.sparse.linalg import spsolve
 
 from optimizer.errors import ToolpathError
 from optimizer.nurbs import Nurbs
@@ -97,11 +99,22 @@ MAX_FIT_SAMPLES = 200_000
 OFF_NODE_WEIGHT = 0.05
 #: The fit aims at this fraction of ``delta`` at the samples, less the certificate's ``h``.
 FIT_AIM = 0.97
+#: Knots are inserted until the least-squares fit is within this fraction of the aim,
+#: then the P-spline penalty takes what is left. Below 1 the fit gets more knots and,
+#: on the benchmark chains, more curvature ripple than the penalty takes back (slower).
+REFINE_AIM = 1.0
 #: Rounds of knot insertion, and Lawson reweightings per knot vector.
 MAX_ROUNDS = 14
 LAWSON_STEPS = 6
+#: Range and bisections of the P-spline penalty (relative to the data weight per
+#: control point): the smoothest fit within the aim is kept.
+LAM_MIN = 1e-9
+LAM_MAX = 1e3
+LAM_BISECTIONS = 10
 #: Initial interior knot spacing: this many programmed blocks (chords) per span.
 BLOCKS_PER_SPAN = 2.0
+#: ... and at least this, mm (knot insertion refines where the fit needs it).
+MIN_SPACING_MM = 4.0
 
 
 @dataclass(frozen=True)
@@ -239,11 +252,45 @@ def _initial_knots(s0: float, s1: float, spacing_mm: float) -> np.ndarray:
     return np.concatenate([[s0] * 4, inner, [s1] * 4])
 
 
-def _lsq(s: np.ndarray, p: np.ndarray, t: np.ndarray, w: np.ndarray) -> BSpline:
-    spl = make_lsq_spline(s, p, t, k=3, w=w)
-    c = np.array(spl.c)
+def _lsq(s: np.ndarray, p: np.ndarray, t: np.ndarray, w: np.ndarray, lam: float = 0.0
+         ) -> BSpline:
+    """Weighted least-squares cubic on knots ``t`` through the end samples; with ``lam`` > 0
+    a P-spline (Eilers & Marx 1996): plus ``lam`` times the squared third differences of the
+    control points (what makes curvature ripple), relative to the data's weight per control
+    point."""
+    if lam <= 0.0:
+        spl = make_lsq_spline(s, p, t, k=3, w=w)
+        c = np.array(spl.c)
+    else:
+        B = BSpline.design_matrix(s, t, 3)
+        n = B.shape[1]
+        W = sparse.diags(w)
+        D = sparse.diags([-1.0, 3.0, -3.0, 1.0], [0, 1, 2, 3], shape=(n - 3, n))
+        scale = float(w.sum()) / n
+        A = (B.T @ W @ B + lam * scale * (D.T @ D)).tocsc()
+        c = spsolve(A, B.T @ (w[:, None] * p))
     c[0], c[-1] = p[0], p[-1]  # clamped: the ends interpolated exactly
     return BSpline(t, c, 3)
+
+
+def _smoothest(s: np.ndarray, p: np.ndarray, t: np.ndarray, w: np.ndarray, aim: float
+               ) -> BSpline | None:
+    """The P-spline with the largest penalty (bisected in log scale) whose residual at the
+    samples stays within ``aim``; None when even ``LAM_MIN`` does not."""
+    lo, hi = math.log10(LAM_MIN), math.log10(LAM_MAX)
+    found = None
+    spl = _lsq(s, p, t, w, 10.0**lo)
+    if float(np.hypot(*(spl(s) - p).T).max()) > aim:
+        return None
+    found = spl
+    for _ in range(LAM_BISECTIONS):
+        mid = 0.5 * (lo + hi)
+        spl = _lsq(s, p, t, w, 10.0**mid)
+        if float(np.hypot(*(spl(s) - p).T).max()) <= aim:
+            found, lo = spl, mid
+        else:
+            hi = mid
+    return found
 
 
 def _certify(spl: BSpline, s: np.ndarray, p: np.ndarray) -> tuple[float, np.ndarray]:
@@ -303,6 +350,7 @@ def fit_piece(s_fit: np.ndarray, p_fit: np.ndarray, w_fit: np.ndarray, s_cert: n
     h_fit = float(np.max(np.diff(s_fit)))
     h_cert = float(np.max(np.diff(s_cert)))
     aim = FIT_AIM * delta_mm - h_cert
+    refine_aim = REFINE_AIM * aim  # knots until here, then the smoothest fit within ``aim``
     t = _initial_knots(float(s_fit[0]), float(s_fit[-1]), max(spacing_mm, 6 * h_fit))
     best: tuple[BSpline, float] | None = None
     for _ in range(MAX_ROUNDS):
@@ -311,12 +359,15 @@ def fit_piece(s_fit: np.ndarray, p_fit: np.ndarray, w_fit: np.ndarray, s_cert: n
             spl = _lsq(s_fit, p_fit, t, w)
             r = np.hypot(*(spl(s_fit) - p_fit).T)
             rmax = float(r.max())
-            if rmax <= aim:
+            if rmax <= refine_aim:
                 break
             # Lawson's step, damped (square root): weight where the residual is large
             w = w * np.sqrt(np.maximum(r / rmax, 1e-4))
             w *= w_fit.sum() / w.sum()
-        if rmax <= aim:
+        if rmax <= refine_aim:
+            smooth = _smoothest(s_fit, p_fit, t, w, aim)
+            if smooth is not None:
+                spl = smooth
             dev, rc = _certify(spl, s_cert, p_cert)
             if best is None or dev < best[1]:
                 best = (spl, dev)
@@ -324,7 +375,7 @@ def fit_piece(s_fit: np.ndarray, p_fit: np.ndarray, w_fit: np.ndarray, s_cert: n
                 return spl, dev
             new = _bad_spans(t, s_cert, rc > aim, 6 * h_fit)
         else:
-            new = _bad_spans(t, s_fit, r > aim, 6 * h_fit)
+            new = _bad_spans(t, s_fit, r > refine_aim, 6 * h_fit)
         if new.size == 0:
             break
         t = np.sort(np.concatenate([t, new]))
@@ -392,7 +443,8 @@ def join_run(segments: list[Segment], delta_mm: float, *, corner_deg: float = CO
     for k, seg in enumerate(segments):
         corners.extend(float(ends[k] + c) for c in _corners_within(seg))
     corners = sorted(corners)
-    spacing = BLOCKS_PER_SPAN * block if chords else max(min(block, L / 4), 8 * h_fit)
+    spacing = max(BLOCKS_PER_SPAN * block if chords else min(block, L / 4), MIN_SPACING_MM,
+                  8 * h_fit)
     bounds = [0.0, *corners, L]
     pieces = []
     worst = 0.0
