@@ -219,27 +219,56 @@ def _warning_lines(result: dict[str, Any]) -> list[str]:
             "check it on the twin before it goes near a machine"]
 
 
-def export_csv(result: Any) -> str:
+def export_csv(result: Any, program: Program | None = None) -> str:
     """Setpoints of a whole result (``ProgramResult`` or its dict) as CSV text.
 
-    Columns ``segment,t_s,x_mm,y_mm``, one row per command sample of each
-    cutting segment (each segment's ``t_s`` starts at 0). A result that is not
-    ``ok`` starts with ``# WARNING`` comment lines (:func:`not_ok_reason`).
+    Columns ``segment,t_s,time_s,x_mm,y_mm,feed_mm_s,predicted_contour_mm``, one row per
+    command sample of each cutting segment: ``t_s`` from the segment's start,
+    ``time_s`` the cutting time from the program's start (the non-cutting moves
+    between segments are not timed: the controller runs them), ``feed_mm_s`` the
+    backward difference of the arc length, ``predicted_contour_mm`` the model's
+    contour error there. With ``program`` a ``z_mm`` column after ``y_mm``: the
+    height of the cut (where the moves before it left Z; 0 before any Z move).
+    A result that is not ``ok`` starts with ``# WARNING`` comment lines
+    (:func:`not_ok_reason`).
     """
     data = _as_result_dict(result)
     buf = io.StringIO()
     for line in _warning_lines(data):
         buf.write(f"# {line}\n")
-    buf.write("segment,t_s,x_mm,y_mm\n")
-    for seg in data["segments"]:
+    segments = data["segments"]
+    planned = _planned_curves(segments)
+    with_z = program is not None
+    buf.write("segment,t_s,time_s,x_mm,y_mm," + ("z_mm," if with_z else "")
+              + "feed_mm_s,predicted_contour_mm\n")
+    t0 = 0.0
+    z = 0.0
+    for i, seg in enumerate(segments):
         prof = seg["profile"]
         T = float(prof["sample_period_s"])
         x = np.asarray(prof["x_mm"], dtype=float)
         y = np.asarray(prof["y_mm"], dtype=float)
+        s = np.asarray(prof["s_mm"], dtype=float)
         t = np.arange(x.size) * T
-        idx = np.full(x.size, float(seg.get("index", 0)))
-        np.savetxt(buf, np.column_stack([idx, t, x, y]), delimiter=",",
-                   fmt=["%d", "%.6f", "%.9f", "%.9f"])
+        feed = np.concatenate([[0.0], np.diff(s) / T])
+        contour = np.asarray(seg.get("predicted", {}).get("contour_mm", np.zeros(x.size)),
+                             dtype=float)
+        if contour.size != x.size:
+            contour = np.full(x.size, np.nan)
+        idx = np.full(x.size, float(seg.get("index", i)))
+        cols = [idx, t, t + t0, x, y]
+        fmt = ["%d", "%.6f", "%.6f", "%.9f", "%.9f"]
+        if program is not None:
+            first = planned[i].source_segments[0] if planned is not None else i
+            for r in program.rapids_before(first):
+                if len(r.end) > 2:
+                    z = float(r.end[2])
+            cols.append(np.full(x.size, z))
+            fmt.append("%.6f")
+        cols += [feed, contour]
+        fmt += ["%.6f", "%.9f"]
+        np.savetxt(buf, np.column_stack(cols), delimiter=",", fmt=fmt)
+        t0 += float(t[-1]) if t.size else 0.0
     return buf.getvalue()
 
 
@@ -273,9 +302,19 @@ def _polyline_breaks(pts: np.ndarray, tol_mm: float, max_piece_mm: float) -> np.
     return np.asarray(keep)
 
 
+def _planned_curves(segments: list[dict[str, Any]]) -> list[Any] | None:
+    """The planned path of each segment of a joined result, None for a plain result."""
+    if not any(seg.get("path") for seg in segments):
+        return None
+    from optimizer.result import PlannedPath
+
+    return [PlannedPath.from_dict(seg["path"]) for seg in segments]
+
+
 def export_gcode(result: Any, program: Program | None = None, *,
                  chord_tolerance_mm: float = CHORD_TOLERANCE_MM,
-                 max_piece_mm: float = MAX_PIECE_MM, decimals: int = 5) -> str:
+                 max_piece_mm: float = MAX_PIECE_MM, decimals: int = 5,
+                 inverse_time: bool = False) -> str:
     """G-code of a whole result (``G21 G90 G17 G94``, ``G1`` pieces with F words, ``M2``).
 
     Parameters
@@ -294,6 +333,18 @@ def export_gcode(result: Any, program: Program | None = None, *,
         at whatever Z the machine is: no retracts.
     chord_tolerance_mm, max_piece_mm, decimals
         Piece deviation and length, digits of the coordinates.
+    inverse_time : bool
+        ``G93``: each piece's F is 1 / the minutes the plan takes for it (the
+        controller then keeps the plan's timing piece by piece, whatever its
+        own acceleration planning would make of a feed), ``G94`` again for the
+        non-cutting moves. Default ``G94`` F words (the piece's mean feed).
+
+    A joined result (its segments carry planned paths, :mod:`optimizer.chains`)
+    is written along its planned paths, each cutting run's non-cutting moves
+    before it. The header says which path blending the controller must use:
+    ``G64 P`` no larger than the chord tolerance (the pieces are already the
+    plan: a controller blending wider would cut the corners the budget does not
+    have).
 
     A result that is not ``ok`` starts with ``WARNING`` comments (:func:`not_ok_reason`).
 
@@ -304,9 +355,14 @@ def export_gcode(result: Any, program: Program | None = None, *,
     """
     data = _as_result_dict(result)
     segments = data["segments"]
-    if program is not None and len(program.segments) != len(segments):
+    planned = _planned_curves(segments)
+    if planned is None and program is not None and len(program.segments) != len(segments):
         raise ValueError(f"the result has {len(segments)} segments, the toolpath "
                          f"{len(program.segments)}")
+    if planned is not None and program is not None and any(
+            p.source_segments[1] > len(program.segments) for p in planned):
+        raise ValueError(f"the result's planned paths stand for more segments than the "
+                         f"toolpath's {len(program.segments)}")
     writer = _GcodeWriter(decimals)
     lines = [f"({line})" for line in _warning_lines(data)]
     cycle = sum(float(seg.get("cycle_time_s", 0.0)) for seg in segments)
@@ -321,10 +377,28 @@ def export_gcode(result: Any, program: Program | None = None, *,
                      f"{len(program.rapids)} G0 rapids and G1 Z moves; not reproduced: "
                      "M, S and T words - spindle, coolant, tool changes -, dwells, work "
                      "and tool length offsets: add them before running)")
-    lines.append("G21 G90 G17 G94")
+    lines.append(f"(set path blending to G64 P{chord_tolerance_mm:g} or tighter: the G1 pieces "
+                 "are the planned path within that; wider blending cuts into the contour "
+                 "budget and changes the timing)")
+    if inverse_time:
+        lines.append("(G93 inverse time: each cutting piece's F is 1 / its minutes in the plan)")
+    lines.append(f"G21 G90 G17 G94 G64 P{chord_tolerance_mm:g}")
     for i, seg in enumerate(segments):
         prof = seg["profile"]
-        if program is None:
+        if planned is not None and program is not None:
+            curve = planned[i].curve
+            first = planned[i].source_segments[0]
+            timed = TimedProfile.from_dict(prof, source=f"segments[{i}].profile", strict=False)
+            ends, feeds = _cut_pieces(curve, timed, chord_tolerance_mm, max_piece_mm)
+            lines.extend(writer.moves_before(program.rapids_before(first), first=i == 0,
+                                             start=(float(ends[0, 0]), float(ends[0, 1]))))
+            lines.append(f"(cutting run {i}: segments {first}..{planned[i].source_segments[1] - 1}"
+                         f" as one path, {len(ends) - 1} pieces, "
+                         f"{float(seg.get('cycle_time_s', timed.duration_s)):.4f} s)")
+            start = writer.move("G0", (float(ends[0, 0]), float(ends[0, 1]), None))
+            if start:
+                lines.append(start)
+        elif program is None:
             pts = np.column_stack([prof["x_mm"], prof["y_mm"]]).astype(float)
             T = float(prof["sample_period_s"])
             moving = np.concatenate([[True], np.hypot(*np.diff(pts, axis=0).T) > 1e-9])
@@ -348,9 +422,17 @@ def export_gcode(result: Any, program: Program | None = None, *,
             start = writer.move("G0", (float(ends[0, 0]), float(ends[0, 1]), None))
             if start:
                 lines.append(start)
-        for p, f in zip(ends[1:], feeds, strict=True):
-            lines.append(writer.move("G1", (float(p[0]), float(p[1]), None), feed_mm_min=f,
-                                     always=True))
+        if inverse_time:
+            lengths = np.hypot(*np.diff(ends, axis=0).T)
+            lines.append("G93")
+            for p, f, ell in zip(ends[1:], feeds, lengths, strict=True):
+                lines.append(writer.move("G1", (float(p[0]), float(p[1]), None),
+                                         inverse_per_min=f / max(ell, 1e-12), always=True))
+            lines.append("G94")
+        else:
+            for p, f in zip(ends[1:], feeds, strict=True):
+                lines.append(writer.move("G1", (float(p[0]), float(p[1]), None),
+                                         feed_mm_min=f, always=True))
     if program is not None:
         lines.extend(writer.moves_before(program.rapids_before(len(segments)), first=False,
                                          start=None))
@@ -371,7 +453,8 @@ class _GcodeWriter:
         self.pos: list[str | None] = [None, None, None]
 
     def move(self, code: str, end: tuple[float | None, ...], *, feed_mm_min: float | None = None,
-             changed: tuple[bool, ...] = (True, True, True), always: bool = False) -> str:
+             changed: tuple[bool, ...] = (True, True, True), always: bool = False,
+             inverse_per_min: float | None = None) -> str:
         words = []
         for k, (axis, value) in enumerate(zip("XYZ", end, strict=False)):
             if value is None:
@@ -386,6 +469,8 @@ class _GcodeWriter:
         if not words:  # a piece shorter than the rounding: keep its time with the last point
             words = [f"X{self.pos[0]}", f"Y{self.pos[1]}"]
         feed = "" if feed_mm_min is None else f" F{feed_mm_min:.3f}"
+        if inverse_per_min is not None:
+            feed = f" F{inverse_per_min:.6g}"
         return f"{code} {' '.join(words)}{feed}"
 
     def rapid(self, r: RapidMove) -> str:

@@ -429,14 +429,14 @@ def export_result(request: dict[str, Any], result: dict[str, Any], fmt: str) -> 
     result : dict
         :meth:`ProgramResult.to_dict` output.
     fmt : {"csv", "gcode"}
-        ``csv``: ``segment,t_s,x_mm,y_mm`` at every sample of every cutting
-        segment; ``gcode``: one program ending in ``M2``.
+        ``csv``: :func:`optimizer.export.export_csv` (with the cut height) at every
+        sample of every cutting segment; ``gcode``: one program ending in ``M2``.
     """
     export_csv = _require("optimizer.export", "export_csv")
     export_gcode = _require("optimizer.export", "export_gcode")
     program = _program_of(request, result)
     if fmt == "csv":
-        text: str = export_csv(result)
+        text: str = export_csv(result, program)
     else:
         text = export_gcode(result, program)
     return text

@@ -20,6 +20,9 @@ a :class:`~optimizer.program.Program`:
   method and does not change the curve; it is validated (1, 2 or 3) and ignored.
 - ``G0`` rapids (kept as metadata), ``G1`` lines, ``G2``/``G3`` arcs (I/J or R,
   ``G90.1``/``G91.1``), exact as rational quadratic NURBS.
+- ``G93`` inverse time (``F`` on every ``G1``/``G2``/``G3`` line: 1 / minutes of the
+  move; the segment's feed is its length times ``F``) and ``G94`` (back to units per
+  minute, which needs a new ``F``); NURBS blocks in ``G93`` are refused.
 - ``G20``/``G21`` units (everything is returned in mm), ``G90``/``G91``,
   ``G17`` (``G18``/``G19`` are rejected), modal ``F`` words, modal motion.
 - ``( )`` and ``;`` comments, ``N`` words, ``#n = expr`` and ``#<name> = expr``
@@ -94,7 +97,6 @@ _SKIPPED = {
     610: "G61 exact path",
     611: "G61.1 exact stop",
     640: "G64 path blending",
-    940: "G94 units per minute feed",
     960: "G96 constant surface speed",
     970: "G97 spindle RPM mode",
     980: "G98",
@@ -133,12 +135,12 @@ _REFUSED = {
     921: "G92.1",
     922: "G92.2",
     923: "G92.3",
-    930: "G93 inverse time feed",
     950: "G95 feed per revolution",
 }
 _REFUSED.update({c: f"G{c // 10} canned cycle" for c in range(810, 900, 10)})
 _REFUSED.update({c: f"G38.{c - 380} probing" for c in range(382, 386)})
 _UNITS = {200: MM_PER_INCH, 210: 1.0}
+_FEED_MODES = {930: True, 940: False}
 _DISTANCE = {900: True, 910: False}
 _ARC_DISTANCE = {901: True, 911: False}
 _PROGRAM_END = {2, 30}
@@ -473,6 +475,9 @@ class _Interpreter:
         self.absolute = True
         self.arc_absolute = False
         self.feed: float | None = None  # mm/min
+        # G93 inverse time: F is 1 / minutes of the move, on every feed move's line
+        self.inverse_time = False
+        self.line_f: float | None = None
         self.motion: str | None = None
         self.g5: _G5Block | None = None
         self.g6: _G6Block | None = None
@@ -544,6 +549,7 @@ class _Interpreter:
                 self.fail(text)
             if c not in _MOTION and c not in _SKIPPED and c not in _UNITS and (
                 c not in _DISTANCE and c not in _ARC_DISTANCE and c != 170
+                and c not in _FEED_MODES
             ):
                 self.fail(f"G{c / 10:g} is not supported")
         for letter in _OTHER_AXES:
@@ -558,10 +564,19 @@ class _Interpreter:
 
         # LinuxCNC's order of execution: F (in the units before the line), then
         # units, distance modes, then motion, then program end.
+        for c in b.gcodes:
+            if c in _FEED_MODES:
+                self.inverse_time = _FEED_MODES[c]
+                if not self.inverse_time:
+                    self.feed = None  # LinuxCNC: leaving G93 needs a new F
+        self.line_f = None
         if "F" in b.words:
             if b.words["F"] < 0:
                 self.fail("negative feed rate", field="F")
-            self.feed = b.words["F"] * self.scale
+            if self.inverse_time:
+                self.line_f = b.words["F"]
+            else:
+                self.feed = b.words["F"] * self.scale
         for c in b.gcodes:
             if c in _UNITS:
                 self.scale = _UNITS[c]
@@ -674,6 +689,11 @@ class _Interpreter:
             self.fail(f"NURBS block: {message}", line=lines[i], field=letter)
 
     def need_feed(self, what: str) -> float:
+        if self.inverse_time:
+            if self.line_f is None or self.line_f <= 0:
+                self.fail(f"{what} in inverse time mode (G93) needs an F word > 0 on its line",
+                          field="F")
+            return -self.line_f  # resolved to mm/min by add_segment: length * F
         if self.feed is None or self.feed <= 0:
             self.fail(f"cannot do {what} with zero feed rate (no F word yet)", field="F")
         return self.feed
@@ -711,6 +731,8 @@ class _Interpreter:
             curve = line_nurbs(np.array(self.pos[:2]), np.array(end[:2]))
             self.add_segment(curve, "line", feed, self.line)
         elif end[2] != self.pos[2]:
+            if feed < 0:  # G93: F is 1 / minutes of the plunge
+                feed = abs(end[2] - self.pos[2]) * -feed
             self.rapids.append(
                 RapidMove(tuple(self.pos), tuple(end), self.line,
                           before_segment=len(self.segments), kind="plunge", feed_mm_min=feed)
@@ -806,6 +828,8 @@ class _Interpreter:
         problem = zero_length_problem(curve, len(self.segments))
         if problem:
             self.fail(problem, line=line)
+        if feed is not None and feed < 0:  # G93: F is 1 / minutes; the feed is length * F
+            feed = float(curve.length) * -feed
         self.segments.append(Segment(curve, kind=kind, feed_mm_min=feed, source_line=line))
 
     # -- G5.2 / G5.3
@@ -890,6 +914,9 @@ class _Interpreter:
         self.check_weights([p[2] for p in blk.points], blk.lines, "P")
         knots = linuxcnc_g5_knots(len(pts), blk.order)
         curve = self.make_nurbs(pts[:, :2], blk.order - 1, pts[:, 2], knots, blk.start_line)
+        if self.inverse_time:
+            self.fail("NURBS blocks in inverse time mode (G93) are not supported",
+                      line=blk.start_line)
         self.add_segment(curve, "nurbs", self.feed, blk.start_line)
         self.pos[0], self.pos[1] = float(pts[-1, 0]), float(pts[-1, 1])
         self.g5 = None
@@ -1014,6 +1041,9 @@ class _Interpreter:
                 "from the current position (an unclamped start is not supported)",
                 line=blk.start_line,
             )
+        if self.inverse_time:
+            self.fail("NURBS blocks in inverse time mode (G93) are not supported",
+                      line=blk.start_line)
         self.add_segment(curve, "nurbs", self.feed, blk.start_line)
         end = curve(u1)
         if float(np.hypot(*(end - cp[-1]))) <= START_TOLERANCE_MM:

@@ -15,11 +15,14 @@ __all__ = ["SegmentRun", "segment_runs", "totals"]
 
 @dataclass(frozen=True)
 class SegmentRun:
-    """One cutting segment to run: its index in the toolpath, curve and profile."""
+    """One cutting segment to run: its index in the toolpath (in the result, for a joined
+    result), the curve its profile runs along, the profile, and the program's segments
+    as written that the curve stands for (``None``: the curve is the program's own)."""
 
     index: int
     curve: Any
     profile: TimedProfile
+    written: tuple[Any, ...] | None = None
 
 
 def segment_runs(
@@ -58,6 +61,23 @@ def _runs(program: Any, path: Path, profile_path: Path, segment: int | None,
           sample_period_s: float, period_of: str) -> list[SegmentRun]:
     found = load_profiles(profile_path, sample_period_s=sample_period_s, period_of=period_of)
     n_path = len(program.segments)
+    planned = _planned_paths(profile_path) if found.from_result else None
+    if planned is not None:
+        picked = range(found.n_profiles) if segment is None else [segment]
+        if segment is not None and not 0 <= segment < found.n_profiles:
+            raise ProfileError(f"segment {segment} does not exist (the result has "
+                               f"{found.n_profiles})", file=found.path, field="--segment")
+        runs = []
+        for k in picked:
+            first, stop = planned[k].source_segments
+            if not 0 <= first < stop <= n_path:
+                raise ProfileError(
+                    f"the result's segment {k} stands for segments {first}..{stop - 1} but "
+                    f"{path} has {n_path}: is it the result of this toolpath?",
+                    file=found.path)
+            runs.append(SegmentRun(k, planned[k].curve, found.profiles[k],
+                                   tuple(program.segments[first:stop])))
+        return runs
     if found.from_result:
         if segment is not None:
             pick_segment(program, segment, source=str(path))
@@ -97,3 +117,21 @@ def totals(summaries: list[dict[str, Any]]) -> dict[str, Any]:
             axis: max(s["max_following_error_mm"][axis] for s in summaries) for axis in "xy"},
         "segments": summaries,
     }
+
+
+def _planned_paths(profile_path: Path) -> list[Any] | None:
+    """The planned paths of a joined result (``segments[k]["path"]``), None for a result
+    planned on the program's own segments."""
+    import json
+
+    from optimizer.result import PlannedPath
+
+    try:
+        data = json.loads(Path(profile_path).read_text())
+        segs = data["segments"]
+        if not any(isinstance(s, dict) and s.get("path") for s in segs):
+            return None
+        return [PlannedPath.from_dict(s["path"]) for s in segs]
+    except (KeyError, TypeError, ValueError) as err:
+        raise ProfileError(f"a joined result's path is malformed ({err})",
+                           file=str(profile_path)) from None

@@ -67,8 +67,9 @@ def predict(
     ] = None,
     out: Annotated[
         Path | None,
-        typer.Option("--out", help="Per-sample errors (.csv or .parquet); default "
-                     "PATH.errors.csv (several segments: a first column 'segment')."),
+        typer.Option("--out", help="Also write the per-sample errors here (.csv or "
+                     ".parquet; several segments: a first column 'segment'); no file "
+                     "without it."),
     ] = None,
 ) -> None:
     """Predict the following and contour errors of a timed profile with a NARX model.
@@ -117,14 +118,14 @@ def predict(
             },
             "limits": report,
         })
-    out = out or path.with_suffix(".errors.csv")
-    _write_errors(out, predictions)
+    if out is not None:
+        _write_errors(out, predictions)
     if len(summaries) == 1:
         summary: dict[str, Any] = summaries[0]
     else:
         summary = totals(summaries)
     summary = {"model": mdl.card.get("name"), **summary, "within_limits": not warnings,
-               "warnings": warnings, "out": str(out)}
+               "warnings": warnings, "out": None if out is None else str(out)}
     echo_json(summary)
     for warning in warnings:
         typer.echo(f"warning: {warning}", err=True)

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+import sys
+from collections.abc import Callable, Iterator
 from enum import Enum
 from pathlib import Path
 from typing import Annotated, Any
@@ -23,6 +26,11 @@ MAX_MOTION_S = 3600.0
 class ExportFormat(str, Enum):  # noqa: UP042  (typer needs a str mixin)
     csv = "csv"
     gcode = "gcode"
+
+
+class FeedMode(str, Enum):  # noqa: UP042  (typer needs a str mixin)
+    g93 = "g93"
+    g94 = "g94"
 
 
 def _load_model(model_dir: Path | None) -> Any:
@@ -88,8 +96,40 @@ def optimize(
         float, typer.Option("--max-motion", help="Refuse, before planning, a toolpath whose "
                             "motion at the fastest allowed feed is longer than this, s.")
     ] = MAX_MOTION_S,
+    join: Annotated[
+        bool, typer.Option("--join/--no-join",
+                           help="Plan every cutting run (blocks joined end to start, no rapid "
+                           "or plunge between) as one smooth path within the tolerance; "
+                           "--no-join plans every block from rest to rest.")
+    ] = True,
+    path_tolerance: Annotated[
+        float | None,
+        typer.Option("--path-tolerance", help="With --join: the share of the tolerance the "
+                     "planned path may deviate from the program as written, mm (default: "
+                     "chosen per run, about a tenth of tolerance minus margin, or 0.62 chord "
+                     "sagittas for G1 chains).")
+    ] = None,
+    corner_deg: Annotated[
+        float, typer.Option("--corner-angle", help="With --join: a turn sharper than this "
+                            "between blocks is a corner, planned as a stop, deg.")
+    ] = 30.0,
+    progress: Annotated[
+        bool, typer.Option("--progress/--no-progress", help="Progress bar on stderr.")
+    ] = True,
+    feed_mode: Annotated[
+        FeedMode, typer.Option("--feed-mode", help="G-code export: g93 (inverse time, each "
+                               "G1 piece's F is 1 / its minutes in the plan: the controller "
+                               "keeps the plan's timing) or g94 (mm/min, the piece's mean "
+                               "feed).")
+    ] = FeedMode.g94,
 ) -> None:
-    """Optimize the feedrate of every cutting segment of PATH; print the totals as JSON.
+    """Optimize the feedrate of PATH; print the totals as JSON.
+
+    By default every cutting run (blocks joined end to start) is planned as one
+    smooth path within the tolerance: the planned path's certified deviation from
+    the program as written, the predicted contour error and the model margin
+    together stay within --tolerance (RESULT.json: path_deviation_mm,
+    dynamic_error_mm, margin_mm).
 
     RESULT.json is always written. A result that is not ok (infeasible, time_limit,
     solver_failed: do not run it) exits 1 with its status and reason on stderr, and
@@ -122,8 +162,13 @@ def optimize(
     program = load_toolpath(path)
     limits = MachineLimits() if machine_limits is None else MachineLimits.from_json(machine_limits)
     _check_motion(program, limits, programmed_feed, max_motion, str(path))
-    result = optimize_program(program, tolerance, limits, _load_model(model), time_limit,
-                              use_nlp=nlp, programmed_feed=programmed_feed)
+    if path_tolerance is not None and not join:
+        raise ProfileError("--path-tolerance goes with --join", field="--path-tolerance")
+    with _progress_bar(progress, float(sum(s.curve.length for s in program.segments))) as bar:
+        result = optimize_program(program, tolerance, limits, _load_model(model), time_limit,
+                                  use_nlp=nlp, programmed_feed=programmed_feed, join=join,
+                                  path_tolerance_mm=path_tolerance, corner_deg=corner_deg,
+                                  progress=bar)
     data = result.to_dict()
     out.write_text(json.dumps(data, allow_nan=False))
     reason = not_ok_reason(data)
@@ -131,8 +176,8 @@ def optimize(
     if export_format is not None and export is not None:
         kind = "CSV" if export_format is ExportFormat.csv else "G-code"
         if reason is None or export_anyway:
-            text = export_csv(data) if export_format is ExportFormat.csv else export_gcode(
-                data, program)
+            text = (export_csv(data, program) if export_format is ExportFormat.csv else
+                    export_gcode(data, program, inverse_time=feed_mode is FeedMode.g93))
             export.write_text(text)
             if reason is not None:
                 export_note = (f"; the {kind} export {export} was written anyway "
@@ -151,17 +196,39 @@ def optimize(
         summary["plot"] = str(plot_optimization(
             program=program, result=result, limits=limits, out_dir=plot,
             name=f"{Path(path).stem}_{tolerance:g}mm.png", machine=params))
-    summary["segments"] = [
-        {k: s[k] for k in ("index", "status", "cycle_time_s", "solve_time_s", "margin_mm",
-                           "min_achievable_contour_error_mm", "message")}
-        | {"max_contour_error_mm": s["predicted"]["max_contour_error_mm"]}
-        for s in data["segments"]
-    ]
+    bad = [s for s in data["segments"] if s["status"] != "ok"]
+    summary["segments_not_ok"] = [
+        {k: s[k] for k in ("index", "source_line", "status", "message")}
+        for s in bad[:MAX_LISTED]]
+    if len(bad) > MAX_LISTED:
+        summary["segments_not_ok_left_off"] = len(bad) - MAX_LISTED
     echo_json(summary)
     if reason is not None:
         typer.echo(f"error: result status {reason}; the result is in {out}{export_note}",
                    err=True)
         raise typer.Exit(code=1)
+
+
+#: Segments that are not ok listed in the printed summary (the rest: a count; every
+#: segment is in RESULT.json).
+MAX_LISTED = 10
+
+
+@contextlib.contextmanager
+def _progress_bar(enabled: bool, length_mm: float) -> Iterator[Callable[[float], None] | None]:
+    """A tqdm bar on stderr over the program's length, or None (no bar)."""
+    if not enabled:
+        yield None
+        return
+    from tqdm import tqdm
+
+    with tqdm(total=round(length_mm, 1), unit="mm", file=sys.stderr, leave=False,
+              desc="optimize", disable=None) as bar:
+
+        def update(fraction: float) -> None:
+            bar.update(round(fraction * length_mm, 1) - bar.n)
+
+        yield update
 
 
 def _check_motion(program: Any, limits: Any, programmed_feed: bool, max_motion_s: float,

@@ -89,9 +89,12 @@ def simulate(
     A whole optimization result runs every segment, each on its own curve (one
     entry per segment, and the totals: the largest contour error, the total
     duration), unless --segment picks one. Profiles are sampled at the twin's
-    command period.
+    command period. A joined result (cutting runs planned as one path) runs along
+    its planned paths, and its contour error is the distance to the program as
+    written (the chords, arcs and blocks of PATH).
     """
     from models.traces import write_trace
+    from optimizer.chains import twin_error_to_program
     from optimizer.formats import load_toolpath
     from optimizer.verify import verify_on_twin
     from service.cli._profiles import segment_runs, totals
@@ -105,6 +108,13 @@ def simulate(
     for run in runs:
         check = verify_on_twin(run.curve, run.profile, params, seed=seed)
         summary = {"segment": run.index, **check.summary()}
+        if run.written is not None and len(run.written) > 1:
+            # a joined run: the error that counts is to the program as written
+            err = twin_error_to_program(run.curve, run.profile, list(run.written), params,
+                                        seed=seed)
+            summary["max_contour_error_to_planned_path_mm"] = summary["max_contour_error_mm"]
+            summary["max_contour_error_mm"] = float(err.max())
+            summary["rms_contour_error_mm"] = float(np.sqrt(np.mean(err**2)))
         if out is not None:
             target = out if len(runs) == 1 else out.with_name(
                 f"{out.stem}.seg{run.index}{out.suffix}")

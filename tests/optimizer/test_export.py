@@ -91,7 +91,7 @@ def test_result_exports(tmp_path):
                         ResultProfile.from_profile(c, prof), MachineLimits())
     res = ProgramResult((seg,), 0.05)
     csv = export_csv(res).splitlines()
-    assert csv[0] == "segment,t_s,x_mm,y_mm"
+    assert csv[0] == "segment,t_s,time_s,x_mm,y_mm,feed_mm_s,predicted_contour_mm"
     assert len(csv) == 1 + res.segments[0].profile.s_mm.size
     g = tmp_path / "r.ngc"
     g.write_text(export_gcode(res))
@@ -217,7 +217,8 @@ def test_exports_of_a_result_that_is_not_ok_carry_a_warning(tmp_path):
     out.write_text(gcode)
     assert load_toolpath(out).n_segments > 3  # still a program the reader takes
     csv = export_csv(bad).splitlines()
-    assert csv[0].startswith("# WARNING") and csv[2] == "segment,t_s,x_mm,y_mm"
+    assert csv[0].startswith("# WARNING")
+    assert csv[2] == "segment,t_s,time_s,x_mm,y_mm,feed_mm_s,predicted_contour_mm"
     with pytest.raises(ValueError, match="the result has 3 segments, the toolpath 1"):
         export_gcode(bad, load_toolpath(_one_line(tmp_path)))
 

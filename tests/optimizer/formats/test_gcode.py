@@ -341,7 +341,7 @@ def test_bad_g6_blocks(text, line, needle):
         ("G41 D1", "cutter radius compensation"),
         ("G81 X1 Y1 Z-1 R1", "canned cycle"),
         ("G92 X0", "coordinate offset"),
-        ("G93", "inverse time"),
+        ("G93 G1 X1 Y1", "inverse time mode (G93) needs an F word"),
         ("G1 A10 F100", "axis A"),
         ("G1 X1 Y1 Z1 F100", "ramp"),
         ("O100 sub", "O-word"),
@@ -394,3 +394,16 @@ def test_parse_toolpath_decodes_latin1_gcode():
     text = "(pièce à usiner)\nG0 X0 Y0\nG1 X1 F100\n"
     p = parse_toolpath(text.encode("latin-1"), "gcode", "a.ngc")
     assert p.n_segments == 1 and p.source == "a.ngc"
+
+
+def test_inverse_time_feed_is_length_times_f():
+    # G93: F is 1 / minutes of the move; G94 afterwards needs a new F
+    prog = read_gcode("G21 G90 G17\nG0 X0 Y0\nG93 G1 X30 Y40 F120\nG1 X30 Y50 F600\n"
+                      "G2 X40 Y60 I10 J0 F60\nG94 G1 X0 Y0 F900\nM2\n")
+    feeds = [s.feed_mm_min for s in prog.segments]
+    assert feeds[0] == pytest.approx(50.0 * 120)
+    assert feeds[1] == pytest.approx(10.0 * 600)
+    assert feeds[2] == pytest.approx(prog.segments[2].curve.length * 60, rel=1e-12)
+    assert feeds[3] == 900.0
+    with pytest.raises(ToolpathError, match="G93"):
+        read_gcode("G93\nG1 X1 Y1 F10\nG1 X2 Y2\nM2\n")
