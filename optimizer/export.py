@@ -149,6 +149,18 @@ def _cut_pieces(
     return pts, np.maximum(np.diff(breaks) / dt * 60.0, 1e-3)
 
 
+def _piece_minutes(curve: Any, profile: TimedProfile, chord_tolerance_mm: float,
+                   max_piece_mm: float) -> np.ndarray:
+    """Minutes the profile takes for each piece of :func:`_cut_pieces` (its ``G93`` 1 / F)."""
+    breaks = gcode_piece_breaks(curve, chord_tolerance_mm=chord_tolerance_mm,
+                                max_piece_mm=max_piece_mm)
+    s = profile.s_mm
+    keep = np.concatenate([[True], np.diff(s) > 0])
+    t_b = np.interp(breaks, s[keep], profile.t_s[keep])
+    t_b[-1] = max(t_b[-1], profile.duration_s)
+    return np.maximum(np.diff(t_b), 1e-9) / 60.0
+
+
 def gcode_lines(
     curve: Any,
     profile: TimedProfile,
@@ -422,19 +434,20 @@ def export_gcode(result: Any, program: Program | None = None, *,
             start = writer.move("G0", (float(ends[0, 0]), float(ends[0, 1]), None))
             if start:
                 lines.append(start)
-        if inverse_time:
-            lengths = np.hypot(*np.diff(ends, axis=0).T)
+        if inverse_time and program is not None:
+            cut_curve = curve if planned is not None else program.segments[i].curve
+            minutes = _piece_minutes(cut_curve, timed, chord_tolerance_mm, max_piece_mm)
             lines.append("G93")
-            for p, f, ell in zip(ends[1:], feeds, lengths, strict=True):
+            for p, m in zip(ends[1:], minutes, strict=True):
                 lines.append(writer.move("G1", (float(p[0]), float(p[1]), None),
-                                         inverse_per_min=f / max(ell, 1e-12), always=True))
+                                         inverse_per_min=1.0 / m, always=True))
             lines.append("G94")
         else:
             for p, f in zip(ends[1:], feeds, strict=True):
                 lines.append(writer.move("G1", (float(p[0]), float(p[1]), None),
                                          feed_mm_min=f, always=True))
     if program is not None:
-        lines.extend(writer.moves_before(program.rapids_before(len(segments)), first=False,
+        lines.extend(writer.moves_before(program.rapids_before(program.n_segments), first=False,
                                          start=None))
     lines.append("M2")
     return "\n".join(line for line in lines if line) + "\n"

@@ -1,0 +1,152 @@
+"""Cutting runs as one path: fit within the share, corners kept, exports that keep the plan."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from optimizer.chains import cutting_runs, join_program, programmed_distance_mm
+from optimizer.errors import ToolpathError
+from optimizer.formats.gcode import read_gcode
+
+
+def _chords_gcode(vertices: np.ndarray, *, retract_after: int | None = None) -> str:
+    lines = ["G21 G90 G17", "G0 Z5", f"G0 X{vertices[0, 0]:.6f} Y{vertices[0, 1]:.6f}",
+             "G1 Z-1 F300", "F3000"]
+    for k, (x, y) in enumerate(vertices[1:], start=1):
+        lines.append(f"G1 X{x:.6f} Y{y:.6f}")
+        if k == retract_after:
+            lines += ["G0 Z5", "G1 Z-1 F300", "F3000"]
+    return "\n".join(lines + ["G0 Z5", "M2"]) + "\n"
+
+
+def _circle_chords(r_mm: float, n: int, rng: np.random.Generator) -> np.ndarray:
+    th = np.linspace(0.0, 2 * math.pi, n + 1) + rng.uniform(-0.2, 0.2, n + 1) * 2 * math.pi / n
+    th[0], th[-1] = 0.0, 2 * math.pi
+    return np.column_stack([r_mm * np.cos(th), r_mm * np.sin(th)])
+
+
+def _point_to_polyline_mm(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Exact distance of each point (N, 2) to the polyline with vertices v (M, 2)."""
+    best = np.full(len(q), np.inf)
+    for a, b in zip(v[:-1], v[1:], strict=True):
+        ab = b - a
+        t = np.clip(((q - a) @ ab) / float(ab @ ab), 0.0, 1.0)
+        best = np.minimum(best, np.hypot(*(q - (a + t[:, None] * ab)).T))
+    return best
+
+
+def test_fitted_chain_is_within_its_share_of_the_polyline_both_ways():
+    """Independent of the fit's own certificate: the fitted curve densely sampled against
+    the chords exactly (point to segment), and the chords densely sampled projected onto the
+    curve (Newton, certified); both maxima within the reported deviation <= delta."""
+    rng = np.random.default_rng(7)
+    v = _circle_chords(20.0, 120, rng)
+    program = read_gcode(_chords_gcode(v))
+    delta = 0.004
+    joined = join_program(program, 0.04, path_tolerance_mm=delta)
+    (fit,) = joined.fits
+    assert (fit.first_segment, fit.stop_segment) == (0, 120) and not fit.exact
+    assert fit.deviation_mm <= delta
+    curve = joined.program.segments[0].curve
+    u0, u1 = curve.domain
+    q = np.asarray(curve(np.linspace(u0, u1, 200_001)))
+    curve_to_chords = _point_to_polyline_mm(q, v).max()
+    d = np.diff(v, axis=0)
+    lengths = np.hypot(*d.T)
+    pts = np.vstack([a + np.linspace(0.0, 1.0, max(2, int(ell / 1e-3)))[:, None] * (b - a)
+                     for a, b, ell in zip(v[:-1], v[1:], lengths, strict=True)])
+    chords_to_curve = np.abs(curve.project(pts).distance).max()
+    # point sampling of 1e-3 mm along the chords: the maxima are within 1e-3 / 2 of the true
+    assert max(curve_to_chords, chords_to_curve) <= fit.deviation_mm + 1e-9
+    assert max(curve_to_chords, chords_to_curve) >= 0.3 * fit.deviation_mm  # not vacuous
+    # the ends are where the program starts and ends (rapids and plunges attach there)
+    assert np.allclose(curve(u0), v[0], atol=1e-9) and np.allclose(curve(u1), v[-1], atol=1e-9)
+    # curvature-continuous: |kappa| jumps less than 2 % across interior knots
+    knots = np.unique(curve.knots)[1:-1]
+    eps = 1e-7
+    k_lo, k_hi = curve.curvature(knots - eps), curve.curvature(knots + eps)
+    assert np.abs(k_hi - k_lo).max() <= 0.02 * np.abs(k_lo).max()
+
+
+def test_runs_split_at_retracts_and_a_turn_sharper_than_the_corner_angle_is_a_stop():
+    # a square (90 deg corners) of 5 chords a side, with a 20 deg kink on its first side
+    side = np.linspace(0.0, 20.0, 6)
+    sq = np.vstack([np.column_stack([side, 0 * side]),
+                    np.column_stack([20 + 0 * side, side])[1:],
+                    np.column_stack([side[::-1], 20 + 0 * side])[1:],
+                    np.column_stack([0 * side, side[::-1]])[1:]])
+    sq[2, 1] = 4.0 * math.tan(math.radians(10.0))  # vertex 2 raised: turns 10, 20, 10 deg
+    program = read_gcode(_chords_gcode(sq, retract_after=15))
+    assert cutting_runs(program) == [(0, 15), (15, 20)]
+    joined = join_program(program, 0.04, path_tolerance_mm=0.01)
+    assert [(f.first_segment, f.stop_segment) for f in joined.fits] == [(0, 15), (15, 20)]
+    np.testing.assert_allclose(joined.fits[0].corners_mm,
+                               [float(sum(np.hypot(*np.diff(sq[:k + 1], axis=0).T)))
+                                for k in (5, 10)], atol=1e-9)
+    assert joined.fits[1].corners_mm == ()
+    # the planner stops at them: they are C0 knots of the planned curve
+    from optimizer.pipeline import corner_arc_lengths
+
+    assert corner_arc_lengths(joined.program.segments[0].curve).size == 2
+    assert len(joined.program.rapids) == len(program.rapids)
+    # a smaller corner angle makes the 20 deg kink a corner too, then the 10 deg ones
+    for corner_deg, n in ((15.0, 3), (5.0, 5)):
+        tight = join_program(program, 0.04, path_tolerance_mm=0.01, corner_deg=corner_deg)
+        assert len(tight.fits[0].corners_mm) == n
+    with pytest.raises(ToolpathError, match="path tolerance"):
+        join_program(program, 0.04, path_tolerance_mm=0.05)
+
+
+def test_distance_to_the_program_as_written_is_exact_on_chords_and_arcs():
+    program = read_gcode("G21 G90 G17\nG0 X0 Y0\nG1 X10 Y0 F600\nG3 X10 Y10 I0 J5\nM2\n")
+    segs = list(program.segments)
+    pts = np.array([[5.0, 0.3], [15.0, 5.0], [10.0, 11.0]])
+    u = np.array([5.0, 10 + 5 * math.pi / 2, 10 + 5 * math.pi])
+    d = programmed_distance_mm(pts, u, segs, np.full(3, 1.0))
+    np.testing.assert_allclose(d, [0.3, 0.0, 1.0], atol=1e-9)
+
+
+def test_export_of_a_joined_result_rereads_as_the_planned_path_and_feed(tmp_path):
+    """G93 and G94 exports read back by the project's reader: every piece end within 1 um
+    (plus the 5-decimal rounding) of the planned path, every piece's feed the plan's mean
+    feed over it; the rapids and plunges of the source kept, Z included."""
+    from optimizer.export import export_gcode
+    from optimizer.formats import load_toolpath
+    from optimizer.pipeline import optimize_program
+
+    src = tmp_path / "rr.ngc"
+    src.write_text("G21 G90 G17\nG0 Z5\nG0 X-12 Y-10\nG1 Z-1 F300\nF3000\nG1 X12 Y-10\n"
+                   "G3 X20 Y-2 I0 J8\nG1 X20 Y2\nG3 X12 Y10 I-8 J0\nG1 X-12 Y10\nG0 Z5\nM2\n")
+    program = load_toolpath(src)
+    result = optimize_program(program, 0.1, join=True)
+    assert result.status.value == "ok" and len(result.segments) == 1
+    seg = result.segments[0]
+    assert seg.path is not None and seg.path.source_segments == (0, 5)
+    assert seg.path_deviation_mm + seg.dynamic_error_mm + seg.margin_mm <= 0.1
+    curve, prof = seg.path.curve, seg.profile.timed
+    for inverse in (True, False):
+        out = tmp_path / f"out{int(inverse)}.ngc"
+        out.write_text(export_gcode(result, program, inverse_time=inverse))
+        back = load_toolpath(out)
+        assert [(r.kind, r.end) for r in back.rapids] == [(r.kind, r.end)
+                                                         for r in program.rapids]
+        ends = np.array([s.end_mm[:2] for s in back.segments])
+        assert np.abs(curve.project(ends).distance).max() <= 1e-3 + 1e-5
+        # the plan's time at each piece end, by projection onto the planned path
+        s_end = curve.arc_length.s_of_u(curve.project(ends).u)
+        s0 = np.r_[0.0, s_end[:-1]]
+        keep = np.r_[True, np.diff(prof.s_mm) > 0]
+        t = np.interp(np.r_[0.0, s_end], prof.s_mm[keep], prof.t_s[keep])
+        t[-1] = prof.duration_s
+        feeds = np.array([s.feed_mm_min for s in back.segments])
+        if inverse:  # the reader's feed is chord / the move's time: the time is the plan's
+            chord = np.array([s.curve.length for s in back.segments])
+            # (piece ends rounded to 1e-5 mm move the projected arc length: 2e-6 s at the
+            # slowest pieces)
+            np.testing.assert_allclose(chord / feeds * 60.0, np.diff(t), rtol=2e-6, atol=2e-6)
+        else:  # F: the plan's mean feed over the piece, 3 decimals
+            np.testing.assert_allclose(feeds, (s_end - s0) / np.diff(t) * 60.0, rtol=2e-4,
+                                       atol=1e-3)
