@@ -59,7 +59,7 @@ from scipy.sparse.linalg import spsolve
 from optimizer.errors import ToolpathError
 from optimizer.nurbs import Nurbs
 from optimizer.program import Program, RapidMove, Segment
-from optimizer.result import PlannedPath
+from optimizer.result import PlannedPath, ResultStatus, SegmentResult
 
 __all__ = [
     "CORNER_DEG",
@@ -69,6 +69,7 @@ __all__ = [
     "default_path_tolerance_mm",
     "fit_piece",
     "join_program",
+    "plan_joined",
     "planned_path",
     "polyline_sagitta_mm",
     "programmed_distance_mm",
@@ -92,7 +93,7 @@ SAMPLES_PER_DELTA = 20
 #: Most certificate samples per run (a coarser ``h`` beyond; the certificate accounts
 #: for it).
 MAX_SAMPLES = 2_000_000
-#: Fit samples per programmed block, at least one per 4 ``delta``, at most this many:
+#: Fit samples per programmed block, at least one per ``delta``, at most this many:
 FIT_SAMPLES_PER_BLOCK = 8
 MAX_FIT_SAMPLES = 200_000
 #: Least-squares weight of chord samples other than vertices and midpoints.
@@ -106,11 +107,12 @@ REFINE_AIM = 1.0
 #: Rounds of knot insertion, and Lawson reweightings per knot vector.
 MAX_ROUNDS = 14
 LAWSON_STEPS = 6
-#: Range and bisections of the P-spline penalty (relative to the data weight per
-#: control point): the smoothest fit within the aim is kept.
+#: The local P-spline penalties (relative to the data weight per control point): from
+#: ``LAM_MAX`` down by ``LAM_STEP`` where the fit is over its aim, to ``LAM_MIN``.
 LAM_MIN = 1e-9
 LAM_MAX = 1e3
-LAM_BISECTIONS = 10
+LAM_STEP = 10.0
+LAM_ITERATIONS = 16
 #: Initial interior knot spacing: this many programmed blocks (chords) per span.
 BLOCKS_PER_SPAN = 2.0
 #: ... and at least this, mm (knot insertion refines where the fit needs it).
@@ -164,6 +166,7 @@ class JoinedProgram:
     program: Program
     fits: tuple[PathFit, ...]
     source: Program
+    corner_deg: float = 30.0
 
 
 def cutting_runs(program: Program) -> list[tuple[int, int]]:
@@ -252,22 +255,22 @@ def _initial_knots(s0: float, s1: float, spacing_mm: float) -> np.ndarray:
     return np.concatenate([[s0] * 4, inner, [s1] * 4])
 
 
-def _lsq(s: np.ndarray, p: np.ndarray, t: np.ndarray, w: np.ndarray, lam: float = 0.0
-         ) -> BSpline:
-    """Weighted least-squares cubic on knots ``t`` through the end samples; with ``lam`` > 0
-    a P-spline (Eilers & Marx 1996): plus ``lam`` times the squared third differences of the
-    control points (what makes curvature ripple), relative to the data's weight per control
-    point."""
-    if lam <= 0.0:
+def _lsq(s: np.ndarray, p: np.ndarray, t: np.ndarray, w: np.ndarray,
+         lam: np.ndarray | None = None) -> BSpline:
+    """Weighted least-squares cubic on knots ``t`` through the end samples; with ``lam``
+    (one weight per third difference of the control points, relative to the data's
+    weight per control point) a P-spline (Eilers & Marx 1996) whose penalty is the
+    squared third differences: what makes curvature ripple, and the feed it costs
+    under the jerk limit."""
+    if lam is None:
         spl = make_lsq_spline(s, p, t, k=3, w=w)
         c = np.array(spl.c)
     else:
         B = BSpline.design_matrix(s, t, 3)
         n = B.shape[1]
-        W = sparse.diags(w)
         D = sparse.diags([-1.0, 3.0, -3.0, 1.0], [0, 1, 2, 3], shape=(n - 3, n))
         scale = float(w.sum()) / n
-        A = (B.T @ W @ B + lam * scale * (D.T @ D)).tocsc()
+        A = (B.T @ sparse.diags(w) @ B + D.T @ sparse.diags(lam * scale) @ D).tocsc()
         c = spsolve(A, B.T @ (w[:, None] * p))
     c[0], c[-1] = p[0], p[-1]  # clamped: the ends interpolated exactly
     return BSpline(t, c, 3)
@@ -275,22 +278,27 @@ def _lsq(s: np.ndarray, p: np.ndarray, t: np.ndarray, w: np.ndarray, lam: float 
 
 def _smoothest(s: np.ndarray, p: np.ndarray, t: np.ndarray, w: np.ndarray, aim: float
                ) -> BSpline | None:
-    """The P-spline with the largest penalty (bisected in log scale) whose residual at the
-    samples stays within ``aim``; None when even ``LAM_MIN`` does not."""
-    lo, hi = math.log10(LAM_MIN), math.log10(LAM_MAX)
-    found = None
-    spl = _lsq(s, p, t, w, 10.0**lo)
-    if float(np.hypot(*(spl(s) - p).T).max()) > aim:
-        return None
-    found = spl
-    for _ in range(LAM_BISECTIONS):
-        mid = 0.5 * (lo + hi)
-        spl = _lsq(s, p, t, w, 10.0**mid)
-        if float(np.hypot(*(spl(s) - p).T).max()) <= aim:
-            found, lo = spl, mid
-        else:
-            hi = mid
-    return found
+    """The P-spline with the largest local penalties whose residual at the samples stays
+    within ``aim``: every penalty starts at ``LAM_MAX`` and is divided by ``LAM_STEP``
+    where a sample it acts on is over the aim (and next to it), until none is; None when
+    that does not happen within ``LAM_ITERATIONS``."""
+    n = len(t) - 4
+    lam = np.full(n - 3, LAM_MAX)
+    # the control points a sample acts on: i - 3 .. i for the knot span t[i] <= s < t[i+1]
+    span = np.clip(np.searchsorted(t, s, side="right") - 1, 3, n - 1)
+    for _ in range(LAM_ITERATIONS):
+        spl = _lsq(s, p, t, w, lam)
+        r = np.hypot(*(spl(s) - p).T)
+        over = r > aim
+        if not over.any():
+            return spl
+        rows = np.zeros(n - 3 + 6, dtype=bool)
+        for k in range(-6, 4):  # penalty rows touching those control points, and the next
+            idx = np.clip(span[over] + k, 0, n - 4)
+            rows[idx] = True
+        rows = rows[:n - 3]
+        lam[rows] = np.maximum(lam[rows] / LAM_STEP, LAM_MIN)
+    return None
 
 
 def _certify(spl: BSpline, s: np.ndarray, p: np.ndarray) -> tuple[float, np.ndarray]:
@@ -432,7 +440,7 @@ def join_run(segments: list[Segment], delta_mm: float, *, corner_deg: float = CO
     chords = all(seg.kind == "line" for seg in segments)
     block = float(np.median(lengths))
     h_cert = max(delta_mm / SAMPLES_PER_DELTA, L / MAX_SAMPLES)
-    h_fit = max(min(block / FIT_SAMPLES_PER_BLOCK, delta_mm * 4), L / MAX_FIT_SAMPLES)
+    h_fit = max(min(block / FIT_SAMPLES_PER_BLOCK, delta_mm), L / MAX_FIT_SAMPLES)
     p_cert, s_cert, _ = _sample_segments(segments, h_cert)
     p_fit, s_fit, _ = _sample_segments(segments, h_fit)
     w_fit = _chord_weights(s_fit, ends) if chords else np.ones(s_fit.size)
@@ -544,7 +552,7 @@ def join_program(program: Program, target_mm: float, *, path_tolerance_mm: float
         before = new_index.get(r.before_segment, n_runs)
         rapids.append(dataclasses.replace(r, before_segment=before))
     joined = dataclasses.replace(program, segments=tuple(segments), rapids=tuple(rapids))
-    return JoinedProgram(joined, tuple(fits), program)
+    return JoinedProgram(joined, tuple(fits), program, corner_deg)
 
 
 def planned_path(curve: Nurbs, fit: PathFit) -> PlannedPath:
@@ -640,3 +648,48 @@ def twin_error_to_program(curve: Nurbs, profile: object, segments: list[Segment]
     if len(segments) == 1:  # a run of one block is planned on the block itself
         return np.abs(check.contour_error_mm)
     return programmed_distance_mm(actual, np.asarray(sp.u, dtype=float), segments, reach)
+
+
+#: When the user sets no path tolerance, a fitted run is also planned with this share
+#: of ``tolerance - margin`` (a smoother path where the jerk limit, not the contour
+#: error, binds), and the faster ``ok`` plan is kept.
+ALTERNATIVE_SHARE = 0.3
+
+
+def plan_joined(joined: JoinedProgram, index: int, tolerance_mm: float,
+                plan: Callable[[Nurbs, float], SegmentResult], *, chosen: bool = False
+                ) -> SegmentResult:
+    """Plan run ``index`` of ``joined`` within ``tolerance_mm`` minus its path deviation.
+
+    ``plan(curve, tolerance)`` is the planner of one segment
+    (:func:`optimizer.pipeline.optimize_segment` with the program's settings). Unless
+    the path share was ``chosen`` by the user, a fitted run is planned a second time
+    on a fit with ``ALTERNATIVE_SHARE`` of the budget (when that is larger), and the
+    faster of the plans that are ``ok`` is kept: the path share goes to where it buys
+    the most feed (a smoother path, or more room for the dynamic error).
+    """
+    fit = joined.fits[index]
+    curve = joined.program.segments[index].curve
+    best = plan(curve, tolerance_mm - fit.deviation_mm)
+    best = dataclasses.replace(best, tolerance_mm=float(tolerance_mm),
+                               path=planned_path(curve, fit))
+    target = tolerance_mm - best.margin_mm
+    delta2 = ALTERNATIVE_SHARE * target
+    if chosen or fit.exact or delta2 <= fit.delta_mm * 1.2:
+        return best
+    run = list(joined.source.segments[fit.first_segment:fit.stop_segment])
+    curve2, dev2, corners2 = join_run(run, delta2, corner_deg=joined.corner_deg)
+    if dev2 > delta2:
+        return best
+    fit2 = dataclasses.replace(fit, deviation_mm=dev2, delta_mm=delta2, corners_mm=corners2,
+                               n_control_points=curve2.n_control_points)
+    other = plan(curve2, tolerance_mm - dev2)
+    if other.status is ResultStatus.OK and (best.status is not ResultStatus.OK
+                                            or other.cycle_time_s < best.cycle_time_s):
+        stages = dict(other.stages, path_share_tried=[fit.delta_mm, delta2],
+                      cycle_times_tried_s=[best.cycle_time_s, other.cycle_time_s])
+        return dataclasses.replace(other, tolerance_mm=float(tolerance_mm),
+                                   path=planned_path(curve2, fit2), stages=stages)
+    stages = dict(best.stages, path_share_tried=[fit.delta_mm, delta2],
+                  cycle_times_tried_s=[best.cycle_time_s, other.cycle_time_s])
+    return dataclasses.replace(best, stages=stages)

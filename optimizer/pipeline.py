@@ -1646,16 +1646,21 @@ def optimize_program(
                 cap = min(cap, limits.feed_max_mm_s)
             seg_limits = dataclasses.replace(limits, feed_max_mm_s=cap)
         fit = fits[i] if fits else None
-        result = optimize_segment(
-            seg.curve, tolerance_mm - (0.0 if fit is None else fit.deviation_mm), seg_limits,
-            model, margin_mm=margin_mm, time_limit_s=budget, index=i,
-            source_line=seg.source_line, use_nlp=use_nlp,
-        )
-        if fit is not None:
-            from optimizer.chains import planned_path
 
-            result = dataclasses.replace(result, tolerance_mm=float(tolerance_mm),
-                                         path=planned_path(seg.curve, fit))
+        def plan(curve: Any, tol: float, budget: float | None = budget,
+                 seg_limits: MachineLimits = seg_limits, i: int = i,
+                 line: int | None = seg.source_line) -> SegmentResult:
+            return optimize_segment(curve, tol, seg_limits, model, margin_mm=margin_mm,
+                                    time_limit_s=budget, index=i, source_line=line,
+                                    use_nlp=use_nlp)
+
+        if fit is None:
+            result = plan(seg.curve, tolerance_mm)
+        else:
+            from optimizer.chains import plan_joined
+
+            result = plan_joined(joined, i, tolerance_mm, plan,
+                                 chosen=path_tolerance_mm is not None)
         results.append(result)
         if progress is not None:
             progress(1.0 - length_left / max(float(lengths.sum()), 1e-12))
