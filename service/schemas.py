@@ -524,6 +524,7 @@ class JobStatus(BaseModel):
                     "state": "running",
                     "n_items": 10,
                     "items_done": 4,
+                    "progress": 0.4,
                     "attempts": 1,
                     "max_attempts": 3,
                     "created_at": 1765688400.0,
@@ -539,6 +540,8 @@ class JobStatus(BaseModel):
     state: JobStateName
     n_items: int = Field(ge=0)
     items_done: int = Field(ge=0)
+    progress: float = Field(default=0.0, ge=0.0, le=1.0,
+                            description="Fraction of the items done, 0..1.")
     attempts: int = Field(ge=0, description="Claims by a worker (a lost worker costs one).")
     max_attempts: int = Field(ge=1)
     created_at: float = Field(description="Unix time, s.")

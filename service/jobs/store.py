@@ -154,6 +154,13 @@ class JobRecord:
     result: dict[str, Any] | None
     error: str | None
 
+    @property
+    def progress(self) -> float:
+        """Fraction of the job's items done, 0..1 (1 once it finished)."""
+        if self.finished_s is not None or self.n_items == 0:
+            return 1.0
+        return min(1.0, self.items_done / self.n_items)
+
     @classmethod
     def _from_row(cls, row: _JobRow) -> JobRecord:
         return cls(

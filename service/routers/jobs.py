@@ -30,6 +30,7 @@ def job_status(record: JobRecord, store: JobStore | None = None) -> JobStatus:
         "state": record.state.value,
         "n_items": record.n_items,
         "items_done": record.items_done,
+        "progress": record.progress,
         "attempts": record.attempts,
         "max_attempts": record.max_attempts,
         "created_at": record.created_s,

@@ -167,6 +167,7 @@ def test_job_lifecycle_and_idempotency(client: TestClient, gcode_items) -> None:
     assert same.status_code == 200 and same.json()["id"] == job["id"]
     status = wait_done(client, job["id"])
     assert status["state"] == "succeeded" and status["n_ok"] == 3 and status["items_done"] == 3
+    assert status["progress"] == 1.0
     assert [item["status"] for item in status["items"]] == ["ok"] * 3
     result = client.get(f"/v1/jobs/{job['id']}/result").json()
     assert result["n_items"] == 3 and result["items"][0]["result"]["n_segments"] == 6
