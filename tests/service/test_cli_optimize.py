@@ -172,3 +172,53 @@ def test_programmed_feed_caps_each_segment_at_its_f_word(tmp_path):
     assert seg["limits"]["feed_max_mm_s"] == pytest.approx(10.0)
     _usage_error(["optimize", path, "--tolerance", "0.05", "--out", out, "--programmed-feed",
                   "--max-motion", "1"], "--max-motion")  # 31.6 mm at 10 mm/s: 3.2 s
+
+
+#: A slot of lines and tangent G3 arcs, cut after a plunge, retracted after.
+SLOT = """G21 G90 G17
+G0 Z5
+G0 X-20 Y-10
+G1 Z-1 F300
+F3000
+G1 X20 Y-10
+G3 X20 Y10 I0 J10
+G1 X-20 Y10
+G3 X-20 Y-10 I0 J-10
+G0 Z5
+M2
+"""
+
+
+def test_a_cutting_run_is_one_path_and_simulate_measures_the_program_as_written(tmp_path):
+    """optimize joins the run (one result segment standing for the 4 blocks, with the budget
+    split), simulate runs the planned path on the twin and measures the distance to the
+    lines and arcs as written; predict leaves no file it was not asked for; --no-join
+    plans the blocks from rest."""
+    src = tmp_path / "slot.ngc"
+    src.write_text(SLOT)
+    out = tmp_path / "r.json"
+    result = _run(["optimize", src, "--tolerance", "0.05", "--out", out])
+    assert result.exit_code == 0, result.output
+    summary = json.loads(result.stdout)
+    assert summary["n_segments"] == 1 and "segments" not in summary
+    assert summary["path_deviation_mm"] > 0
+    assert summary["max_budget_used_mm"] <= 0.05
+    seg = json.loads(out.read_text())["segments"][0]
+    assert seg["path"]["source_segments"] == [0, 4]
+    sim = _run(["simulate", src, "--profile", out])
+    assert sim.exit_code == 0, sim.output
+    twin = json.loads(sim.stdout)
+    assert 0 < twin["max_contour_error_mm"] <= 0.05
+    assert "max_contour_error_to_planned_path_mm" in twin
+    before = set(tmp_path.iterdir())
+    pred = _run(["predict", src, "--profile", out])
+    assert pred.exit_code == 0, pred.output
+    assert json.loads(pred.stdout)["out"] is None and set(tmp_path.iterdir()) == before
+    blocks = _run(["optimize", src, "--tolerance", "0.05", "--out", out, "--no-join"])
+    assert blocks.exit_code == 0, blocks.output
+    assert json.loads(blocks.stdout)["n_segments"] == 4
+    assert json.loads(blocks.stdout)["cycle_time_s"] > summary["cycle_time_s"]
+    _usage_error(["optimize", src, "--tolerance", "0.05", "--out", out, "--no-join",
+                  "--path-tolerance", "0.01"], "--path-tolerance goes with --join")
+    _usage_error(["optimize", src, "--tolerance", "0.05", "--out", out,
+                  "--path-tolerance", "0.05"], "path tolerance must be")
