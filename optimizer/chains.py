@@ -138,6 +138,9 @@ class PathFit:
         Of the planned path.
     exact : bool
         True when the run is one source segment, kept as it is.
+    minimax : bool
+        The fit weighted towards the minimax deviation (chord vertices and
+        midpoints, Lawson's reweighting) rather than plain least squares.
     """
 
     first_segment: int
@@ -147,6 +150,7 @@ class PathFit:
     corners_mm: tuple[float, ...] = ()
     n_control_points: int = 0
     exact: bool = False
+    minimax: bool = False
 
     def to_dict(self) -> dict[str, object]:
         return {
@@ -330,7 +334,8 @@ def _bad_spans(t: np.ndarray, s: np.ndarray, bad_samples: np.ndarray, min_width:
 
 
 def fit_piece(s_fit: np.ndarray, p_fit: np.ndarray, w_fit: np.ndarray, s_cert: np.ndarray,
-              p_cert: np.ndarray, delta_mm: float, *, spacing_mm: float
+              p_cert: np.ndarray, delta_mm: float, *, spacing_mm: float,
+              lawson_steps: int = LAWSON_STEPS
               ) -> tuple[BSpline, float]:
     """Cubic C2 B-spline within ``delta_mm`` of a programmed path.
 
@@ -363,7 +368,7 @@ def fit_piece(s_fit: np.ndarray, p_fit: np.ndarray, w_fit: np.ndarray, s_cert: n
     best: tuple[BSpline, float] | None = None
     for _ in range(MAX_ROUNDS):
         w = w_fit.copy()
-        for _step in range(LAWSON_STEPS):
+        for _step in range(max(1, lawson_steps)):
             spl = _lsq(s_fit, p_fit, t, w)
             r = np.hypot(*(spl(s_fit) - p_fit).T)
             rmax = float(r.max())
@@ -427,7 +432,8 @@ def _chord_weights(s: np.ndarray, ends: np.ndarray) -> np.ndarray:
     return w
 
 
-def join_run(segments: list[Segment], delta_mm: float, *, corner_deg: float = CORNER_DEG
+def join_run(segments: list[Segment], delta_mm: float, *, corner_deg: float = CORNER_DEG,
+             minimax: bool = True
              ) -> tuple[Nurbs, float, tuple[float, ...]]:
     """The planned path of one cutting run: one C2 cubic between corners, C0 at corners.
 
@@ -443,7 +449,8 @@ def join_run(segments: list[Segment], delta_mm: float, *, corner_deg: float = CO
     h_fit = max(min(block / FIT_SAMPLES_PER_BLOCK, delta_mm), L / MAX_FIT_SAMPLES)
     p_cert, s_cert, _ = _sample_segments(segments, h_cert)
     p_fit, s_fit, _ = _sample_segments(segments, h_fit)
-    w_fit = _chord_weights(s_fit, ends) if chords else np.ones(s_fit.size)
+    minimax = minimax and chords
+    w_fit = _chord_weights(s_fit, ends) if minimax else np.ones(s_fit.size)
     corners = []
     for k in range(1, len(segments)):
         if _turn_deg(segments[k - 1].curve, segments[k].curve) > corner_deg:
@@ -471,7 +478,8 @@ def join_run(segments: list[Segment], delta_mm: float, *, corner_deg: float = CO
             spl = BSpline(np.r_[[sc[0]] * 4, [sc[-1]] * 4], c, 3)
             dev = _certify(spl, sc, pc)[0]
         else:
-            spl, dev = fit_piece(sf, pf, wf, sc, pc, delta_mm, spacing_mm=spacing)
+            spl, dev = fit_piece(sf, pf, wf, sc, pc, delta_mm, spacing_mm=spacing,
+                                 lawson_steps=LAWSON_STEPS if minimax else 1)
         pieces.append(spl)
         worst = max(worst, dev)
     return _as_nurbs(pieces), worst, tuple(corners)
@@ -529,7 +537,13 @@ def join_program(program: Program, target_mm: float, *, path_tolerance_mm: float
                 delta = default_path_tolerance_mm(target_mm, sag)
             else:
                 delta = float(path_tolerance_mm)
-            curve, dev, corners = join_run(run, delta, corner_deg=corner_deg)
+            # plain least squares first (the smoother fit), the minimax fit where it cannot
+            # reach the share (a share near half the chords' sagitta)
+            curve, dev, corners = join_run(run, delta, corner_deg=corner_deg, minimax=False)
+            minimax = False
+            if dev > delta * (1 + 1e-9) and all(seg.kind == "line" for seg in run):
+                curve, dev, corners = join_run(run, delta, corner_deg=corner_deg)
+                minimax = True
             if dev > delta * (1 + 1e-9):
                 raise ToolpathError(
                     f"cutting run of segments {first}..{stop - 1} cannot be fitted within the "
@@ -540,7 +554,8 @@ def join_program(program: Program, target_mm: float, *, path_tolerance_mm: float
             segments.append(Segment(curve, kind="nurbs",
                                     feed_mm_min=min(feeds) if feeds else None,
                                     source_line=run[0].source_line))
-            fits.append(PathFit(first, stop, dev, delta, corners, curve.n_control_points))
+            fits.append(PathFit(first, stop, dev, delta, corners, curve.n_control_points,
+                                minimax=minimax))
             logger.info("run %d..%d: %d blocks -> %d control points, deviation %.4g mm "
                         "(share %.4g), %d corners", first, stop - 1, stop - first,
                         curve.n_control_points, dev, delta, len(corners))
@@ -663,33 +678,45 @@ def plan_joined(joined: JoinedProgram, index: int, tolerance_mm: float,
 
     ``plan(curve, tolerance)`` is the planner of one segment
     (:func:`optimizer.pipeline.optimize_segment` with the program's settings). Unless
-    the path share was ``chosen`` by the user, a fitted run is planned a second time
-    on a fit with ``ALTERNATIVE_SHARE`` of the budget (when that is larger), and the
-    faster of the plans that are ``ok`` is kept: the path share goes to where it buys
-    the most feed (a smoother path, or more room for the dynamic error).
+    the path share was ``chosen`` by the user, a fitted run is planned again on other
+    fits, and the fastest of the plans that are ``ok`` is kept, so that the share goes
+    where it buys the most feed: a chord chain fitted by plain least squares is also
+    tried with the minimax fit at the same share (closer to the chords: more room for
+    the dynamic error), and every run with a plain fit at ``ALTERNATIVE_SHARE`` of the
+    budget (smoother: more feed where the jerk limit binds). ``stages`` records the
+    shares and cycle times tried.
     """
     fit = joined.fits[index]
     curve = joined.program.segments[index].curve
     best = plan(curve, tolerance_mm - fit.deviation_mm)
     best = dataclasses.replace(best, tolerance_mm=float(tolerance_mm),
                                path=planned_path(curve, fit))
-    target = tolerance_mm - best.margin_mm
-    delta2 = ALTERNATIVE_SHARE * target
-    if chosen or fit.exact or delta2 <= fit.delta_mm * 1.2:
+    if chosen or fit.exact:
         return best
     run = list(joined.source.segments[fit.first_segment:fit.stop_segment])
-    curve2, dev2, corners2 = join_run(run, delta2, corner_deg=joined.corner_deg)
-    if dev2 > delta2:
-        return best
-    fit2 = dataclasses.replace(fit, deviation_mm=dev2, delta_mm=delta2, corners_mm=corners2,
-                               n_control_points=curve2.n_control_points)
-    other = plan(curve2, tolerance_mm - dev2)
-    if other.status is ResultStatus.OK and (best.status is not ResultStatus.OK
-                                            or other.cycle_time_s < best.cycle_time_s):
-        stages = dict(other.stages, path_share_tried=[fit.delta_mm, delta2],
-                      cycle_times_tried_s=[best.cycle_time_s, other.cycle_time_s])
-        return dataclasses.replace(other, tolerance_mm=float(tolerance_mm),
-                                   path=planned_path(curve2, fit2), stages=stages)
-    stages = dict(best.stages, path_share_tried=[fit.delta_mm, delta2],
-                  cycle_times_tried_s=[best.cycle_time_s, other.cycle_time_s])
+    target = tolerance_mm - best.margin_mm
+    chords = all(seg.kind == "line" for seg in run)
+    others = []
+    if chords and not fit.minimax:
+        others.append((fit.delta_mm, True))
+    if ALTERNATIVE_SHARE * target > fit.delta_mm * 1.2:
+        others.append((ALTERNATIVE_SHARE * target, False))
+    tried = [(fit.delta_mm, fit.minimax, best.cycle_time_s, best.status.value)]
+    for delta, minimax in others:
+        curve2, dev2, corners2 = join_run(run, delta, corner_deg=joined.corner_deg,
+                                          minimax=minimax)
+        if dev2 > delta * (1 + 1e-9):
+            continue
+        other = plan(curve2, tolerance_mm - dev2)
+        tried.append((delta, minimax, other.cycle_time_s, other.status.value))
+        if other.status is ResultStatus.OK and (best.status is not ResultStatus.OK
+                                                or other.cycle_time_s < best.cycle_time_s):
+            fit2 = dataclasses.replace(fit, deviation_mm=dev2, delta_mm=delta,
+                                       corners_mm=corners2, minimax=minimax,
+                                       n_control_points=curve2.n_control_points)
+            best = dataclasses.replace(other, tolerance_mm=float(tolerance_mm),
+                                       path=planned_path(curve2, fit2))
+    stages = dict(best.stages, paths_tried=[
+        {"path_tolerance_mm": d, "minimax": m, "cycle_time_s": t, "status": s}
+        for d, m, t, s in tried])
     return dataclasses.replace(best, stages=stages)
