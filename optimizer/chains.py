@@ -58,6 +58,7 @@ from scipy.sparse.linalg import spsolve
 
 from optimizer.errors import ToolpathError
 from optimizer.nurbs import Nurbs
+from optimizer.profile import TimedProfile
 from optimizer.program import Program, RapidMove, Segment
 from optimizer.result import PlannedPath, ResultStatus, SegmentResult
 
@@ -644,7 +645,7 @@ def source_segments_of(result: object, program: Program) -> list[tuple[int, int]
     return out
 
 
-def twin_error_to_program(curve: Nurbs, profile: object, segments: list[Segment],
+def twin_error_to_program(curve: Nurbs, profile: TimedProfile, segments: list[Segment],
                           machine: object = None, *, seed: int = 0) -> np.ndarray:
     """Run ``profile`` along ``curve`` on the twin; |distance| of every measured position
     to the program ``segments`` as written (near its reference), mm, shape (N,).
@@ -661,7 +662,7 @@ def twin_error_to_program(curve: Nurbs, profile: object, segments: list[Segment]
     e = check.following_error_mm
     reach = BRANCH_REACH * np.hypot(e[:, 0], e[:, 1]) + BRANCH_REACH_MM
     if len(segments) == 1:  # a run of one block is planned on the block itself
-        return np.abs(check.contour_error_mm)
+        return np.asarray(np.abs(check.contour_error_mm), dtype=float)
     return programmed_distance_mm(actual, np.asarray(sp.u, dtype=float), segments, reach)
 
 

@@ -158,7 +158,8 @@ def _piece_minutes(curve: Any, profile: TimedProfile, chord_tolerance_mm: float,
     keep = np.concatenate([[True], np.diff(s) > 0])
     t_b = np.interp(breaks, s[keep], profile.t_s[keep])
     t_b[-1] = max(t_b[-1], profile.duration_s)
-    return np.maximum(np.diff(t_b), 1e-9) / 60.0
+    minutes: np.ndarray = np.maximum(np.diff(t_b), 1e-9) / 60.0
+    return minutes
 
 
 def gcode_lines(

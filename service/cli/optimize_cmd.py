@@ -194,7 +194,8 @@ def optimize(
 
         plot.mkdir(parents=True, exist_ok=True)
         summary["plot"] = str(plot_optimization(
-            program=program, result=result, limits=limits, out_dir=plot,
+            program=_planned_program(program, result), result=result, limits=limits,
+            out_dir=plot,
             name=f"{Path(path).stem}_{tolerance:g}mm.png", machine=params))
     bad = [s for s in data["segments"] if s["status"] != "ok"]
     summary["segments_not_ok"] = [
@@ -207,6 +208,18 @@ def optimize(
         typer.echo(f"error: result status {reason}; the result is in {out}{export_note}",
                    err=True)
         raise typer.Exit(code=1)
+
+
+def _planned_program(program: Any, result: Any) -> Any:
+    """The program the result's profiles run along: a joined result's planned paths (the
+    figure's twin error is then to the planned path; ``simulate`` measures the program as
+    written)."""
+    from optimizer.program import Program, Segment
+
+    if all(s.path is None for s in result.segments):
+        return program
+    return Program(tuple(Segment(s.path.curve, source_line=s.source_line)
+                         for s in result.segments), source=program.source)
 
 
 #: Segments that are not ok listed in the printed summary (the rest: a count; every

@@ -197,10 +197,12 @@ def test_a_cutting_run_is_one_path_and_simulate_measures_the_program_as_written(
     src = tmp_path / "slot.ngc"
     src.write_text(SLOT)
     out = tmp_path / "r.json"
-    result = _run(["optimize", src, "--tolerance", "0.05", "--out", out])
+    result = _run(["optimize", src, "--tolerance", "0.05", "--out", out,
+                   "--plot", tmp_path / "plots"])
     assert result.exit_code == 0, result.output
     summary = json.loads(result.stdout)
     assert summary["n_segments"] == 1 and "segments" not in summary
+    assert Path(summary["plot"]).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert summary["path_deviation_mm"] > 0
     assert summary["max_budget_used_mm"] <= 0.05
     seg = json.loads(out.read_text())["segments"][0]
@@ -210,10 +212,10 @@ def test_a_cutting_run_is_one_path_and_simulate_measures_the_program_as_written(
     twin = json.loads(sim.stdout)
     assert 0 < twin["max_contour_error_mm"] <= 0.05
     assert "max_contour_error_to_planned_path_mm" in twin
-    before = set(tmp_path.iterdir())
+    before = set(tmp_path.rglob("*"))
     pred = _run(["predict", src, "--profile", out])
     assert pred.exit_code == 0, pred.output
-    assert json.loads(pred.stdout)["out"] is None and set(tmp_path.iterdir()) == before
+    assert json.loads(pred.stdout)["out"] is None and set(tmp_path.rglob("*")) == before
     blocks = _run(["optimize", src, "--tolerance", "0.05", "--out", out, "--no-join"])
     assert blocks.exit_code == 0, blocks.output
     assert json.loads(blocks.stdout)["n_segments"] == 4

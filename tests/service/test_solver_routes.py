@@ -172,9 +172,10 @@ def test_optimize_job_with_csv_and_gcode_exports(client: TestClient) -> None:
     csv = client.get(f"/v1/jobs/{job['id']}/result", params={"format": "csv", "item": 0})
     assert csv.status_code == 200 and csv.headers["content-type"].startswith("text/csv")
     rows = csv.text.strip().splitlines()
-    assert rows[0] == "segment,t_s,time_s,x_mm,y_mm,feed_mm_s,predicted_contour_mm" and len(rows) - 1 == len(profile["s_mm"])
+    assert rows[0] == "segment,t_s,time_s,x_mm,y_mm,z_mm,feed_mm_s,predicted_contour_mm"
+    assert len(rows) - 1 == len(profile["s_mm"])
     last = [float(v) for v in rows[-1].split(",")]
-    assert last[2] == pytest.approx(40.0, abs=1e-6) and last[3] == pytest.approx(30.0, abs=1e-6)
+    assert last[3] == pytest.approx(40.0, abs=1e-6) and last[4] == pytest.approx(30.0, abs=1e-6)
     gcode = client.get(f"/v1/jobs/{job['id']}/result", params={"format": "gcode", "item": 0})
     assert gcode.status_code == 200 and "G1 X40.00000 Y30.00000 F" in gcode.text
     assert gcode.text.rstrip().endswith("M2")

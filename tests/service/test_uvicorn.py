@@ -74,11 +74,11 @@ def test_cli_optimize_job_and_csv_export(server: str, tmp_path: Path) -> None:
                                "--url", server)
     assert exported.exit_code == 0, exported.stderr
     rows = out.read_text().strip().splitlines()
-    assert rows[0] == "segment,t_s,time_s,x_mm,y_mm,feed_mm_s,predicted_contour_mm"
+    assert rows[0] == "segment,t_s,time_s,x_mm,y_mm,z_mm,feed_mm_s,predicted_contour_mm"
     first, last = rows[1].split(","), rows[-1].split(",")
-    assert float(first[2]) == pytest.approx(10.0, abs=1e-6)
-    assert float(last[2]) == pytest.approx(70.0, abs=1e-6)
-    assert float(last[3]) == pytest.approx(10.0, abs=1e-6)
+    assert float(first[3]) == pytest.approx(10.0, abs=1e-6)
+    assert float(last[3]) == pytest.approx(70.0, abs=1e-6)
+    assert float(last[4]) == pytest.approx(10.0, abs=1e-6)
 
 
 def test_cli_reports_an_unreachable_service() -> None:
