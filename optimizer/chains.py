@@ -567,7 +567,18 @@ def join_program(program: Program, target_mm: float, *, path_tolerance_mm: float
     for r in program.rapids:
         before = new_index.get(r.before_segment, n_runs)
         rapids.append(dataclasses.replace(r, before_segment=before))
-    joined = dataclasses.replace(program, segments=tuple(segments), rapids=tuple(rapids))
+    starts = {first for first, _ in runs}
+    words = []
+    for w in program.words:
+        if w.before_segment < program.n_segments and w.before_segment not in starts:
+            raise ToolpathError(
+                f"{w.text} between two blocks of a cutting run cannot be kept in place "
+                "when the run is planned as one path: plan it block by block (--no-join) or "
+                "move the words to before the run", file=program.source, line=w.source_line)
+        words.append(dataclasses.replace(w, before_segment=new_index.get(w.before_segment,
+                                                                        n_runs)))
+    joined = dataclasses.replace(program, segments=tuple(segments), rapids=tuple(rapids),
+                                 words=tuple(words))
     return JoinedProgram(joined, tuple(fits), program, corner_deg)
 
 

@@ -22,10 +22,10 @@
   command line (``contourfeed optimize --format csv|gcode``) and the service
   (``GET /v1/jobs/{id}/result?format=csv|gcode``) write. Given the program,
   the G-code reproduces its non-cutting moves (:attr:`Program.rapids`: ``G0``
-  rapids and ``G1`` Z moves with their own ``F``) in order between the
-  optimized cutting segments; what the readers do not keep (M, S, T words:
-  spindle, coolant, tool changes; dwells, work and tool offsets) is named in
-  the header. A result whose status is not ``ok`` gets a warning header in
+  rapids and ``G1`` Z moves with their own ``F``) and its M, S and T words
+  (spindle, coolant, tool changes: :attr:`Program.words`) in order between the
+  optimized cutting segments; what the readers do not keep (dwells, work and
+  tool offsets) is named in the header. A result whose status is not ``ok`` gets a warning header in
   both exports (:func:`not_ok_reason`).
 """
 
@@ -41,7 +41,7 @@ import numpy as np
 from optimizer.profile import TimedProfile, axis_setpoints
 
 if TYPE_CHECKING:
-    from optimizer.program import Program, RapidMove
+    from optimizer.program import MachineWord, Program, RapidMove
 
 __all__ = [
     "export_csv",
@@ -387,9 +387,10 @@ def export_gcode(result: Any, program: Program | None = None, *,
     else:
         name = str(program.source or "the toolpath").replace("(", "[").replace(")", "]")
         lines.append(f"(non-cutting moves of {name} kept: "
-                     f"{len(program.rapids)} G0 rapids and G1 Z moves; not reproduced: "
-                     "M, S and T words - spindle, coolant, tool changes -, dwells, work "
-                     "and tool length offsets: add them before running)")
+                     f"{len(program.rapids)} G0 rapids and G1 Z moves, and its "
+                     f"{len(program.words)} lines of M, S and T words - spindle, coolant, "
+                     "tool changes - in place; not reproduced: dwells, work and tool "
+                     "length offsets: add them before running)")
     lines.append(f"(set path blending to G64 P{chord_tolerance_mm:g} or tighter: the G1 pieces "
                  "are the planned path within that; wider blending cuts into the contour "
                  "budget and changes the timing)")
@@ -404,7 +405,9 @@ def export_gcode(result: Any, program: Program | None = None, *,
             timed = TimedProfile.from_dict(prof, source=f"segments[{i}].profile", strict=False)
             ends, feeds = _cut_pieces(curve, timed, chord_tolerance_mm, max_piece_mm)
             lines.extend(writer.moves_before(program.rapids_before(first), first=i == 0,
-                                             start=(float(ends[0, 0]), float(ends[0, 1]))))
+                                             start=(float(ends[0, 0]), float(ends[0, 1])),
+                                             words=program.words_before(first),
+                                             rapid_offset=_rapids_until(program, first)))
             lines.append(f"(cutting run {i}: segments {first}..{planned[i].source_segments[1] - 1}"
                          f" as one path, {len(ends) - 1} pieces, "
                          f"{float(seg.get('cycle_time_s', timed.duration_s)):.4f} s)")
@@ -429,7 +432,9 @@ def export_gcode(result: Any, program: Program | None = None, *,
             timed = TimedProfile.from_dict(prof, source=f"segments[{i}].profile", strict=False)
             ends, feeds = _cut_pieces(curve, timed, chord_tolerance_mm, max_piece_mm)
             lines.extend(writer.moves_before(program.rapids_before(i), first=i == 0,
-                                             start=(float(ends[0, 0]), float(ends[0, 1]))))
+                                             start=(float(ends[0, 0]), float(ends[0, 1])),
+                                             words=program.words_before(i),
+                                             rapid_offset=_rapids_until(program, i)))
             lines.append(f"(segment {seg.get('index', i)}: {len(ends) - 1} pieces, "
                          f"{float(seg.get('cycle_time_s', timed.duration_s)):.4f} s)")
             start = writer.move("G0", (float(ends[0, 0]), float(ends[0, 1]), None))
@@ -448,10 +453,17 @@ def export_gcode(result: Any, program: Program | None = None, *,
                 lines.append(writer.move("G1", (float(p[0]), float(p[1]), None),
                                          feed_mm_min=f, always=True))
     if program is not None:
-        lines.extend(writer.moves_before(program.rapids_before(program.n_segments), first=False,
-                                         start=None))
+        end = program.n_segments
+        lines.extend(writer.moves_before(program.rapids_before(end), first=False, start=None,
+                                         words=program.words_before(end),
+                                         rapid_offset=_rapids_until(program, end)))
     lines.append("M2")
     return "\n".join(line for line in lines if line) + "\n"
+
+
+def _rapids_until(program: Program, index: int) -> int:
+    """How many of the program's non-cutting moves precede the gap before segment ``index``."""
+    return sum(1 for r in program.rapids if r.before_segment < index)
 
 
 class _GcodeWriter:
@@ -496,14 +508,20 @@ class _GcodeWriter:
         return self.move(code, end, feed_mm_min=feed, changed=changed)
 
     def moves_before(self, rapids: tuple[RapidMove, ...], *, first: bool,
-                     start: tuple[float, float] | None) -> list[str]:
-        """The lines of ``rapids``; before the first cut, a ``G0`` to ``start`` if the
-        program never set X/Y, placed after the move to the highest Z (a safe height)."""
-        lines = [self.rapid(r) for r in rapids]
+                     start: tuple[float, float] | None,
+                     words: tuple[MachineWord, ...] = (), rapid_offset: int = 0) -> list[str]:
+        """The lines of ``rapids``, with the source's machine ``words`` in their places
+        (``rapid_offset``: how many of the program's rapids precede these); before the
+        first cut, a ``G0`` to ``start`` if the program never set X/Y, placed after the
+        move to the highest Z (a safe height)."""
+        keyed = [((k, 1), self.rapid(r)) for k, r in enumerate(rapids)]
+        keyed += [((w.after_rapids - rapid_offset, 0), w.text) for w in words]
         if first and start is not None and None in self.pos[:2]:
             zs = [r.end[2] if len(r.end) > 2 else 0.0 for r in rapids]
             at = int(np.argmax(zs)) + 1 if zs else 0
             xy = self.move("G0", (*start, None), changed=(True, True, False))
-            lines.insert(at, f"{xy} (start of the first cut: the toolpath does not say where "
-                         "the tool is before it)")
+            keyed.append(((at, -1), f"{xy} (start of the first cut: the toolpath does not say "
+                          "where the tool is before it)"))
+        keyed.sort(key=lambda item: item[0])  # stable: words in their order
+        lines = [text for _, text in keyed]
         return lines

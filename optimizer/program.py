@@ -22,7 +22,7 @@ from optimizer.errors import ToolpathError
 if TYPE_CHECKING:
     from optimizer.nurbs import Nurbs
 
-__all__ = ["Program", "RapidMove", "Segment", "SEGMENT_KINDS", "MOVE_KINDS"]
+__all__ = ["MachineWord", "Program", "RapidMove", "Segment", "SEGMENT_KINDS", "MOVE_KINDS"]
 
 #: What a cutting segment was in its source file.
 SEGMENT_KINDS = ("nurbs", "line", "arc")
@@ -126,6 +126,32 @@ class RapidMove:
 
 
 @dataclass(frozen=True)
+class MachineWord:
+    """Spindle, tool and other machine words of the source (``M3 S12000``, ``T2 M6``), kept
+    so an export can write them back in place.
+
+    Parameters
+    ----------
+    text : str
+        The words as the export writes them (``"S12000 M3"``), in LinuxCNC's order of
+        execution on a line (S, T, M).
+    source_line : int or None
+        1-based line of the source.
+    before_segment : int
+        Index of the cutting segment the words precede (``len(segments)``: after the
+        last cut).
+    after_rapids : int
+        How many of :attr:`Program.rapids` precede the words.
+    """
+
+    text: str
+    source_line: int | None
+    _: KW_ONLY
+    before_segment: int = 0
+    after_rapids: int = 0
+
+
+@dataclass(frozen=True)
 class Program:
     """An ordered toolpath: cutting segments plus the moves between them.
 
@@ -140,16 +166,20 @@ class Program:
         Always ``"mm"``: readers convert inches on the way in.
     source : str or None
         File name (or ``"<request>"``) the program was read from.
+    words : tuple of MachineWord
+        M, S and T words of the source in order (G-code only).
     """
 
     segments: tuple[Segment, ...]
     rapids: tuple[RapidMove, ...] = ()
     units: str = "mm"
     source: str | None = None
+    words: tuple[MachineWord, ...] = ()
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "segments", tuple(self.segments))
         object.__setattr__(self, "rapids", tuple(self.rapids))
+        object.__setattr__(self, "words", tuple(self.words))
         if self.units != "mm":
             raise ToolpathError(
                 f"a Program is always in mm, got units {self.units!r}",
@@ -170,6 +200,10 @@ class Program:
     def n_segments(self) -> int:
         """Number of cutting segments."""
         return len(self.segments)
+
+    def words_before(self, index: int) -> tuple[MachineWord, ...]:
+        """The machine words between segment ``index - 1`` and segment ``index``."""
+        return tuple(w for w in self.words if w.before_segment == index)
 
     def rapids_before(self, index: int) -> tuple[RapidMove, ...]:
         """The non-cutting moves between segment ``index - 1`` and segment ``index``."""

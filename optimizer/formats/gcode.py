@@ -55,7 +55,7 @@ from optimizer.formats.bounds import (
     zero_length_problem,
 )
 from optimizer.nurbs import Nurbs
-from optimizer.program import Program, RapidMove, Segment
+from optimizer.program import MachineWord, Program, RapidMove, Segment
 
 __all__ = ["read_gcode", "linuxcnc_g5_knots"]
 
@@ -486,6 +486,7 @@ class _Interpreter:
         self.stale: tuple[tuple[float, float], int] | None = None
         self.segments: list[Segment] = []
         self.rapids: list[RapidMove] = []
+        self.words: list[MachineWord] = []
         self.ended = False
 
     # -- errors
@@ -533,7 +534,8 @@ class _Interpreter:
             raise ToolpathError(
                 "no cutting moves (G1/G2/G3/G5.2/G6.2 in the XY plane) found", file=self.name
             )
-        return Program(tuple(self.segments), tuple(self.rapids), "mm", self.name)
+        return Program(tuple(self.segments), tuple(self.rapids), "mm", self.name,
+                       tuple(self.words))
 
     # -- one line
     def execute(self, b: _Block) -> None:
@@ -584,6 +586,7 @@ class _Interpreter:
                 self.absolute = _DISTANCE[c]
             elif c in _ARC_DISTANCE:
                 self.arc_absolute = _ARC_DISTANCE[c]
+        self.note_machine_words(b)
         uses_pq = any(c in (40, 640) for c in b.gcodes)
         motion = _MOTION[motion_codes[0]] if motion_codes else None
         self.motion_step(b, motion, uses_pq)
@@ -687,6 +690,18 @@ class _Interpreter:
         if spread:
             i, message = spread
             self.fail(f"NURBS block: {message}", line=lines[i], field=letter)
+
+    def note_machine_words(self, b: _Block) -> None:
+        """Keep the line's S, T and M words (program ends aside) for the exports; LinuxCNC
+        runs them before the line's motion."""
+        words = [f"S{b.words['S']:g}"] if "S" in b.words else []
+        if "T" in b.words:
+            words.append(f"T{b.words['T']:g}")
+        words += [f"M{m}" for m in b.mcodes if m not in _PROGRAM_END]
+        if words:
+            self.words.append(MachineWord(" ".join(words), self.line,
+                                          before_segment=len(self.segments),
+                                          after_rapids=len(self.rapids)))
 
     def need_feed(self, what: str) -> float:
         if self.inverse_time:

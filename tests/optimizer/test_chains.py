@@ -150,3 +150,23 @@ def test_export_of_a_joined_result_rereads_as_the_planned_path_and_feed(tmp_path
         else:  # F: the plan's mean feed over the piece, 3 decimals
             np.testing.assert_allclose(feeds, (s_end - s0) / np.diff(t) * 60.0, rtol=2e-4,
                                        atol=1e-3)
+
+
+def test_spindle_and_tool_words_stay_in_place_or_a_joined_run_is_refused(tmp_path):
+    from optimizer.export import export_gcode
+    from optimizer.pipeline import optimize_program
+
+    text = ("G21 G90 G17\nT2 M6\nG0 Z5\nG0 X0 Y0\nS12000 M3\nG1 Z-1 F300\nG1 X10 Y0 F3000\n"
+            "G1 X20 Y1\nG1 X30 Y3\nG0 Z5\nM5\nM2\n")
+    program = read_gcode(text)
+    assert [(w.text, w.before_segment) for w in program.words] == [
+        ("T2 M6", 0), ("S12000 M3", 0), ("M5", 3)]
+    result = optimize_program(program, 0.1, join=True)
+    lines = [ln for ln in export_gcode(result, program).splitlines() if not ln.startswith("(")]
+    moves = [ln.split(" (")[0] for ln in lines]
+    assert moves[1:6] == ["T2 M6", "G0 Z5.00000", "G0 X0.00000 Y0.00000", "S12000 M3",
+                          "G1 Z-1.00000 F300.000"]
+    assert moves[-3:] == ["G0 Z5.00000", "M5", "M2"]
+    mid_run = text.replace("G1 X20 Y1\n", "G1 X20 Y1\nS8000\n")
+    with pytest.raises(ToolpathError, match="S8000 between two blocks of a cutting run"):
+        join_program(read_gcode(mid_run), 0.05)

@@ -168,7 +168,7 @@ def test_gcode_of_a_program_keeps_its_retracts_plunges_and_rapids(tmp_path):
         first[r.before_segment] for r in program.rapids]
     lines = text.splitlines()
     assert "G0 Z10.00000" in lines and "G1 Z-1.00000 F100.000" in lines
-    assert "G1 Z1.00000 F300.000" in lines and lines[-2:] == ["G0 Z15.00000", "M2"]
+    assert "G1 Z1.00000 F300.000" in lines and lines[-3:] == ["G0 Z15.00000", "M5", "M2"]
     assert lines.index("G1 Z-2.00000 F150.000") < next(
         k for k, line in enumerate(lines) if line.startswith("(segment 2"))
     header = " ".join(line for line in lines if line.startswith("("))

@@ -72,7 +72,8 @@ def test_gcode_export_keeps_the_z_moves_and_is_the_services(two_cuts, tmp_path):
     for line in ("G0 Z10.00000", "G1 Z-1.00000 F100.000", "G1 Z1.00000 F300.000",
                  "G1 Z-2.00000 F150.000", "G0 Z15.00000"):
         assert line in text.splitlines()
-    assert "not reproduced: M, S and T words" in text
+    assert "M, S and T words - spindle, coolant, tool changes - in place" in text
+    assert text.splitlines()[-3:] == ["G0 Z15.00000", "M5", "M2"]  # the source's M5 in place
     request = {"toolpath": {"format": "gcode", "text": TWO_CUTS, "name": two_cuts.name}}
     data = json.loads(out.read_text())
     assert engine.export_result(request, data, "gcode") == text
