@@ -48,6 +48,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -142,6 +143,8 @@ class PathFit:
     minimax : bool
         The fit weighted towards the minimax deviation (chord vertices and
         midpoints, Lawson's reweighting) rather than plain least squares.
+    fit_time_s : float
+        Wall-clock time of the fit, s.
     """
 
     first_segment: int
@@ -152,6 +155,7 @@ class PathFit:
     n_control_points: int = 0
     exact: bool = False
     minimax: bool = False
+    fit_time_s: float = 0.0
 
     def to_dict(self) -> dict[str, object]:
         return {
@@ -538,6 +542,7 @@ def join_program(program: Program, target_mm: float, *, path_tolerance_mm: float
                 delta = default_path_tolerance_mm(target_mm, sag)
             else:
                 delta = float(path_tolerance_mm)
+            t_fit = time.perf_counter()
             # plain least squares first (the smoother fit), the minimax fit where it cannot
             # reach the share (a share near half the chords' sagitta)
             curve, dev, corners = join_run(run, delta, corner_deg=corner_deg, minimax=False)
@@ -556,7 +561,7 @@ def join_program(program: Program, target_mm: float, *, path_tolerance_mm: float
                                     feed_mm_min=min(feeds) if feeds else None,
                                     source_line=run[0].source_line))
             fits.append(PathFit(first, stop, dev, delta, corners, curve.n_control_points,
-                                minimax=minimax))
+                                minimax=minimax, fit_time_s=time.perf_counter() - t_fit))
             logger.info("run %d..%d: %d blocks -> %d control points, deviation %.4g mm "
                         "(share %.4g), %d corners", first, stop - 1, stop - first,
                         curve.n_control_points, dev, delta, len(corners))
@@ -698,13 +703,14 @@ def plan_joined(joined: JoinedProgram, index: int, tolerance_mm: float,
     budget (smoother: more feed where the jerk limit binds). ``stages`` records the
     shares and cycle times tried.
     """
+    t0 = time.perf_counter()
     fit = joined.fits[index]
     curve = joined.program.segments[index].curve
     best = plan(curve, tolerance_mm - fit.deviation_mm)
     best = dataclasses.replace(best, tolerance_mm=float(tolerance_mm),
                                path=planned_path(curve, fit))
     if chosen or fit.exact:
-        return best
+        return dataclasses.replace(best, solve_time_s=fit.fit_time_s + time.perf_counter() - t0)
     run = list(joined.source.segments[fit.first_segment:fit.stop_segment])
     target = tolerance_mm - best.margin_mm
     chords = all(seg.kind == "line" for seg in run)
@@ -731,4 +737,6 @@ def plan_joined(joined: JoinedProgram, index: int, tolerance_mm: float,
     stages = dict(best.stages, paths_tried=[
         {"path_tolerance_mm": d, "minimax": m, "cycle_time_s": t, "status": s}
         for d, m, t, s in tried])
-    return dataclasses.replace(best, stages=stages)
+    # the run's whole work: its fits and every plan tried
+    return dataclasses.replace(best, stages=stages,
+                               solve_time_s=fit.fit_time_s + time.perf_counter() - t0)

@@ -246,7 +246,8 @@ class SegmentResult:
     cycle_time_s : float
         Motion time of ``profile``, s.
     solve_time_s : float
-        Wall-clock time spent on this segment (baseline, first pass, NLP), s.
+        Wall-clock time spent on this segment (baseline, first pass, NLP; a joined
+        cutting run: its fits and every plan tried), s.
     tolerance_mm, margin_mm : float
         Requested contour tolerance and the model-error margin kept inside it;
         the profile is planned so that the predicted ``|contour| <= tolerance - margin``.
