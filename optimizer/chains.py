@@ -14,15 +14,20 @@ each starting where the last ended) becomes one path:
 2. **Fit.** Each piece between corners is replaced by a cubic B-spline with
    simple interior knots (C2: curvature-continuous), least squares against
    dense samples of the program *as written* (the chords, arcs and NURBS
-   themselves), parametrized by the programmed arc length. Knots are inserted
-   (span halving) wherever the fit is not within the share ``delta`` of the
-   budget, and Lawson's reweighting (Lawson 1961; Rice & Usow 1968) pulls the
-   least-squares fit towards the minimax one first, so a chord run is matched
-   near half of its sagitta, where least squares alone stays at two thirds.
-   This is the confined-error B-spline fitting of G1 toolpath smoothing (the
-   "compressor" of industrial controls) done with :func:`scipy.interpolate.
-   make_lsq_spline`; line/arc curvature jumps and small turns get a
-   curvature-continuous transition within ``delta`` from the same fit.
+   themselves), parametrized by the programmed arc length, through the run's
+   ends. Knots are inserted (span halving) wherever the fit is not within the
+   share ``delta`` of the budget; local P-spline penalties (third differences
+   of the control points, Eilers & Marx 1996) then make it as smooth as the
+   share allows. For chord chains a *minimax* fit is the alternative: equal
+   weight on the vertices and the chord midpoints and Lawson's reweighting
+   (Lawson 1961) put the curve near half of the chords' sagitta both ways,
+   where plain least squares stays at two thirds at the vertices (closer, but
+   with more curvature ripple). This is the confined-error B-spline fitting of
+   G1 toolpath smoothing (the "compressor" of industrial controls) done with
+   :func:`scipy.interpolate.make_lsq_spline` and
+   :meth:`scipy.interpolate.BSpline.design_matrix`; line/arc curvature jumps
+   and small turns get a curvature-continuous transition within ``delta`` from
+   the same fit.
 3. **Certificate.** The deviation is bounded both ways, not only at samples:
    with the programmed path sampled every ``h`` of its arc length ``s`` and the
    fit ``F`` evaluated at the same parameters, every point of either curve is
@@ -32,15 +37,20 @@ each starting where the last ended) becomes one path:
    :attr:`PathFit.deviation_mm` is that bound, and the planner gets
    ``tolerance - deviation`` for the dynamic error and the model margin.
 
-A run of one segment is kept exact (nothing to join). The budget is split as
+A run of one segment is kept exact (nothing to join). Unless the user sets the
+share, :func:`plan_joined` plans a fitted run on up to three fits (the default
+share, the minimax fit at it, a plain fit at ``ALTERNATIVE_SHARE`` of the budget)
+and keeps the fastest plan that is ``ok``. The budget is split as
 ``deviation + predicted dynamic contour error + model margin <= tolerance``: by
 the triangle inequality the machine's distance to the program as written is at
 most its distance to the planned path plus the planned path's distance to the
 program.
 
 References: C. L. Lawson, *Contributions to the theory of linear least maximum
-approximation*, PhD thesis, UCLA 1961; L. Piegl and W. Tiller, *The NURBS Book*,
-section 9.4 (least-squares curve approximation with error bound).
+approximation*, PhD thesis, UCLA 1961; P. H. C. Eilers and B. D. Marx, *Flexible
+smoothing with B-splines and penalties*, Statistical Science 11 (1996); L. Piegl and
+W. Tiller, *The NURBS Book*, section 9.4 (least-squares curve approximation with
+error bound).
 """
 
 from __future__ import annotations
