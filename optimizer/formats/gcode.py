@@ -20,6 +20,9 @@ a :class:`~optimizer.program.Program`:
   method and does not change the curve; it is validated (1, 2 or 3) and ignored.
 - ``G0`` rapids (kept as metadata), ``G1`` lines, ``G2``/``G3`` arcs (I/J or R,
   ``G90.1``/``G91.1``), exact as rational quadratic NURBS.
+- ``G93`` inverse time (``F`` on every ``G1``/``G2``/``G3`` line: 1 / minutes of the
+  move; the segment's feed is its length times ``F``) and ``G94`` (back to units per
+  minute, which needs a new ``F``); NURBS blocks in ``G93`` are refused.
 - ``G20``/``G21`` units (everything is returned in mm), ``G90``/``G91``,
   ``G17`` (``G18``/``G19`` are rejected), modal ``F`` words, modal motion.
 - ``( )`` and ``;`` comments, ``N`` words, ``#n = expr`` and ``#<name> = expr``
@@ -53,7 +56,7 @@ from optimizer.formats.bounds import (
     zero_length_problem,
 )
 from optimizer.nurbs import Nurbs
-from optimizer.program import Program, RapidMove, Segment
+from optimizer.program import MachineWord, Program, RapidMove, Segment
 
 __all__ = ["read_gcode", "linuxcnc_g5_knots"]
 
@@ -95,7 +98,6 @@ _SKIPPED = {
     610: "G61 exact path",
     611: "G61.1 exact stop",
     640: "G64 path blending",
-    940: "G94 units per minute feed",
     960: "G96 constant surface speed",
     970: "G97 spindle RPM mode",
     980: "G98",
@@ -134,12 +136,12 @@ _REFUSED = {
     921: "G92.1",
     922: "G92.2",
     923: "G92.3",
-    930: "G93 inverse time feed",
     950: "G95 feed per revolution",
 }
 _REFUSED.update({c: f"G{c // 10} canned cycle" for c in range(810, 900, 10)})
 _REFUSED.update({c: f"G38.{c - 380} probing" for c in range(382, 386)})
 _UNITS = {200: MM_PER_INCH, 210: 1.0}
+_FEED_MODES = {930: True, 940: False}
 _DISTANCE = {900: True, 910: False}
 _ARC_DISTANCE = {901: True, 911: False}
 _PROGRAM_END = {2, 30}
@@ -474,6 +476,9 @@ class _Interpreter:
         self.absolute = True
         self.arc_absolute = False
         self.feed: float | None = None  # mm/min
+        # G93 inverse time: F is 1 / minutes of the move, on every feed move's line
+        self.inverse_time = False
+        self.line_f: float | None = None
         self.motion: str | None = None
         self.g5: _G5Block | None = None
         self.g6: _G6Block | None = None
@@ -482,6 +487,7 @@ class _Interpreter:
         self.stale: tuple[tuple[float, float], int] | None = None
         self.segments: list[Segment] = []
         self.rapids: list[RapidMove] = []
+        self.words: list[MachineWord] = []
         self.ended = False
 
     # -- errors
@@ -529,7 +535,8 @@ class _Interpreter:
             raise ToolpathError(
                 "no cutting moves (G1/G2/G3/G5.2/G6.2 in the XY plane) found", file=self.name
             )
-        return Program(tuple(self.segments), tuple(self.rapids), "mm", self.name)
+        return Program(tuple(self.segments), tuple(self.rapids), "mm", self.name,
+                       tuple(self.words))
 
     # -- one line
     def execute(self, b: _Block) -> None:
@@ -545,6 +552,7 @@ class _Interpreter:
                 self.fail(text)
             if c not in _MOTION and c not in _SKIPPED and c not in _UNITS and (
                 c not in _DISTANCE and c not in _ARC_DISTANCE and c != 170
+                and c not in _FEED_MODES
             ):
                 self.fail(f"G{c / 10:g} is not supported")
         for letter in _OTHER_AXES:
@@ -559,10 +567,19 @@ class _Interpreter:
 
         # LinuxCNC's order of execution: F (in the units before the line), then
         # units, distance modes, then motion, then program end.
+        for c in b.gcodes:
+            if c in _FEED_MODES:
+                self.inverse_time = _FEED_MODES[c]
+                if not self.inverse_time:
+                    self.feed = None  # LinuxCNC: leaving G93 needs a new F
+        self.line_f = None
         if "F" in b.words:
             if b.words["F"] < 0:
                 self.fail("negative feed rate", field="F")
-            self.feed = b.words["F"] * self.scale
+            if self.inverse_time:
+                self.line_f = b.words["F"]
+            else:
+                self.feed = b.words["F"] * self.scale
         for c in b.gcodes:
             if c in _UNITS:
                 self.scale = _UNITS[c]
@@ -570,6 +587,7 @@ class _Interpreter:
                 self.absolute = _DISTANCE[c]
             elif c in _ARC_DISTANCE:
                 self.arc_absolute = _ARC_DISTANCE[c]
+        self.note_machine_words(b)
         uses_pq = any(c in (40, 640) for c in b.gcodes)
         motion = _MOTION[motion_codes[0]] if motion_codes else None
         self.motion_step(b, motion, uses_pq)
@@ -674,7 +692,24 @@ class _Interpreter:
             i, message = spread
             self.fail(f"NURBS block: {message}", line=lines[i], field=letter)
 
+    def note_machine_words(self, b: _Block) -> None:
+        """Keep the line's S, T and M words (program ends aside) for the exports; LinuxCNC
+        runs them before the line's motion."""
+        words = [f"S{b.words['S']:g}"] if "S" in b.words else []
+        if "T" in b.words:
+            words.append(f"T{b.words['T']:g}")
+        words += [f"M{m}" for m in b.mcodes if m not in _PROGRAM_END]
+        if words:
+            self.words.append(MachineWord(" ".join(words), self.line,
+                                          before_segment=len(self.segments),
+                                          after_rapids=len(self.rapids)))
+
     def need_feed(self, what: str) -> float:
+        if self.inverse_time:
+            if self.line_f is None or self.line_f <= 0:
+                self.fail(f"{what} in inverse time mode (G93) needs an F word > 0 on its line",
+                          field="F")
+            return -self.line_f  # resolved to mm/min by add_segment: length * F
         if self.feed is None or self.feed <= 0:
             self.fail(f"cannot do {what} with zero feed rate (no F word yet)", field="F")
         return self.feed
@@ -712,6 +747,8 @@ class _Interpreter:
             curve = line_nurbs(np.array(self.pos[:2]), np.array(end[:2]))
             self.add_segment(curve, "line", feed, self.line)
         elif end[2] != self.pos[2]:
+            if feed < 0:  # G93: F is 1 / minutes of the plunge
+                feed = abs(end[2] - self.pos[2]) * -feed
             self.rapids.append(
                 RapidMove(tuple(self.pos), tuple(end), self.line,
                           before_segment=len(self.segments), kind="plunge", feed_mm_min=feed)
@@ -808,6 +845,8 @@ class _Interpreter:
                    or discontinuity_problem(curve, len(self.segments)))
         if problem:
             self.fail(problem, line=line)
+        if feed is not None and feed < 0:  # G93: F is 1 / minutes; the feed is length * F
+            feed = float(curve.length) * -feed
         self.segments.append(Segment(curve, kind=kind, feed_mm_min=feed, source_line=line))
 
     # -- G5.2 / G5.3
@@ -892,6 +931,9 @@ class _Interpreter:
         self.check_weights([p[2] for p in blk.points], blk.lines, "P")
         knots = linuxcnc_g5_knots(len(pts), blk.order)
         curve = self.make_nurbs(pts[:, :2], blk.order - 1, pts[:, 2], knots, blk.start_line)
+        if self.inverse_time:
+            self.fail("NURBS blocks in inverse time mode (G93) are not supported",
+                      line=blk.start_line)
         self.add_segment(curve, "nurbs", self.feed, blk.start_line)
         self.pos[0], self.pos[1] = float(pts[-1, 0]), float(pts[-1, 1])
         self.g5 = None
@@ -1016,6 +1058,9 @@ class _Interpreter:
                 "from the current position (an unclamped start is not supported)",
                 line=blk.start_line,
             )
+        if self.inverse_time:
+            self.fail("NURBS blocks in inverse time mode (G93) are not supported",
+                      line=blk.start_line)
         self.add_segment(curve, "nurbs", self.feed, blk.start_line)
         end = curve(u1)
         if float(np.hypot(*(end - cp[-1]))) <= START_TOLERANCE_MM:

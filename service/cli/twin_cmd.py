@@ -102,10 +102,13 @@ def simulate(
     A whole optimization result runs every segment, each on its own curve (one
     entry per segment, and the totals: the largest contour error, the total
     duration), unless --segment picks one. Profiles are sampled at the twin's
-    command period. With --tolerance: exit 0 when every sample is within it, 1
-    (the worst excess on stderr) when not.
+    command period. A joined result (cutting runs planned as one path) runs along
+    its planned paths, and its contour error is the distance to the program as
+    written (the chords, arcs and blocks of PATH). With --tolerance: exit 0 when
+    every sample is within it, 1 (the worst excess on stderr) when not.
     """
     from models.traces import write_trace
+    from optimizer.chains import twin_error_to_program
     from optimizer.formats import load_toolpath
     from optimizer.verify import verify_on_twin
     from service.cli._profiles import segment_runs, totals
@@ -124,8 +127,16 @@ def simulate(
     for run in runs:
         check = verify_on_twin(run.curve, run.profile, params, seed=seed)
         summary = {"segment": run.index, **check.summary()}
+        contour_mm = check.contour_error_mm
+        if run.written is not None and len(run.written) > 1:
+            # a joined run: the error that counts is to the program as written
+            contour_mm = twin_error_to_program(run.curve, run.profile, list(run.written),
+                                               params, seed=seed)
+            summary["max_contour_error_to_planned_path_mm"] = summary["max_contour_error_mm"]
+            summary["max_contour_error_mm"] = float(contour_mm.max())
+            summary["rms_contour_error_mm"] = float(np.sqrt(np.mean(contour_mm**2)))
         if tolerance is not None:
-            judged = judge_contour(check.contour_error_mm, run.profile, tolerance, run.index)
+            judged = judge_contour(contour_mm, run.profile, tolerance, run.index)
             summary["within_tolerance"] = judged["within_tolerance"]
             if worst is None or judged["excess_mm"] > worst["excess_mm"]:
                 worst = judged
