@@ -141,7 +141,9 @@ def test_optimize_warns_when_the_machine_is_not_the_models(calibrated_dir, tmp_p
     card = json.loads((calibrated_dir / "card.json").read_text())
     assert out["margin"] == {"method": "split-conformal",
                              "margin_mm": card["calibration"]["margin_mm"], "coverage": 0.99}
-    assert all(s["margin_mm"] == card["calibration"]["margin_mm"] for s in out["segments"])
+    result = json.loads((tmp_path / "r.json").read_text())
+    assert result["segments"] and all(
+        s["margin_mm"] == card["calibration"]["margin_mm"] for s in result["segments"])
     same = tmp_path / "same.json"
     same.write_text("{}")
     out, err = _run(args + ["--out", str(tmp_path / "r2.json"), "--machine", str(same)], 0)
