@@ -39,6 +39,8 @@ import numpy as np
 from models.errors import TraceError
 
 if TYPE_CHECKING:
+    import pyarrow as pa
+
     from models.twin.simulate import TwinRun
 
 __all__ = [
@@ -466,8 +468,8 @@ def parquet_size_problem(metadata: object, max_rows: int) -> str | None:
         return (f"the trace has {num_rows} rows, at most {max_rows} are accepted "
                 f"({max_rows * 250e-6:.0f} s at 250 us)")
     groups = int(metadata.num_row_groups)  # type: ignore[attr-defined]
-    uncompressed = sum(int(metadata.row_group(i).total_byte_size)  # type: ignore[attr-defined]
-                       for i in range(groups))
+    row_group = metadata.row_group  # type: ignore[attr-defined]
+    uncompressed = sum(int(row_group(i).total_byte_size) for i in range(groups))
     bound = max(num_rows, MIN_ROWS) * _MAX_BYTES_PER_ROW + (1 << 20)
     if uncompressed > bound:
         return (f"the trace's columns take {uncompressed / 2**20:.0f} MiB uncompressed for "
@@ -476,7 +478,7 @@ def parquet_size_problem(metadata: object, max_rows: int) -> str | None:
     return None
 
 
-def _read_parquet_bounded(path: Path, max_rows: int) -> object:
+def _read_parquet_bounded(path: Path, max_rows: int) -> pa.Table:
     """The trace columns of a Parquet file, refused from the metadata, read by row group."""
     import pyarrow as pa
     import pyarrow.parquet as pq
@@ -503,7 +505,7 @@ def _read_parquet_bounded(path: Path, max_rows: int) -> object:
     return table.replace_schema_metadata(schema.metadata)
 
 
-def _read_csv_bounded(path: Path, max_rows: int) -> object:
+def _read_csv_bounded(path: Path, max_rows: int) -> pa.Table:
     """A CSV trace read block by block, refused once it passes ``max_rows``."""
     import pyarrow as pa
     import pyarrow.csv as pacsv
