@@ -134,6 +134,12 @@ class Settings(BaseSettings):
         "(synchronous or job) is killed; the request answers 504 and the job item ends "
         "with error kind `time_limit`.",
     )
+    max_answer_values: int = Field(
+        default=2_000_000, ge=1000,
+        description="Numbers a synchronous optimize answer may hold (all per-sample arrays "
+        "together; about 20 bytes each as JSON): a result above it is answered 413 with a "
+        "pointer to /v1/jobs, whose results are stored and exported as CSV.",
+    )
     sync_max_segments: int = Field(
         default=200, ge=1,
         description="Cutting segments above which /v1/optimize does not solve synchronously "

@@ -32,6 +32,17 @@ logger = logging.getLogger(__name__)
 router = APIRouter(prefix="/v1/optimize", tags=["optimize"])
 
 
+def count_values(value: Any) -> int:
+    """Numbers in the lists of a JSON-ready result (its per-sample arrays), recursively."""
+    if isinstance(value, dict):
+        return sum(count_values(item) for item in value.values())
+    if isinstance(value, list):
+        if value and not isinstance(value[0], (dict, list)):
+            return len(value)
+        return sum(count_values(item) for item in value)
+    return 0
+
+
 @router.post(
     "",
     response_model=OptimizeResult,
@@ -111,6 +122,14 @@ def optimize(body: OptimizeRequest, services: ServicesDep, response: Response,
             status_label = "time_limit"
         result = outcome_or_raise(outcome)
         status_label = str(result.get("status", "ok"))
+        values = count_values(result)
+        if values > settings.max_answer_values:
+            status_label = "too_large"
+            raise TooLarge(
+                f"the result holds {values} numbers (about {values * 20 / 2**20:.0f} MB of "
+                f"JSON); synchronous answers hold at most {settings.max_answer_values} "
+                "(CONTOURFEED_MAX_ANSWER_VALUES): submit it to POST /v1/jobs and fetch the "
+                "result as CSV", jobs_url="/v1/jobs")
         return result
     finally:
         services.sync_slots.release()

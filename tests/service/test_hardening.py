@@ -163,6 +163,21 @@ def test_dxf_text_is_held_to_the_segment_cap(settings: Settings, tmp_path: Path)
     assert f"{MAX_SEGMENTS + 5} cutting segments" in answer.json()["detail"]
 
 
+def test_an_answer_beyond_the_value_cap_is_refused(model_settings: Settings) -> None:
+    """The size of a synchronous answer is bounded whatever the profile's length: the attack's
+    3,000 G1 lines gave a 196 MB body (2,700 times the request)."""
+    settings = model_settings.model_copy(update={"run_worker": False,
+                                                 "max_answer_values": 1000})
+    body = {"toolpath": {"format": "gcode", "text": _gcode_lines(20)}, "tolerance_mm": 0.05,
+            "model": "arx-test", "time_limit_s": 10.0}
+    with TestClient(create_app(settings)) as client:
+        answer = client.post("/v1/optimize", json=body)
+    assert answer.status_code == 413, answer.text[:300]
+    detail = answer.json()["detail"]
+    assert "synchronous answers hold at most 1000 (CONTOURFEED_MAX_ANSWER_VALUES)" in detail
+    assert answer.json()["jobs_url"] == "/v1/jobs" and len(answer.content) < 1000
+
+
 # --- 3, 4. solvers that overrun their time limit, abandoned solves ------------------------
 def _wiggle(control_points: int) -> dict[str, Any]:
     rng = np.random.default_rng(0)
