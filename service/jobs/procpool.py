@@ -242,12 +242,18 @@ class ProcessPool:
                         break
                 else:
                     return
+                slot.task = task
                 if slot.process is None or not slot.process.is_alive():
                     if slot.process is not None:
                         self._end_process(slot, kill=True)
-                    self._start_process(slot)
+                    try:
+                        self._start_process(slot)
+                    except Exception as err:  # noqa: BLE001 - the item fails, the pool goes on
+                        logger.exception("could not start a solver process")
+                        self._settle(slot, exception=BrokenProcessPool(
+                            f"could not start a solver process: {err}"))
+                        continue
                 assert slot.conn is not None
-                slot.task = task
                 try:
                     slot.conn.send((task.task_id, task.name, task.args))
                 except (OSError, ValueError) as err:
