@@ -97,7 +97,7 @@ def check_program_caps(program: Any, name: str) -> None:
 
     The caps are :data:`service.schemas.MAX_SEGMENTS` cutting segments and
     :data:`service.schemas.MAX_CONTROL_POINTS` control points over all
-    segments (a G-code arc or line is one segment of 2..9 control points). The
+    segments (every G-code line or arc is one segment). The
     JSON object form is checked by the request schema already; a file's text
     (G-code, DXF, JSON) only once it is read, here, before any planning.
 
