@@ -205,6 +205,17 @@ def cutting_runs(program: Program) -> list[tuple[int, int]]:
     return runs
 
 
+def count_pieces(program: Program, corner_deg: float = CORNER_DEG) -> int:
+    """How many rest-to-rest pieces a joined plan of ``program`` has at least: one per
+    cutting run, plus one per join between blocks that turns by more than ``corner_deg``
+    (corners inside a block are not counted). Cheap: one tangent per block end."""
+    n = 0
+    for first, stop in cutting_runs(program):
+        n += 1 + sum(_turn_deg(program.segments[k - 1].curve, program.segments[k].curve)
+                     > corner_deg for k in range(first + 1, stop))
+    return n
+
+
 def _turn_deg(a: Nurbs, b: Nurbs) -> float:
     ta = np.asarray(a.tangent(a.domain[1]), dtype=float)[:2]
     tb = np.asarray(b.tangent(b.domain[0]), dtype=float)[:2]

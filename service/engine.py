@@ -93,10 +93,12 @@ def toolpath_source(toolpath: dict[str, Any]) -> tuple[str, str, str]:
     return json.dumps(document), "json", "toolpath"
 
 
-def check_program_caps(program: Any, name: str) -> None:
+def check_program_caps(program: Any, name: str, *, join: bool = False) -> None:
     """Refuse a parsed program beyond the service's caps, whatever format it came in.
 
-    The caps are :data:`service.schemas.MAX_SEGMENTS` cutting segments and
+    The caps are :data:`service.schemas.MAX_SEGMENTS` planned segments (cutting
+    segments; with ``join``, cutting runs, each planned as one path, of at most
+    :data:`service.schemas.MAX_BLOCKS` blocks in all) and
     :data:`service.schemas.MAX_CONTROL_POINTS` control points over all
     segments (every G-code line or arc is one segment). The
     JSON object form is checked by the request schema already; a file's text
@@ -107,12 +109,19 @@ def check_program_caps(program: Any, name: str) -> None:
     ToolpathTooLarge
         Naming the cap and the count.
     """
-    from service.schemas import MAX_CONTROL_POINTS, MAX_SEGMENTS
+    from optimizer.chains import count_pieces
+    from service.schemas import MAX_BLOCKS, MAX_CONTROL_POINTS, MAX_SEGMENTS
 
-    n_segments = len(program.segments)
-    if n_segments > MAX_SEGMENTS:
+    n_blocks = len(program.segments)
+    if join and n_blocks > MAX_BLOCKS:
         raise ToolpathTooLarge(
-            f"the toolpath has {n_segments} cutting segments, at most {MAX_SEGMENTS} are "
+            f"the toolpath has {n_blocks} cutting blocks, at most {MAX_BLOCKS} are "
+            "accepted (cap MAX_BLOCKS)", file=name)
+    n_segments = count_pieces(program) if join else n_blocks
+    if n_segments > MAX_SEGMENTS:
+        what = "rest-to-rest pieces (cutting runs and corners)" if join else "cutting segments"
+        raise ToolpathTooLarge(
+            f"the toolpath has {n_segments} {what}, at most {MAX_SEGMENTS} are "
             "accepted (cap MAX_SEGMENTS)", file=name)
     n_points = sum(int(len(segment.curve.control_points)) for segment in program.segments)
     if n_points > MAX_CONTROL_POINTS:
@@ -121,7 +130,7 @@ def check_program_caps(program: Any, name: str) -> None:
             "accepted (cap MAX_CONTROL_POINTS)", file=name)
 
 
-def load_program(toolpath: dict[str, Any]) -> Any:
+def load_program(toolpath: dict[str, Any], *, join: bool = False) -> Any:
     """Parse a request's toolpath into an :class:`optimizer.program.Program`.
 
     Raises
@@ -139,7 +148,7 @@ def load_program(toolpath: dict[str, Any]) -> Any:
     program = parse_toolpath(text, fmt, name)
     if not program.segments:
         raise toolpath_error("no cutting segments", file=name)
-    check_program_caps(program, name)
+    check_program_caps(program, name, join=join)
     for index, segment in enumerate(program.segments):
         # the readers refuse these already; the request's program is checked once more
         problem = (zero_length_problem(segment.curve, index)
@@ -150,11 +159,14 @@ def load_program(toolpath: dict[str, Any]) -> Any:
     return program
 
 
-def program_size(toolpath: dict[str, Any]) -> dict[str, Any]:
-    """``n_segments`` and ``length_mm`` (cutting length, rapids excluded) of a request's
-    toolpath, parsed and checked by :func:`load_program`."""
-    program = load_program(toolpath)
-    return {"n_segments": len(program.segments),
+def program_size(toolpath: dict[str, Any], *, join: bool = False) -> dict[str, Any]:
+    """``n_segments`` (planned segments: with ``join``, cutting runs) and ``length_mm``
+    (cutting length, rapids excluded) of a request's toolpath, parsed and checked by
+    :func:`load_program`."""
+    from optimizer.chains import count_pieces
+
+    program = load_program(toolpath, join=join)
+    return {"n_segments": count_pieces(program) if join else len(program.segments),
             "length_mm": float(sum(segment.curve.length for segment in program.segments))}
 
 
@@ -323,7 +335,7 @@ def optimize(request: dict[str, Any], models_dir: Path | None = None) -> dict[st
     optimize_program = _require("optimizer.pipeline", "optimize_program")
     machine_limits = _require("optimizer.limits", "MachineLimits")
     check_tolerance_mm = _require("optimizer.limits", "check_tolerance_mm")
-    program = load_program(request["toolpath"])
+    program = load_program(request["toolpath"], join=bool(request.get("join", True)))
     limits = machine_limits.from_dict(request.get("limits") or {}, source="limits", checked=True)
     tolerance_mm = check_tolerance_mm(request["tolerance_mm"])
     model = _load_model(request.get("model") or "default", models_dir)
@@ -336,6 +348,9 @@ def optimize(request: dict[str, Any], models_dir: Path | None = None) -> dict[st
         model,
         request.get("time_limit_s"),
         programmed_feed=bool(request.get("programmed_feed", False)),
+        join=bool(request.get("join", True)),
+        path_tolerance_mm=request.get("path_tolerance_mm"),
+        corner_deg=request.get("corner_angle_deg"),
     )
     out: dict[str, Any] = result.to_dict()
     return out
@@ -475,9 +490,19 @@ def predict(request: dict[str, Any], models_dir: Path | None = None) -> dict[str
 
 
 def _program_of(request: dict[str, Any], result: dict[str, Any]) -> Any:
-    """The request's program, checked to be the one ``result`` answers (segment count)."""
-    program = load_program(request["toolpath"])
-    if len(result["segments"]) != len(program.segments):
+    """The request's program, checked to be the one ``result`` answers: as many segments,
+    or, for a joined result (segments carrying a planned ``path``), source segments that
+    cover the program's cutting segments in order."""
+    program = load_program(request["toolpath"], join=bool(request.get("join", True)))
+    segments = result["segments"]
+    if segments and all(s.get("path") for s in segments):
+        covered = [tuple(s["path"]["source_segments"]) for s in segments]
+        expected = [(a, b) for a, b in zip([0] + [c[1] for c in covered[:-1]],
+                                           [c[1] for c in covered], strict=True)]
+        if covered != expected or covered[-1][1] != len(program.segments):
+            raise ResultMismatch("the result's planned paths do not cover the toolpath's "
+                                 "cutting segments")
+    elif len(segments) != len(program.segments):
         raise ResultMismatch("result and toolpath disagree on the number of segments")
     return program
 

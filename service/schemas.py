@@ -23,6 +23,7 @@ from pydantic import (
 from pydantic_core import PydanticCustomError
 
 __all__ = [
+    "MAX_BLOCKS",
     "MAX_SEGMENTS",
     "MAX_CONTROL_POINTS",
     "MAX_PROFILE_SAMPLES",
@@ -55,6 +56,9 @@ __all__ = [
 
 #: Cutting segments per toolpath.
 MAX_SEGMENTS = 1000
+#: Cutting blocks (G1 chords, arcs, NURBS blocks) of a program planned with ``join``: they
+#: are fitted into few smooth paths, so many more are accepted than planned segments.
+MAX_BLOCKS = 20_000
 #: Control points per toolpath (all segments together).
 MAX_CONTROL_POINTS = 50_000
 #: Samples per timed profile (200 s at 250 us).
@@ -324,6 +328,22 @@ class OptimizeRequest(_Body):
         description="Cap each segment's feed at its programmed F word (where it has one) as "
         "well as at the limits. Off by default: the feed is set by the machine and the "
         "tolerance.",
+    )
+    join: bool = Field(
+        default=True,
+        description="Plan each cutting run (the blocks between rapids and plunges) as one "
+        "smooth path: G1 chords, arcs and NURBS blocks fitted within a share of the tolerance, "
+        "tangent joins passed at speed, corners sharper than `corner_angle_deg` kept as stops. "
+        "`false`: every block from rest to rest.",
+    )
+    path_tolerance_mm: float | None = Field(
+        default=None, gt=0, le=10,
+        description="With `join`: the share of the tolerance the smoothed path may deviate "
+        "from the program as written (default: chosen by the optimizer).",
+    )
+    corner_angle_deg: float | None = Field(
+        default=None, gt=0, lt=180,
+        description="With `join`: a turn sharper than this is a corner (a stop).",
     )
 
 

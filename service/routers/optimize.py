@@ -70,7 +70,8 @@ def optimize(body: OptimizeRequest, services: ServicesDep, response: Response,
     settings = services.settings
     item = body.model_dump(mode="json", exclude_none=True, exclude={"oversize"})
     item["model"] = body.model or settings.default_model
-    size = engine.program_size(item["toolpath"])  # 422 on a bad toolpath, 413 beyond the caps
+    # 422 on a bad toolpath, 413 beyond the caps
+    size = engine.program_size(item["toolpath"], join=body.join)
     length_mm, n_segments = size["length_mm"], size["n_segments"]
     engine.get_model(item["model"], settings.models_dir)  # 404 before any solver work
     motion_s = engine.min_motion_time_s(length_mm, item.get("limits"))

@@ -116,7 +116,9 @@ def _gcode_lines(n: int) -> str:
 
 @pytest.mark.parametrize("n_lines, status, words", [
     # the attack: 3,000 G1 lines (72 KB) answered 200 after 62 s with a 196 MB body
-    (3000, 413, f"3000 cutting segments, at most {MAX_SEGMENTS} are accepted (cap MAX_SEGMENTS)"),
+    # (a zigzag: every join a corner, so every chord its own rest-to-rest piece)
+    (3000, 413, f"2999 rest-to-rest pieces (cutting runs and corners), at most {MAX_SEGMENTS} "
+                "are accepted (cap MAX_SEGMENTS)"),
     # under the cap but above the synchronous size: a pointer to the jobs
     (300, 413, "at most 20000 mm, 60 s and 200 segments (CONTOURFEED_SYNC_MAX_SEGMENTS)"),
 ])
@@ -156,7 +158,7 @@ def test_dxf_text_is_held_to_the_segment_cap(settings: Settings, tmp_path: Path)
     path = tmp_path / "lines.dxf"
     doc.saveas(path)
     body = {"toolpath": {"format": "dxf", "text": path.read_text(), "name": "lines.dxf"},
-            "tolerance_mm": 0.05}
+            "tolerance_mm": 0.05, "join": False}
     with TestClient(create_app(settings.model_copy(update={"run_worker": False}))) as client:
         answer = client.post("/v1/optimize", json=body)
     assert answer.status_code == 413, answer.text
