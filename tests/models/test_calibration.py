@@ -94,3 +94,22 @@ def test_the_twin_is_another_machine_every_day() -> None:
     fixed = MachineParams.from_json({"payload_max_kg": 0.0, "friction_day_variation": 0.0,
                                      "viscous_day_variation": 0.0})
     assert fixed.day(1).payload_kg == 0.0 and fixed.day(1).friction_factor == (1.0, 1.0)
+
+
+def test_check_model_refuses_a_trace_at_another_period_or_too_short() -> None:
+    from pathlib import Path
+
+    from models.artifacts import load_model
+    from models.errors import TraceError
+    from models.model_check import check_model
+    from models.traces import Trace
+
+    model = load_model(Path(__file__).resolve().parents[1] / "data" / "models" / "narx-2026-12")
+    t = np.arange(4000) * 1e-3
+    slow = Trace(t, 600 + t, 600 + t, 600 + t, 600 + t)
+    with pytest.raises(TraceError, match="sample period is 1000 us, the model works at 250 us"):
+        check_model(model, slow, source="slow.parquet")
+    t = np.arange(4000) * 250e-6
+    short = Trace(t, 600 + t, 600 + t, 600 + t, 600 + t)
+    with pytest.raises(TraceError, match="4 windows of 0.25 s, at least 20 are needed"):
+        check_model(model, short)
