@@ -337,7 +337,7 @@ class OptimizeRequest(_Body):
         "`false`: every block from rest to rest.",
     )
     path_tolerance_mm: float | None = Field(
-        default=None, gt=0, le=10,
+        default=None, ge=1e-5, le=10.0, allow_inf_nan=False,
         description="With `join`: the share of the tolerance the smoothed path may deviate "
         "from the program as written (default: chosen by the optimizer).",
     )
@@ -475,7 +475,8 @@ class PredictRequest(_Body):
         "response's `limits`); default the machine's."
     )
     tolerance_mm: float | None = Field(
-        default=None, gt=0.0, le=100.0, description="Contour tolerance, mm: the answer then "
+        default=None, ge=1e-4, le=10.0, allow_inf_nan=False,
+        description="Contour tolerance, mm: the answer then "
         "judges the predicted contour error against it (`within_tolerance`, `worst`).")
 
     @model_validator(mode="after")

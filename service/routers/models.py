@@ -16,6 +16,7 @@ from service import engine
 from service.auth import CallerDep
 from service.deps import ServicesDep
 from service.errors import responses
+from service.jobs.store import job_id_for
 from service.routers.jobs import submit_job
 from service.schemas import JobStatus, ModelCheckResult, ModelInfo, ModelList
 from service.settings import Settings
@@ -82,9 +83,6 @@ def train_model(
         stored.unlink(missing_ok=True)
         raise
     model_id = name or f"trace-{sha[:12]}"
-    existing = {model["id"] for model in engine.list_models(settings.models_dir)}
-    if model_id in existing:
-        raise HTTPException(status_code=409, detail=f"a model {model_id!r} exists already")
     item = {
         "trace_path": str(stored.resolve()),
         "trace_sha256": sha,
@@ -93,6 +91,11 @@ def train_model(
         "fit": {"series_parallel_epochs": settings.train_series_parallel_epochs,
                 "parallel_epochs": settings.train_parallel_epochs},
     }
+    existing = {model["id"] for model in engine.list_models(settings.models_dir)}
+    owner = caller.owner if caller is not None else None
+    if model_id in existing and services.store.get(job_id_for("train", [item], owner)) is None:
+        # the model exists and is not this very training job's (which answers 200 below)
+        raise HTTPException(status_code=409, detail=f"a model {model_id!r} exists already")
     status = submit_job(services, "train", [item], response, caller)
     if response.status_code == 201:
         response.status_code = 202

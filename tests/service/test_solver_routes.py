@@ -269,7 +269,16 @@ def test_upload_a_trace_trains_a_model_as_a_job(settings: Settings, tmp_path) ->
         card = client.get("/v1/models/my-stand").json()["card"]
         assert card["name"] == "my-stand" and card["sample_period_s"] == 0.00025
         assert "my-stand" in [m["id"] for m in client.get("/v1/models").json()["models"]]
-        assert upload().status_code == 409  # the model exists now
+        # the same upload is the same job, also once it is done (an idempotent submission)
+        repeat = upload()
+        assert repeat.status_code == 200 and repeat.json()["id"] == job["id"]
+        # another trace under an existing model's name is refused
+        other_path = tmp_path / "other.csv"
+        write_trace(run_identification(identification_run(24_000, seed=4)), other_path)
+        with other_path.open("rb") as fh:
+            other = client.post("/v1/models", data={"name": "my-stand"},
+                                files={"trace": ("other.csv", fh, "text/csv")})
+        assert other.status_code == 409 and "exists already" in other.text
         predicted = client.post("/v1/predict", json={
             "toolpath": LINE, "model": "my-stand",
             "profiles": [{"feed_table": {"s_mm": [0.0, 30.0, 60.0],
