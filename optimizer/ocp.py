@@ -1,0 +1,1012 @@
+"""Stage-wise minimum-time feedrate OCP with the NARX contour constraint, receding horizon.
+
+The path progress ``s(t)`` is planned at the command period ``T`` (250 us) by a
+sequence of windows, each one optimal control problem of ``N`` stages of ``M``
+samples (stage duration ``M T``, 2 ms by default), solved by IPOPT (or fatrop)
+from a solver built once per model and horizon (:func:`window_solver`).
+
+Stage ``k`` (acados/fatrop layout: no global variables)
+-------------------------------------------------------
+* state ``z_k = (s, sd, sdd, j_prev, X_x, X_y)``: path progress (mm, relative
+  to the window's origin), its first two time derivatives, the path jerk of
+  the previous stage (which gives the three samples before the stage exactly:
+  the backward differences of the axis positions need them), and both axes'
+  NARX delay lines (past velocity demands, mm/s, and past predicted following
+  errors, mm; :func:`models.casadi_export.narx_step_function`);
+* control ``j_k``: the path jerk, constant over the stage;
+* dynamics ``z_{k+1} = F(z_k, j_k)``: exact triple-integrator propagation of
+  the ``M`` samples ``s_i = s + sd (iT) + sdd (iT)^2/2 + j (iT)^3/6``, the axis
+  positions ``x(s_i), y(s_i)`` from a smooth piecewise-quintic fit of the
+  curve in arc length (:mod:`optimizer.nlp_geometry`: position, tangent and
+  ``kappa n`` exact at the breakpoints, C2), the velocity demand
+  ``u_i = (x_i - x_{i-1}) / T`` and the NARX recurrence rolled over the
+  stage's samples inside ``F`` (so NARX states exist only at stage boundaries);
+* path constraints at the stage's middle and last sample ``i in {M/2, M}``:
+  per-axis backward-difference velocity, acceleration and jerk within
+  ``(1 - limit_margin)`` of the limits, the feed limit, ``sd >= 0``, and the
+  contour-error estimate (Zhu et al. 2013, :func:`optimizer.nlp_contour.
+  contour_estimate_sx`) within ``|eps| <= tolerance - margin``.
+
+Objective and horizon
+---------------------
+A window of fixed duration ``N M T`` maximizes its terminal progress ``s_N``
+(the dual of minimum time: the largest distance reachable in a given time is
+the inverse function of the least time to reach a given distance), with the
+terminal set ``sd_N <= v_ref(s_N)``, ``v_ref`` the warm-start profile's feed
+as a function of arc length (piecewise linear): from there on the warm start,
+which is feasible, is slower than the state reached, so the rest of the path
+stays followable in the sense of toppra's controllable set (Pham & Pham 2018)
+restricted to the contour-feasible feeds the warm start found. Only the first
+``C`` stages are committed; the next window starts from the committed state
+(its NARX states run on the true curve's demands).
+
+The last window is minimum time exactly: the stages from ``n`` on are held at
+rest at the path end (``s = L``, ``sd = sdd = j = 0``, by bounds: the same
+solver), and the least feasible ``n`` is found by bisection, each solve warm
+started from the last feasible one.
+
+Acceptance
+----------
+Every committed stretch is checked sample by sample on the true curve (axis
+limits by backward differences; the contour error by the NARX on the true
+demands): a window whose samples between the nodes break a limit is solved
+again with that limit tightened by the excess. The pipeline checks the whole
+profile once more (:func:`optimizer.evaluation.check_profile`) and keeps its
+heuristic profile when the OCP's answer does not hold or is not shorter.
+
+References: J. Verscheure et al., "Time-optimal path tracking for robots: a
+convex optimization approach", IEEE TAC 54 (2009); H. Pham, Q.-C. Pham, "A new
+approach to time-optimal path parameterization based on reachability
+analysis", IEEE T-RO 34 (2018); L. Vanroye et al., "FATROP: a fast constrained
+optimal control problem solver for robot trajectory optimization and control",
+IROS 2023.
+"""
+
+from __future__ import annotations
+
+import enum
+import hashlib
+import logging
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from optimizer.limits import MachineLimits
+from optimizer.nlp_contour import contour_estimate_sx
+from optimizer.nlp_geometry import DEGREE
+from optimizer.profile import TimedProfile
+
+__all__ = [
+    "OcpOptions",
+    "OcpResult",
+    "OcpStatus",
+    "SOLVERS",
+    "plan_ocp",
+    "window_solver",
+]
+
+logger = logging.getLogger(__name__)
+
+#: Solvers the OCP can be built for (``nlpsol`` plugin names).
+SOLVERS = ("ipopt", "fatrop")
+#: Samples before a stage that the third backward difference reaches.
+HISTORY = 3
+#: Scale of the NARX demand states (mm/s) and error states (mm) in the decision vector.
+U_SCALE = 1000.0
+Y_SCALE = 0.1
+#: Weight of the squared jerk change between stages (relative to the progress objective):
+#: removes the flat directions of bang-bang jerk without moving the optimum measurably.
+JERK_SMOOTHING = 1e-6
+_PRINT = int(__import__("os").environ.get("OCP_PRINT", "0"))
+
+
+class OcpStatus(enum.StrEnum):
+    """Outcome of :func:`plan_ocp`.
+
+    ``OK``: a rest-to-rest profile that passed the per-window acceptance checks.
+    ``FAILED``: a window's solve did not end at a feasible point (``message``
+    says where); no profile. ``TIME_LIMIT``: the deadline passed; no profile.
+    """
+
+    OK = "ok"
+    FAILED = "failed"
+    TIME_LIMIT = "time_limit"
+
+
+@dataclass(frozen=True)
+class OcpOptions:
+    """Shape and solver settings of the receding-horizon OCP.
+
+    Parameters
+    ----------
+    stage_samples : int
+        ``M``: samples per stage (constant jerk), 8 = 2 ms at 250 us.
+    horizon_stages : int
+        ``N``: stages per window.
+    commit_stages : int
+        ``C``: stages kept from each window.
+    geometry_pieces_per_stage : int
+        ``Q``: quintic geometry pieces over each stage's trust region.
+    limit_margin : float
+        Relative margin kept below every axis limit at the nodes (samples between
+        nodes are checked on the true curve).
+    solver : str
+        ``"ipopt"`` (default) or ``"fatrop"``.
+    max_iter : int
+        Iteration limit per window solve.
+    tol : float
+        Solver tolerance (IPOPT ``tol``, fatrop ``tol``).
+    jit : bool
+        Compile the stage function with gcc (CasADi ``jit``).
+    recentres : int
+        Re-solves of a window whose solution ends on its geometry trust region
+        (the pieces are centred on that solution and widened 1.5x each time).
+    retries : int
+        Re-solves of a window whose committed samples break a limit or the contour
+        bound between nodes (each tightens the broken bound by the excess).
+    """
+
+    stage_samples: int = 8
+    horizon_stages: int = 40
+    commit_stages: int = 16
+    geometry_pieces_per_stage: int = 4
+    limit_margin: float = 2e-3
+    solver: str = "ipopt"
+    max_iter: int = 80
+    tol: float = 1e-6
+    jit: bool = False
+    retries: int = 3
+    recentres: int = 4
+
+    def __post_init__(self) -> None:
+        if self.solver not in SOLVERS:
+            raise ValueError(f"solver must be one of {SOLVERS}, got {self.solver!r}")
+        if not 0 < self.commit_stages < self.horizon_stages:
+            raise ValueError("need 0 < commit_stages < horizon_stages")
+        if self.stage_samples < 4 or self.stage_samples % 2:
+            raise ValueError("stage_samples must be even and >= 4")
+
+
+@dataclass(frozen=True)
+class WindowStats:
+    """One window solve: where it started, how many stages it kept, what the solver did."""
+
+    s_start_mm: float
+    committed_stages: int
+    iterations: int
+    cpu_s: float
+    return_status: str
+    retries: int = 0
+    end_bisection: int = 0
+
+
+@dataclass(frozen=True)
+class OcpResult:
+    """Result of :func:`plan_ocp`.
+
+    Parameters
+    ----------
+    status : OcpStatus
+    profile : TimedProfile or None
+        ``s(t)`` rest to rest at the command period (``None`` unless ``OK``).
+    solver : str
+    iterations : int
+        Solver iterations summed over every solve.
+    cpu_s : float
+        CPU time of the whole plan (``time.process_time``), s.
+    build_cpu_s : float
+        CPU time spent building the cached solver in this call, s (0 when cached).
+    windows : tuple of WindowStats
+    max_dual_infeasibility, max_constraint_violation : float
+        Largest final ``inf_du`` / ``inf_pr`` (scaled) of the committed solves.
+    converged : bool
+        Every committed solve ended ``Solve_Succeeded`` (or fatrop's success).
+    message : str
+    """
+
+    status: OcpStatus
+    profile: TimedProfile | None
+    solver: str
+    iterations: int
+    cpu_s: float
+    build_cpu_s: float
+    windows: tuple[WindowStats, ...] = ()
+    max_dual_infeasibility: float = 0.0
+    max_constraint_violation: float = 0.0
+    converged: bool = False
+    message: str = ""
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+# -- the symbolic problem ------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _Key:
+    n: int
+    m: int
+    pieces: int
+    solver: str
+    jit: bool
+    model_key: str
+    max_iter: int
+    tol: float
+
+
+class WindowSolver:
+    """One built window OCP: the ``nlpsol`` and its layout.
+
+    Decision vector (scaled): ``[z_0, j_0, z_1, j_1, ..., z_{N-1}, j_{N-1}, z_N]``;
+    parameters: per stage its geometry (``Q`` quintic pieces of both axes over the
+    stage's trust region ``[a_k, a_k + Q h_k]``, relative to the curve at ``a_k``),
+    then the inverse limits, the contour bound, the terminal feed table, the span
+    and the scales.
+    """
+
+    N_TERM = 33  # points of the terminal feed table over the window's span
+
+    def __init__(self, key: _Key, steps: tuple[Any, Any], n_state: tuple[int, int],
+                 n_u: tuple[int, int]) -> None:
+        self.key = key
+        N, M, Q = key.n, key.m, key.pieces
+        self.N, self.M, self.Q = N, M, Q
+        self.n_state = n_state
+        self.n_u = n_u
+        nxa, nxb = n_state
+        nz = 4 + nxa + nxb
+        self.nz = nz
+        n_coef = Q * (DEGREE + 1)
+        self.n_geo = 2 * n_coef + 2  # cx, cy, a_k, h_k
+        self._p_sizes = {"geo": N * self.n_geo, "lim": 7, "bound": 1, "vterm": self.N_TERM,
+                         "span": 1, "scale": 4}
+        self._p_off: dict[str, slice] = {}
+        off = 0
+        for k, n in self._p_sizes.items():
+            self._p_off[k] = slice(off, off + n)
+            off += n
+        self.n_p = off
+        self._T = 250e-6
+        T = self._T
+        # -- stage function (SX, physical units)
+        zs = ca.SX.sym("z", nz)
+        us = ca.SX.sym("j")
+        pgeo = ca.SX.sym("geo", self.n_geo)
+        pglob = ca.SX.sym("glob", 8)  # lim (7), bound
+        cx, cy = pgeo[:n_coef], pgeo[n_coef:2 * n_coef]
+        a_k, h = pgeo[2 * n_coef], pgeo[2 * n_coef + 1]
+        lim, bound = pglob[:7], pglob[7]
+        s0, v0, a0, jp = zs[0], zs[1], zs[2], zs[3]
+        i_fw = np.arange(1, M + 1) * T
+        i_bw = np.arange(HISTORY, 0, -1) * T  # samples -3, -2, -1
+        s_list = [s0 - v0 * t + a0 * t**2 / 2 - jp * t**3 / 6 for t in i_bw] + [s0]
+        s_list += [s0 + v0 * t + a0 * t**2 / 2 + us * t**3 / 6 for t in i_fw]
+        geo_x = [_local_poly(cx, (s - a_k) / h, Q) for s in s_list]
+        geo_y = [_local_poly(cy, (s - a_k) / h, Q) for s in s_list]
+        pos = [[g[0] for g in geo_x], [g[0] for g in geo_y]]
+        rows = []
+        errs = []
+        narx_next = []
+        x_off = 4
+        for a in range(2):
+            q = pos[a]
+            X = zs[x_off:x_off + n_state[a]]
+            x_off += n_state[a]
+            ys = []
+            vel = []
+            for i in range(M):
+                k = HISTORY + 1 + i
+                vel.append((q[k] - q[k - 1]) / T)
+                y, X = steps[a](vel[-1], X)
+                ys.append(y)
+            narx_next.append(X)
+            errs.append(ys)
+            for i in (M // 2 - 1, M - 1):
+                k = HISTORY + 1 + i
+                acc = (q[k] - 2 * q[k - 1] + q[k - 2]) / T**2
+                jer = (q[k] - 3 * q[k - 1] + 3 * q[k - 2] - q[k - 3]) / T**3
+                rows += [vel[i] * lim[a], acc * lim[2 + a], jer * lim[4 + a]]
+        for i in (M // 2 - 1, M - 1):
+            k = HISTORY + 1 + i
+            dx, ddx = geo_x[k][1] / h, geo_x[k][2] / h**2
+            dy, ddy = geo_y[k][1] / h, geo_y[k][2] / h**2
+            kap = dx * ddy - dy * ddx
+            eps = contour_estimate_sx((errs[0][i], errs[1][i]), (dx, dy), (-dy, dx), kap)
+            rows.append(eps / bound)
+        feed = (s_list[HISTORY + M // 2] - s_list[HISTORY + M // 2 - 1]) / T
+        rows.append(feed * lim[6])
+        z_next = ca.vertcat(s_list[-1], v0 + a0 * M * T + us * (M * T) ** 2 / 2,
+                            a0 + us * M * T, us, narx_next[0], narx_next[1])
+        self.stage = ca.Function("stage", [zs, us, pgeo, pglob], [z_next, ca.vertcat(*rows)],
+                                 ["z", "j", "geo", "glob"], ["z_next", "g"])
+        self.n_rows = len(rows)
+        # -- the NLP
+        p = ca.SX.sym("p", self.n_p)
+        geo_all = p[self._p_off["geo"]]
+        glob = ca.vertcat(p[self._p_off["lim"]], p[self._p_off["bound"]])
+        vterm, span = p[self._p_off["vterm"]], p[self._p_off["span"]]
+        sc = p[self._p_off["scale"]]
+        z_scale = ca.vertcat(sc[0], sc[1], sc[2], sc[3],
+                             ca.DM(self._narx_scale(0)), ca.DM(self._narx_scale(1)))
+        w_parts = []
+        g_parts = []
+        lbg: list[np.ndarray] = []
+        ubg: list[np.ndarray] = []
+        Z = [ca.SX.sym(f"z{k}", nz) for k in range(N + 1)]
+        U = [ca.SX.sym(f"j{k}") for k in range(N)]
+        f = 0
+        one = np.ones(self.n_rows)
+        lo = -one.copy()
+        lo[-1] = 0.0  # feed >= 0
+        for k in range(N):
+            w_parts += [Z[k], U[k]]
+            gk_geo = geo_all[k * self.n_geo:(k + 1) * self.n_geo]
+            zn, gk = self.stage(Z[k] * z_scale, U[k] * sc[3], gk_geo, glob)
+            g_parts += [Z[k + 1] - zn / z_scale, gk]
+            lbg += [np.zeros(nz), lo]
+            ubg += [np.zeros(nz), one]
+            if k:
+                f += JERK_SMOOTHING * (U[k] - U[k - 1]) ** 2
+        w_parts.append(Z[N])
+        # terminal set: sd_N <= v_ref(s_N), piecewise linear over the span
+        grid = np.linspace(0.0, 1.0, self.N_TERM)
+        x_n = ca.fmin(ca.fmax(Z[N][0] * sc[0] / span, 0.0), 1.0) * (self.N_TERM - 1)
+        v_ref = vterm[0]
+        for i in range(1, self.N_TERM):
+            v_ref += (vterm[i] - vterm[i - 1]) * ca.fmin(ca.fmax(x_n - (i - 1), 0.0), 1.0)
+        del grid
+        g_parts.append((Z[N][1] * sc[1] - v_ref) / sc[1])
+        lbg.append(np.array([-np.inf]))
+        ubg.append(np.array([0.0]))
+        f += -Z[N][0]
+        self.w = ca.vertcat(*w_parts)
+        self.n_w = self.w.shape[0]
+        self.lbg = np.concatenate(lbg)
+        self.ubg = np.concatenate(ubg)
+        # stage 0 is fixed by the committed state but for its jerk: its contour rows are
+        # left to the acceptance check (the committed NARX state is the true curve's, not
+        # the model geometry's, so the bound may be unreachable there by rounding)
+        i0 = nz + self.n_rows - 3
+        self.lbg[i0:i0 + 2] = -np.inf
+        self.ubg[i0:i0 + 2] = np.inf
+        nlp = {"x": self.w, "p": p, "f": f, "g": ca.vertcat(*g_parts)}
+        if key.solver == "ipopt":
+            sopts: dict[str, Any] = {
+                "ipopt": {"print_level": _PRINT, "sb": "yes", "linear_solver": "mumps",
+                          "mu_strategy": "adaptive", "max_iter": key.max_iter,
+                          "tol": key.tol, "acceptable_tol": 1e-4, "acceptable_iter": 5,
+                          "constr_viol_tol": 1e-8, "warm_start_init_point": "yes",
+                          "warm_start_bound_push": 1e-6, "warm_start_mult_bound_push": 1e-6,
+                          "mu_init": 1e-3, "nlp_scaling_method": "none"},
+                "print_time": False}
+        else:
+            sopts = {"structure_detection": "auto", "print_time": False, "debug": False,
+                     "fatrop": {"print_level": 0, "max_iter": key.max_iter, "tol": key.tol,
+                                "mu_init": 1e-2}}
+        if key.jit:
+            sopts.update({"jit": True, "compiler": "shell",
+                          "jit_options": {"flags": ["-O1"], "verbose": False}})
+        self.solver = ca.nlpsol("window", key.solver, nlp, sopts)
+        self._idx_z = [k * (nz + 1) for k in range(N + 1)]
+
+    def _narx_scale(self, a: int) -> np.ndarray:
+        nx, du = self.n_state[a], self.n_u[a]
+        return np.r_[np.full(du, U_SCALE), np.full(nx - du, Y_SCALE)]
+
+    def pack(self, values: dict[str, Any]) -> np.ndarray:
+        p = np.zeros(self.n_p)
+        for k, sl in self._p_off.items():
+            p[sl] = np.asarray(values[k], dtype=float).ravel()
+        return p
+
+    def z_slice(self, k: int) -> slice:
+        return slice(self._idx_z[k], self._idx_z[k] + self.nz)
+
+    def u_index(self, k: int) -> int:
+        return self._idx_z[k] + self.nz
+
+
+def _local_poly(coef: Any, xn: Any, Q: int) -> tuple[Any, Any, Any]:
+    """Value and first two derivatives in ``xn`` of ``Q`` quintic pieces (SX).
+
+    Piece ``floor(xn)`` (clamped to ``0..Q-1``) is selected by ``if_else``; outside
+    ``[0, Q)`` the end pieces extrapolate.
+    """
+    idx = ca.fmin(ca.fmax(ca.floor(xn), 0), Q - 1)
+    tau = xn - idx
+    vals, d1s, d2s = [], [], []
+    for q in range(Q):
+        c = [coef[q * (DEGREE + 1) + j] for j in range(DEGREE + 1)]
+        val, d1, d2 = c[DEGREE], DEGREE * c[DEGREE], DEGREE * (DEGREE - 1) * c[DEGREE]
+        for j in range(DEGREE - 1, -1, -1):
+            val = val * tau + c[j]
+            if j >= 1:
+                d1 = d1 * tau + j * c[j]
+            if j >= 2:
+                d2 = d2 * tau + j * (j - 1) * c[j]
+        vals.append(val)
+        d1s.append(d1)
+        d2s.append(d2)
+    if Q == 1:
+        return vals[0], d1s[0], d2s[0]
+    return (ca.conditional(idx, vals[:-1], vals[-1]), ca.conditional(idx, d1s[:-1], d1s[-1]),
+            ca.conditional(idx, d2s[:-1], d2s[-1]))
+
+
+def stage_geometry(curve: Any, a_mm: np.ndarray, b_mm: np.ndarray, Q: int,
+                   s_origin_mm: float) -> np.ndarray:
+    """Per-stage geometry parameters: ``Q`` quintic Hermite pieces over ``[a_k, b_k]``.
+
+    Position, unit tangent and ``kappa n`` are exact at the breakpoints (C2 across
+    pieces, as :func:`optimizer.nlp_geometry.fit_window_geometry`). Returns shape
+    ``(K, 2 Q (DEGREE + 1) + 2)``: x coefficients, y coefficients (piece-major,
+    relative to the curve at ``a_k``), ``a_k - s_origin_mm`` and the piece length.
+    """
+    length = float(curve.length)
+    a = np.clip(np.asarray(a_mm, dtype=float), 0.0, length)
+    b = np.clip(np.asarray(b_mm, dtype=float), 0.0, length)
+    b = np.maximum(b, a + 1e-6)
+    K = a.size
+    h = (b - a) / Q
+    sb = a[:, None] + h[:, None] * np.arange(Q + 1)[None, :]
+    flat = np.clip(sb.ravel(), 0.0, length)
+    g = curve.geometry(curve.arc_length.u_of_s(flat))
+    pt = np.asarray(g.point, dtype=float)[:, :2].reshape(K, Q + 1, 2)
+    kappa = np.nan_to_num(np.asarray(g.curvature_1_mm, dtype=float), nan=0.0).reshape(K, Q + 1)
+    tan = np.asarray(g.tangent, dtype=float)[:, :2].reshape(K, Q + 1, 2)
+    nor = np.asarray(g.normal, dtype=float)[:, :2].reshape(K, Q + 1, 2)
+    p = pt - pt[:, :1]
+    d1 = h[:, None, None] * tan
+    d2 = (h**2)[:, None, None] * kappa[:, :, None] * nor
+    dp = p[:, 1:] - p[:, :-1]
+    p0, v0, a0, v1, a1 = p[:, :-1], d1[:, :-1], d2[:, :-1], d1[:, 1:], d2[:, 1:]
+    c = np.empty((K, Q, DEGREE + 1, 2))
+    c[:, :, 0], c[:, :, 1], c[:, :, 2] = p0, v0, a0 / 2.0
+    c[:, :, 3] = 10 * dp - 6 * v0 - 4 * v1 - (3 * a0 - a1) / 2.0
+    c[:, :, 4] = -15 * dp + 8 * v0 + 7 * v1 + (3 * a0 - 2 * a1) / 2.0
+    c[:, :, 5] = 6 * dp - 3 * v0 - 3 * v1 - (a0 - a1) / 2.0
+    out = np.empty((K, 2 * Q * (DEGREE + 1) + 2))
+    n = Q * (DEGREE + 1)
+    out[:, :n] = c[..., 0].reshape(K, n)
+    out[:, n:2 * n] = c[..., 1].reshape(K, n)
+    out[:, 2 * n] = a - s_origin_mm
+    out[:, 2 * n + 1] = h
+    return out
+
+
+_CACHE: dict[_Key, WindowSolver] = {}
+_LOCK = threading.Lock()
+
+
+def _model_key(model: Any) -> str:
+    h = hashlib.sha1()
+    for reg in (model.x, model.y):
+        for name, value in sorted(reg.module_.state_dict().items()):
+            h.update(name.encode())
+            h.update(value.detach().double().numpy().tobytes())
+        h.update(repr((tuple(reg.input_delays), tuple(reg.feedback_delays), reg.u_mean_,
+                       reg.u_std_, reg.y_mean_, reg.y_std_)).encode())
+    return h.hexdigest()[:16]
+
+
+def window_solver(model: Any, options: OcpOptions) -> tuple[WindowSolver, float]:
+    """The cached :class:`WindowSolver` of ``model`` and ``options`` and the CPU time built.
+
+    Built once per model (hash of both networks) and horizon; every window and
+    path reuses it with its data as parameters.
+    """
+    from models.casadi_export import narx_step_function, state_size
+
+    mkey = getattr(model, "_ocp_key", None)
+    if mkey is None:
+        mkey = _model_key(model)
+        try:
+            model._ocp_key = mkey
+        except AttributeError:  # pragma: no cover - frozen model objects
+            pass
+    key = _Key(options.horizon_stages, options.stage_samples,
+               options.geometry_pieces_per_stage, options.solver,
+               options.jit, mkey, options.max_iter, options.tol)
+    with _LOCK:
+        hit = _CACHE.get(key)
+        if hit is not None:
+            return hit, 0.0
+        t0 = time.process_time()
+        regs = (model.x, model.y)
+        steps = tuple(narx_step_function(r, name=f"narx_{a}") for a, r in zip("xy", regs,
+                                                                             strict=True))
+        ws = WindowSolver(key, steps, (state_size(regs[0]), state_size(regs[1])),  # type: ignore[arg-type]
+                          (regs[0].max_input_delay, regs[1].max_input_delay))
+        _CACHE[key] = ws
+        return ws, time.process_time() - t0
+
+
+# -- the receding horizon ------------------------------------------------------------
+
+
+class _Feed:
+    """The warm start's feed as a function of arc length, and its remaining time."""
+
+    def __init__(self, profile: TimedProfile) -> None:
+        s = np.maximum.accumulate(np.asarray(profile.s_mm, dtype=float))
+        keep = np.r_[True, np.diff(s) > 1e-12]
+        self.s = s[keep]
+        self.t = profile.t_s[keep]
+        f = np.r_[0.0, np.diff(profile.s_mm) / profile.sample_period_s]
+        # the feed at s: the larger of the two samples around it (the table is a bound)
+        f = np.maximum(f, np.r_[f[1:], 0.0])
+        self.f = f[keep]
+        self.duration_s = profile.duration_s
+
+    def feed(self, s_mm: np.ndarray) -> np.ndarray:
+        return np.interp(s_mm, self.s, self.f)
+
+    def time_left(self, s_mm: float) -> float:
+        return float(self.duration_s - np.interp(s_mm, self.s, self.t))
+
+
+def _true_ratios(curve: Any, s_mm: np.ndarray, T: float, inv_lim: np.ndarray) -> np.ndarray:
+    """Per-sample ``|value| * inv_lim`` of the backward-difference setpoints of a run,
+    columns ``vx vy ax ay jx jy``, for samples ``3..`` of ``s_mm`` (its first three
+    are history)."""
+    s = np.clip(s_mm, 0.0, float(curve.length))
+    pos = np.asarray(curve(curve.arc_length.u_of_s(s)), dtype=float)[:, :2]
+    v = np.diff(pos, axis=0) / T
+    a = np.diff(v, axis=0) / T
+    j = np.diff(a, axis=0) / T
+    out = np.column_stack([v[2:], a[1:], j])
+    return np.abs(out) * inv_lim[:6]
+
+
+class _Narx:
+    """Both axes' NARX run numerically from a state (the true curve's demands)."""
+
+    def __init__(self, model: Any) -> None:
+        from models.casadi_export import narx_step_function
+
+        self.steps = [narx_step_function(r) for r in (model.x, model.y)]
+        self._rolls: dict[int, list[Any]] = {}
+
+    def run(self, states: list[np.ndarray], u: np.ndarray) -> tuple[list[np.ndarray],
+                                                                    np.ndarray]:
+        n = u.shape[0]
+        rolls = self._rolls.get(n)
+        if rolls is None:
+            rolls = [s.mapaccum("roll", n, [1], [1]) for s in self.steps]
+            self._rolls[n] = rolls
+        out, errs = [], np.zeros((n, 2))
+        for a in range(2):
+            y, xs = rolls[a](u[:, a].reshape(1, -1), states[a])
+            errs[:, a] = np.asarray(y).ravel()
+            out.append(np.asarray(xs)[:, -1].copy())
+        return out, errs
+
+
+def _contour(curve: Any, s_mm: np.ndarray, e: np.ndarray) -> np.ndarray:
+    from optimizer.contour import estimate_along
+
+    u = curve.arc_length.u_of_s(np.clip(s_mm, 0.0, float(curve.length)))
+    out: np.ndarray = estimate_along(curve, u, e)
+    return out
+
+
+_OK = {"Solve_Succeeded", "Solved_To_Acceptable_Level"}
+
+
+def _solved(ws: WindowSolver, stats: dict[str, Any]) -> bool:
+    if ws.key.solver == "ipopt":
+        return str(stats.get("return_status")) in _OK
+    return bool(stats.get("success"))
+
+
+def plan_ocp(
+    curve: Any,
+    limits: MachineLimits,
+    model: Any,
+    target_mm: float,
+    warm_start: TimedProfile,
+    *,
+    options: OcpOptions | None = None,
+    deadline: float | None = None,
+) -> OcpResult:
+    """Plan ``s(t)`` along ``curve`` rest to rest by the receding-horizon OCP.
+
+    Parameters
+    ----------
+    curve : optimizer.nurbs.Nurbs or optimizer.pipeline.CurveSpan
+        Planar curve with ``length``, ``geometry`` and ``arc_length.u_of_s``.
+    limits : MachineLimits
+    model : models.narx.MachineModel
+        Both axes' NARX regressors (``model.x``, ``model.y``).
+    target_mm : float
+        Bound on the predicted contour error (tolerance minus margin), mm, > 0.
+    warm_start : TimedProfile
+        A feasible profile (the heuristic's): warm start of every window's new
+        stages and the terminal feed table.
+    options : OcpOptions, optional
+    deadline : float, optional
+        ``time.perf_counter()`` value after which planning stops (``TIME_LIMIT``).
+    """
+    opt = options or OcpOptions()
+    cpu0 = time.process_time()
+    ws, build = window_solver(model, opt)
+    N, M, C = ws.N, ws.M, opt.commit_stages
+    T = float(warm_start.sample_period_s)
+    if abs(T - ws._T) > 1e-12:
+        raise ValueError(f"the OCP is built for a {ws._T} s sample period, got {T}")
+    L = float(curve.length)
+    feed = _Feed(warm_start)
+    narx = _Narx(model)
+    lims = np.array([limits.x.v_max_mm_s, limits.y.v_max_mm_s, limits.x.a_max_mm_s2,
+                     limits.y.a_max_mm_s2, limits.x.jerk_max_mm_s3, limits.y.jerk_max_mm_s3,
+                     limits.feed_max_mm_s or math.inf])
+    inv_lim = 1.0 / lims
+    a_ref = float(max(lims[2:4]))
+    j_ref = float(max(lims[4:6]))
+    stage_t = M * T
+    s_run: list[float] = [0.0] * (HISTORY + 1)  # committed samples, rest before the start
+    state = np.zeros(4)  # s, sd, sdd, j_prev (global s)
+    narx_state = [np.zeros(ws.n_state[0]), np.zeros(ws.n_state[1])]
+    windows: list[WindowStats] = []
+    iters = 0
+    max_du = 0.0
+    max_pr = 0.0
+    converged = True
+    prev: tuple[np.ndarray, float, np.ndarray] | None = None  # solution, origin, scales
+    lam: tuple[Any, Any] | None = None
+    sd_scale = max(float(feed.f.max()), 1.0)
+    done = False
+    shifted = 0
+    n_shifted = 0
+    while not done:
+        if deadline is not None and time.perf_counter() > deadline:
+            return _fail(OcpStatus.TIME_LIMIT, "time limit", ws, iters, cpu0, build, windows)
+        s0 = float(state[0])
+        end_mode = feed.time_left(s0) <= 0.8 * N * stage_t
+        # node guesses (global s, feed) of the window: the last solution shifted, then the
+        # warm start's motion
+        k0 = 0 if prev is None else N - C
+        if prev is None:
+            start = state
+        else:
+            zp = prev[0][prev[0].size - ws.nz:] * prev[2]
+            start = np.r_[prev[1] + zp[0], zp[1:4]]
+        kin, jerks = _rollout(start, feed, N - k0, stage_t, a_ref, j_ref, L)
+        c, v = _node_guess(ws, prev, state, feed, C, stage_t, L)
+        if not end_mode:
+            # in the last window the trust regions follow the warm start's own stop
+            c[k0:] = kin[:, 0]
+            v[k0:] = kin[:, 1]
+        c = np.minimum(np.maximum.accumulate(c), L)
+        s_lo = max(0.0, s0 - 4.0 * T * max(state[1], 1.0) - 1e-6)
+        span = max(float(min(L, c[-1] + 1.0 + 0.2 * (c[-1] - s0))) - s_lo, 1e-6)
+        scale = np.array([max(span, 1e-3), sd_scale, a_ref, j_ref])
+        zsc = np.r_[scale, ws._narx_scale(0), ws._narx_scale(1)]
+        z0 = np.r_[s0 - s_lo, state[1:4], narx_state[0], narx_state[1]] / zsc
+        w0 = None
+        vterm = feed.feed(s_lo + np.linspace(0.0, span, ws.N_TERM))
+        cpu_w = time.process_time()
+        tighten = np.ones(7)
+        bound_factor = 1.0
+        tries = 0
+        recentres = 0
+        bis = 0
+        n_end: int | None = None
+        w_shift: np.ndarray | None = None
+        while True:
+            trust = _trust(c, v, s0, T, L, recentres)
+            geo = stage_geometry(curve, trust[0][:-1] - trust[2][:-1], trust[1][1:],
+                                 ws.Q, s_lo)
+            glob = np.r_[tighten / (lims * (1.0 - opt.limit_margin)), target_mm * bound_factor]
+            p = ws.pack({"geo": geo, "lim": glob[:7], "bound": glob[7], "vterm": vterm,
+                         "span": span, "scale": scale})
+            lbx = np.full(ws.n_w, -np.inf)
+            ubx = np.full(ws.n_w, np.inf)
+            lbx[ws.z_slice(0)] = ubx[ws.z_slice(0)] = z0
+            for k in range(1, N + 1):
+                i = ws.z_slice(k).start
+                lbx[i] = (max(trust[0][k], s0) - s_lo) / scale[0]
+                ubx[i] = (min(trust[1][k], L) - s_lo) / scale[0]
+                lbx[i + 1] = 0.0
+            for k in range(N):
+                lbx[ws.u_index(k)], ubx[ws.u_index(k)] = -2.0, 2.0
+            ubx[ws.z_slice(N).start + 2] = 0.0  # the terminal set: not accelerating
+            if w0 is None:
+                w0 = _warm(ws, prev, z0, zsc, kin, jerks, s_lo, C, geo, glob)
+            w0 = np.clip(w0, lbx, ubx)
+            if w_shift is None:
+                w_shift = w0.copy()
+            if end_mode:
+                sol, n_end, it, st, b = _end_bisection(ws, w0, p, lbx, ubx, s_lo, L,
+                                                       scale[0], feed, s0, stage_t, lam)
+                bis += b
+                iters += it
+                ok = sol is not None
+            else:
+                kw = {} if lam is None else {"lam_x0": lam[0], "lam_g0": lam[1]}
+                sol = ws.solver(x0=w0, p=p, lbx=lbx, ubx=ubx, lbg=ws.lbg, ubg=ws.ubg, **kw)
+                st = ws.solver.stats()
+                iters += int(st.get("iter_count", 0))
+                ok = _solved(ws, st) or _feasible(ws, sol, lbx, ubx)
+            if not ok and prev is not None and not end_mode and recentres < 99 \
+                    and shifted < 2:
+                # the previous window's plan goes on for C more stages: commit those
+                shifted += 1
+                n_shifted += 1
+                sol = {"x": w_shift, "lam_x": None, "lam_g": None}
+                recentres = 99
+                ok = True
+            if not ok:
+                status = str(st.get("return_status", st.get("success")))
+                return _fail(OcpStatus.FAILED,
+                             f"window at s = {s0:.3f} mm: {ws.key.solver} {status}", ws, iters,
+                             cpu0, build, windows)
+            assert sol is not None
+            w = np.asarray(sol["x"]).ravel()
+            lam = None if sol["lam_x"] is None else (sol["lam_x"], sol["lam_g"])
+            # a trust region that binds: centre the pieces on the solution and solve again
+            s_nodes = np.array([w[ws.z_slice(k).start] for k in range(N + 1)]) * scale[0] + s_lo
+            active = _trust_active(s_nodes, trust, s0, L)
+            if active and recentres < opt.recentres:
+                recentres += 1
+                c = s_nodes
+                v = np.array([w[ws.z_slice(k).start + 1] for k in range(N + 1)]) * scale[1]
+                w0 = w
+                continue
+            n_keep = n_end if end_mode else C
+            assert n_keep is not None
+            s_new, state_new = _samples(ws, w, n_keep, s_lo, zsc, T)
+            run = np.r_[np.asarray(s_run[-HISTORY:]), s_new]
+            if end_mode:
+                run[-1] = L
+                s_new[-1] = L
+            r = _true_ratios(curve, run, T, inv_lim)
+            worst = r.max(axis=0) if r.size else np.zeros(6)
+            u_dem = _demands(curve, np.r_[s_run[-1], s_new], T)
+            nxt, e = narx.run(narx_state, u_dem)
+            eps = np.abs(_contour(curve, s_new, e))
+            over_lim = worst.max() > 1.0 + 1e-9
+            over_eps = eps.size > 0 and eps.max() > target_mm * (1 + 1e-9)
+            if not (over_lim or over_eps):
+                break
+            if tries >= opt.retries:
+                return _fail(OcpStatus.FAILED,
+                             f"window at s = {s0:.3f} mm breaks a bound between nodes after "
+                             f"{tries} tightenings (limit ratio {worst.max():.4f}, contour "
+                             f"{eps.max():.4g} mm)", ws, iters, cpu0, build, windows)
+            tries += 1
+            tighten = tighten.copy()
+            tighten[:6] *= np.maximum(worst * (1 + 2e-3), 1.0)
+            if over_eps:
+                bound_factor *= min(target_mm / eps.max() * 0.998, 0.999)
+            w0 = w
+        it_stats = st.get("iterations") if isinstance(st.get("iterations"), dict) else None
+        if it_stats:
+            max_du = max(max_du, float(it_stats.get("inf_du", [0.0])[-1]))
+            max_pr = max(max_pr, float(it_stats.get("inf_pr", [0.0])[-1]))
+        if recentres < 99:
+            shifted = 0
+        converged = converged and _solved(ws, st) and recentres < 99
+        s_run.extend(s_new.tolist())
+        narx_state = nxt
+        state = state_new
+        windows.append(WindowStats(s0, n_keep, int(st.get("iter_count", 0)),
+                                   time.process_time() - cpu_w,
+                                   str(st.get("return_status", st.get("success"))), tries, bis))
+        logger.debug("window at %.3f mm: %d it, %d tighten, %d recentre, %.3f s CPU", s0,
+                     windows[-1].iterations, tries, recentres, windows[-1].cpu_s)
+        prev = (w, s_lo, zsc)
+        done = end_mode
+    s_all = np.minimum(np.asarray(s_run[HISTORY:]), L)
+    s_all[-1] = L
+    profile = TimedProfile(T, np.r_[s_all, L])
+    return OcpResult(OcpStatus.OK, profile, ws.key.solver, iters, time.process_time() - cpu0,
+                     build, tuple(windows), max_du, max_pr, converged,
+                     f"{n_shifted} window(s) kept the previous window's plan" if n_shifted
+                     else "", {"shifted_windows": n_shifted})
+
+
+def _node_guess(ws: WindowSolver, prev: tuple[np.ndarray, float, np.ndarray] | None,
+                state: np.ndarray, feed: _Feed, C: int, stage_t: float, L: float
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """Guessed node positions (global, mm) and feeds (mm/s) ``0..N`` of the next window:
+    the last solution shifted by ``C`` stages, then the warm start's motion."""
+    N = ws.N
+    c = np.empty(N + 1)
+    v = np.empty(N + 1)
+    k0 = 0
+    if prev is not None:
+        w, s_lo, zsc = prev
+        for k in range(N - C + 1):
+            z = w[ws.z_slice(k + C)]
+            c[k] = s_lo + z[0] * zsc[0]
+            v[k] = z[1] * zsc[1]
+        k0 = N - C
+    t = float(np.interp(state[0] if k0 == 0 else c[k0], feed.s, feed.t))
+    for k in range(k0 + 1, N + 1):
+        t += stage_t
+        c[k] = float(np.interp(t, feed.t, feed.s))
+        v[k] = float(np.interp(c[k], feed.s, feed.f))
+    c[0], v[0] = state[0], state[1]
+    c = np.minimum(np.maximum.accumulate(c), L)
+    return c, v
+
+
+def _trust(c: np.ndarray, v: np.ndarray, s0: float, T: float, L: float, widen: int
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Trust region ``[lo_k, hi_k]`` of every node and the backward reach of its stage."""
+    N = c.size - 1
+    k = np.arange(N + 1)
+    step = np.r_[np.diff(c), np.diff(c)[-1:]] if N else np.zeros(1)
+    delta = (0.05 + 0.6 * np.abs(step) + 0.02 * (c - s0)) * (1.5 ** widen) * (k > 0)
+    lo = np.maximum(c - delta, s0)
+    hi = np.minimum(c + delta, L)
+    back = 3.0 * T * 1.5 * np.maximum(np.r_[v[0], hi[1:] - lo[:-1]] / (8 * T) + v, 10.0) + 0.01
+    back[0] = 3.0 * T * v[0] * 1.2 + 1e-6
+    return lo, hi, back
+
+
+def _trust_active(s: np.ndarray, trust: tuple[np.ndarray, np.ndarray, np.ndarray], s0: float,
+                  L: float) -> bool:
+    lo, hi, _ = trust
+    tol = 1e-7 * max(L, 1.0)
+    at_lo = (s[1:] <= lo[1:] + tol) & (lo[1:] > s0 + tol)
+    at_hi = (s[1:] >= hi[1:] - tol) & (hi[1:] < L - tol)
+    return bool(at_lo.any() or at_hi.any())
+
+
+def _fail(status: OcpStatus, message: str, ws: WindowSolver, iters: int, cpu0: float,
+          build: float, windows: list[WindowStats]) -> OcpResult:
+    logger.info("OCP: %s", message)
+    return OcpResult(status, None, ws.key.solver, iters, time.process_time() - cpu0, build,
+                     tuple(windows), message=message)
+
+
+def _feasible(ws: WindowSolver, sol: dict[str, Any], lbx: np.ndarray, ubx: np.ndarray) -> bool:
+    w = np.asarray(sol["x"]).ravel()
+    g = np.asarray(sol["g"]).ravel()
+    viol = max(float(np.max(np.r_[ws.lbg - g, g - ws.ubg, 0.0])),
+               float(np.max(np.r_[lbx - w, w - ubx, 0.0])))
+    return viol <= 1e-7
+
+
+def _demands(curve: Any, s_mm: np.ndarray, T: float) -> np.ndarray:
+    s = np.clip(s_mm, 0.0, float(curve.length))
+    pos = np.asarray(curve(curve.arc_length.u_of_s(s)), dtype=float)[:, :2]
+    return np.diff(pos, axis=0) / T
+
+
+def _samples(ws: WindowSolver, w: np.ndarray, n_stages: int, s_lo: float, zsc: np.ndarray,
+             T: float) -> tuple[np.ndarray, np.ndarray]:
+    """Global ``s`` of the samples of the first ``n_stages`` stages, and the kinematic state
+    ``(s, sd, sdd, j_prev)`` after them."""
+    M = ws.M
+    t = np.arange(1, M + 1) * T
+    out = []
+    for k in range(n_stages):
+        z = w[ws.z_slice(k)] * zsc
+        j = w[ws.u_index(k)] * zsc[3]
+        out.append(s_lo + z[0] + z[1] * t + z[2] * t**2 / 2 + j * t**3 / 6)
+    z = w[ws.z_slice(n_stages)] * zsc
+    return np.concatenate(out) if out else np.empty(0), np.r_[s_lo + z[0], z[1:4]]
+
+
+def _rollout(state: np.ndarray, feed: _Feed, n: int, stage_t: float, a_max: float,
+             j_max: float, L: float) -> tuple[np.ndarray, np.ndarray]:
+    """Kinematic states ``(s, sd, sdd, j_prev)`` at ``n + 1`` nodes and ``n`` stage jerks of a
+    motion from ``state`` that tracks the warm start's feed from below (exact propagation,
+    jerk chosen per stage by a critically damped feed tracker)."""
+    z = np.array(state, dtype=float)
+    zs = np.empty((n + 1, 4))
+    js = np.empty(n)
+    zs[0] = z
+    h = stage_t
+    for k in range(n):
+        v_ref = 0.95 * float(np.interp(z[0] + z[1] * h, feed.s, feed.f))
+        v_ref = min(v_ref, 0.95 * float(np.interp(min(z[0] + 3 * z[1] * h, L), feed.s, feed.f)))
+        a_des = np.clip((v_ref - z[1]) / (6 * h), -0.7 * a_max, 0.7 * a_max)
+        j = float(np.clip((a_des - z[2]) / (2 * h), -0.7 * j_max, 0.7 * j_max))
+        s = z[0] + z[1] * h + z[2] * h**2 / 2 + j * h**3 / 6
+        v = z[1] + z[2] * h + j * h**2 / 2
+        a = z[2] + j * h
+        if v < 0.0:
+            v, a, j = 0.0, 0.0, 0.0
+            s = z[0]
+        z = np.array([min(s, L), v, a, j])
+        zs[k + 1] = z
+        js[k] = j
+    return zs, js
+
+
+def _warm(ws: WindowSolver, prev: tuple[np.ndarray, float, np.ndarray] | None,
+          z0: np.ndarray, zsc: np.ndarray, kin: np.ndarray, jerks: np.ndarray, s_lo: float,
+          C: int, geo: np.ndarray, glob: np.ndarray) -> np.ndarray:
+    """Warm start: the previous solution shifted by ``C`` stages, then the rollout ``kin``
+    (global s) with its NARX states from the stage function (dynamically consistent)."""
+    N = ws.N
+    w = np.zeros(ws.n_w)
+    k0 = 0
+    if prev is not None:
+        wp, s_lo_p, zsc_p = prev
+        for k in range(N - C + 1):
+            z = wp[ws.z_slice(k + C)] * zsc_p
+            z[0] += s_lo_p - s_lo
+            w[ws.z_slice(k)] = z / zsc
+            if k < N - C:
+                w[ws.u_index(k)] = wp[ws.u_index(k + C)] * zsc_p[3] / zsc[3]
+        k0 = N - C
+    w[ws.z_slice(0)] = z0
+    z = w[ws.z_slice(k0)] * zsc
+    for k in range(k0, N):
+        j = float(jerks[k - k0])
+        w[ws.u_index(k)] = j / zsc[3]
+        zn, _ = ws.stage(z, j, geo[k], glob)
+        zn = np.asarray(zn).ravel()
+        zn[:4] = kin[k - k0 + 1] - np.r_[s_lo, 0.0, 0.0, 0.0]
+        w[ws.z_slice(k + 1)] = zn / zsc
+        z = zn
+    return w
+
+
+def _end_bisection(ws: WindowSolver, w0: np.ndarray, p: np.ndarray, lbx: np.ndarray,
+                   ubx: np.ndarray, s_lo: float, L: float, s_scale: float, feed: _Feed,
+                   s0: float, stage_t: float, lam: tuple[Any, Any] | None
+                   ) -> tuple[dict[str, Any] | None, int | None, int, dict[str, Any], int]:
+    """Least number of stages ``n`` that reaches rest at ``L``: stages ``n..N`` held there.
+
+    Returns ``(solution, n, iterations, stats, solves)``; ``solution`` is ``None`` when
+    not even ``N`` stages reach the end.
+    """
+    N = ws.N
+    L_loc = (L - s_lo) / s_scale
+
+    def solve(n: int, x0: np.ndarray, lam0: tuple[Any, Any] | None
+              ) -> tuple[dict[str, Any], dict[str, Any], bool]:
+        lb, ub = lbx.copy(), ubx.copy()
+        for k in range(n, N + 1):
+            sl = ws.z_slice(k)
+            lb[sl.start] = ub[sl.start] = L_loc
+            for i in (1, 2):
+                lb[sl.start + i] = ub[sl.start + i] = 0.0
+            if k > n:
+                lb[sl.start + 3] = ub[sl.start + 3] = 0.0
+            if k < N:
+                lb[ws.u_index(k)] = ub[ws.u_index(k)] = 0.0
+        x0 = np.clip(x0, lb, ub)
+        kw = {} if lam0 is None else {"lam_x0": lam0[0], "lam_g0": lam0[1]}
+        sol = ws.solver(x0=x0, p=p, lbx=lb, ubx=ub, lbg=ws.lbg, ubg=ws.ubg, **kw)
+        st = ws.solver.stats()
+        return sol, st, _solved(ws, st) or _feasible(ws, sol, lb, ub)
+
+    # upper guess: the warm start's time left, then every stage
+    n_hi = min(N, max(2, int(math.ceil(feed.time_left(s0) / stage_t)) + 1))
+    iters = 0
+    solves = 0
+    best: tuple[dict[str, Any], int, dict[str, Any]] | None = None
+    for n in dict.fromkeys((n_hi, N)):
+        sol, st, ok = solve(n, w0, lam)
+        iters += int(st.get("iter_count", 0))
+        solves += 1
+        if ok:
+            best = (sol, n, st)
+            break
+    if best is None:
+        return None, None, iters, st, solves
+    lo = max(1, int(math.floor(0.5 * best[1])))
+    hi = best[1]
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        sol, st, ok = solve(mid, np.asarray(best[0]["x"]).ravel(),
+                            (best[0]["lam_x"], best[0]["lam_g"]))
+        iters += int(st.get("iter_count", 0))
+        solves += 1
+        if ok:
+            best = (sol, mid, st)
+            hi = mid
+        else:
+            lo = mid
+    return best[0], best[1], iters, best[2], solves
