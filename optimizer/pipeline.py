@@ -127,6 +127,8 @@ __all__ = [
     "jerk_limited_segment",
     "load_default_model",
     "model_margin_mm",
+    "PLANNERS",
+    "PLANNER_DEFAULT",
     "nlp_budget_s",
     "optimize_program",
     "optimize_segment",
@@ -144,6 +146,13 @@ logger = logging.getLogger(__name__)
 #: (bench/bench_nlp.py --turns 1), far from the real-time budget the pipeline gives
 #: it (:func:`nlp_budget_s`). The call sites are ready; flip this when the NLP is.
 USE_NLP_DEFAULT = False
+
+#: Planners of a cutting segment: ``"heuristic"`` (first pass + retime) or ``"nlp"`` (the
+#: receding-horizon OCP of :mod:`optimizer.ocp`, warm-started from the heuristic, which
+#: stays the answer when the OCP does not beat it).
+PLANNERS = ("heuristic", "nlp")
+#: The default planner: the heuristic until the OCP beats it on every benchmark row.
+PLANNER_DEFAULT = "heuristic"
 
 #: Smallest feed cap the first pass goes down to, mm/s, at the default limits; under
 #: lower limits it scales with the smallest axis velocity limit (``1e-3 v_max`` when
@@ -1225,6 +1234,69 @@ def _retime_stage(retimed: Retimed) -> dict[str, Any]:
 
 def _optimize_span(
     curve: Any, tolerance_mm: float, limits: MachineLimits, model: Any, margin: float,
+    deadline: float | None, use_nlp: bool, planner: str = PLANNER_DEFAULT,
+    solver: str = "ipopt",
+) -> _SpanOutcome:
+    out = _heuristic_span(curve, tolerance_mm, limits, model, margin, deadline, use_nlp)
+    if planner != "nlp":
+        out.stages["planner"] = {"planner": "heuristic", "reason": "asked for"}
+        return out
+    if out.status is not ResultStatus.OK:
+        out.stages["planner"] = {"planner": "heuristic",
+                                 "reason": f"no warm start: the heuristic ended {out.status}"}
+        return out
+    return _ocp_span(curve, tolerance_mm - margin, limits, model, out, deadline, solver)
+
+
+def _ocp_span(curve: Any, target: float, limits: MachineLimits, model: Any,
+              out: _SpanOutcome, deadline: float | None, solver: str) -> _SpanOutcome:
+    """The heuristic's outcome, or the OCP's profile where it is shorter and holds.
+
+    ``stages["planner"]`` reports what planned the piece: ``planner`` (``"nlp"`` or
+    ``"heuristic"``, the latter with ``reason``), ``solver``, ``iterations``,
+    ``converged``, ``max_dual_infeasibility``, ``max_constraint_violation``,
+    ``cpu_s`` and ``heuristic_cycle_time_s``.
+    """
+    from optimizer.ocp import OcpOptions, OcpStatus, plan_ocp
+
+    report: dict[str, Any] = {"heuristic_cycle_time_s": out.profile.duration_s}
+    if not all(hasattr(reg, "module_") for reg in (model.x, model.y)):
+        report.update(planner="heuristic",
+                      reason="the NLP needs NARX networks with a CasADi export (model.x/y "
+                             "have no module_)")
+        out.stages["planner"] = report
+        return out
+    res = plan_ocp(curve, limits, model, target, out.profile,
+                   options=OcpOptions(solver=solver), deadline=deadline)
+    report.update({"solver": res.solver, "iterations": res.iterations,
+                   "converged": res.converged,
+                   "max_dual_infeasibility": res.max_dual_infeasibility,
+                   "max_constraint_violation": res.max_constraint_violation,
+                   "cpu_s": res.cpu_s, "build_cpu_s": res.build_cpu_s,
+                   "windows": len(res.windows)})
+    if res.status is not OcpStatus.OK or res.profile is None:
+        report.update(planner="heuristic", reason=f"the NLP {res.status}: {res.message}")
+    else:
+        check = check_profile(curve, res.profile, limits, model)
+        out.stages["samples_checked"] = out.stages.get("samples_checked", 0) + \
+            res.profile.s_mm.size
+        report["nlp_cycle_time_s"] = res.profile.duration_s
+        if not _holds(check, target):
+            report.update(planner="heuristic", reason=(
+                f"the NLP's profile fails the check (limit ratio {check.worst:.4f}, "
+                f"predicted {check.max_contour_error_mm:.4g} mm)"))
+        elif res.profile.duration_s >= out.profile.duration_s:
+            report.update(planner="heuristic", reason="the NLP did not beat its warm start")
+        else:
+            report["planner"] = "nlp"
+            out.stages["planner"] = report
+            return dataclasses.replace(out, profile=res.profile, unretimed=None)
+    out.stages["planner"] = report
+    return out
+
+
+def _heuristic_span(
+    curve: Any, tolerance_mm: float, limits: MachineLimits, model: Any, margin: float,
     deadline: float | None, use_nlp: bool,
 ) -> _SpanOutcome:
     target = tolerance_mm - margin
@@ -1473,6 +1545,8 @@ def optimize_segment(
     index: int = 0,
     source_line: int | None = None,
     use_nlp: bool = USE_NLP_DEFAULT,
+    planner: str = PLANNER_DEFAULT,
+    solver: str = "ipopt",
 ) -> SegmentResult:
     """Fastest profile along one segment (rest to rest) within the contour tolerance.
 
@@ -1493,7 +1567,15 @@ def optimize_segment(
         :func:`model_margin_mm`.
     time_limit_s : float, optional
         Wall-clock budget of this segment, s.
+    planner : {"heuristic", "nlp"}
+        ``"nlp"``: each piece is planned again by :func:`optimizer.ocp.plan_ocp` from
+        the heuristic's profile, kept where shorter and it holds
+        (``stages["planner"]`` says which planned it and why).
+    solver : {"ipopt", "fatrop"}
+        The NLP's solver.
     """
+    if planner not in PLANNERS:
+        raise ProfileError(f"must be one of {PLANNERS}, got {planner!r}", field="planner")
     if not (isinstance(tolerance_mm, int | float) and math.isfinite(tolerance_mm)
             and tolerance_mm > 0):
         raise ProfileError(f"must be a number > 0, got {tolerance_mm!r}", field="tolerance_mm")
@@ -1504,7 +1586,7 @@ def optimize_segment(
     target = tolerance_mm - margin
     corners = corner_arc_lengths(curve)
     outcomes = [(s0, _optimize_span(span, tolerance_mm, limits, model, margin, deadline,
-                                    use_nlp))
+                                    use_nlp, planner, solver))
                 for s0, span in _pieces(curve, corners)]
     T = outcomes[0][1].profile.sample_period_s
     dwell = int(round(CORNER_DWELL_S / T))
@@ -1545,6 +1627,14 @@ def optimize_segment(
                    f"exceeds the tolerance minus margin {target:.4g} mm")
     stages: dict[str, Any] = dict(outcomes[0][1].stages) if len(outcomes) == 1 else {
         "pieces": [o.stages for _, o in outcomes]}
+    if len(outcomes) > 1:
+        reports = [o.stages.get("planner", {}) for _, o in outcomes]
+        nlp_pieces = sum(r.get("planner") == "nlp" for r in reports)
+        stages["planner"] = {
+            "planner": "nlp" if nlp_pieces == len(reports) else "heuristic",
+            "pieces_nlp": nlp_pieces,
+            "reason": "; ".join(sorted({str(r.get("reason")) for r in reports
+                                        if r.get("planner") != "nlp"}))}
     # the segment's work: its pieces' checks and the check of the joined profile
     stages["samples_checked"] = joins_checked + sum(
         o.stages.get("samples_checked", 0) for _, o in outcomes)
@@ -1582,6 +1672,8 @@ def optimize_program(
     margin_mm: float | None = None,
     use_nlp: bool = USE_NLP_DEFAULT,
     programmed_feed: bool = False,
+    planner: str = PLANNER_DEFAULT,
+    solver: str = "ipopt",
 ) -> ProgramResult:
     """Optimize every cutting segment of ``program`` (rest to rest) within ``tolerance_mm``.
 
@@ -1602,6 +1694,8 @@ def optimize_program(
         ``F`` word in effect), where it has one, as well as at ``limits.feed_max_mm_s``.
         Off by default: the optimizer's feed is limited by the machine and the
         tolerance, not by a feed chosen without them.
+    planner, solver : str
+        See :func:`optimize_segment`.
     """
     t0 = time.perf_counter()
     model = load_default_model() if model is None else model
@@ -1625,6 +1719,7 @@ def optimize_program(
             optimize_segment(
                 seg.curve, tolerance_mm, seg_limits, model, margin_mm=margin_mm,
                 time_limit_s=budget, index=i, source_line=seg.source_line, use_nlp=use_nlp,
+                planner=planner, solver=solver,
             )
         )
     return ProgramResult(tuple(results), float(tolerance_mm), getattr(program, "source", None))

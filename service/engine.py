@@ -283,6 +283,8 @@ def optimize(request: dict[str, Any], models_dir: Path | None = None) -> dict[st
         model,
         request.get("time_limit_s"),
         programmed_feed=bool(request.get("programmed_feed", False)),
+        planner=request.get("planner") or "heuristic",
+        solver=request.get("solver") or "ipopt",
     )
     out: dict[str, Any] = result.to_dict()
     return out

@@ -297,6 +297,14 @@ class OptimizeRequest(_Body):
         description="Solver time limit, s (capped by the server's synchronous limit); when "
         "reached the result has status `time_limit`.",
     )
+    planner: Literal["heuristic", "nlp"] = Field(
+        default="heuristic",
+        description="`heuristic` (first pass + retime) or `nlp` (the receding-horizon OCP "
+        "warm-started from the heuristic, kept where shorter and it holds); each segment's "
+        "`stages.planner` says which planned it and why.",
+    )
+    solver: Literal["ipopt", "fatrop"] = Field(
+        default="ipopt", description="The NLP's solver (with `planner: nlp`).")
     oversize: Literal["refuse", "job"] | None = Field(
         default=None,
         description="A request too large to solve synchronously: `refuse` (413 with a "

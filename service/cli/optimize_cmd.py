@@ -62,6 +62,14 @@ def optimize(
         bool, typer.Option("--nlp/--no-nlp", help="Also run the NLP (jerk-limited optimum "
                            "and polish); off by default while optimizer.nlp is in progress.")
     ] = False,
+    planner: Annotated[
+        str, typer.Option("--planner", help="heuristic (first pass + retime) or nlp (the "
+                          "receding-horizon OCP from the heuristic's profile, kept where "
+                          "shorter and it holds).")
+    ] = "heuristic",
+    solver: Annotated[
+        str, typer.Option("--solver", help="The NLP's solver: ipopt or fatrop.")
+    ] = "ipopt",
     plot: Annotated[
         Path | None,
         typer.Option("--plot", help="Folder for a PNG of the result: path coloured by feed, "
@@ -109,6 +117,10 @@ def optimize(
         raise ProfileError("--export-anyway goes with --format and --export",
                            field="--export-anyway")
     check_tolerance_mm(tolerance, field="--tolerance")
+    if planner not in ("heuristic", "nlp"):
+        raise ProfileError(f"must be heuristic or nlp, got {planner!r}", field="--planner")
+    if solver not in ("ipopt", "fatrop"):
+        raise ProfileError(f"must be ipopt or fatrop, got {solver!r}", field="--solver")
     if time_limit is not None and not (math.isfinite(time_limit) and time_limit > 0):
         raise ProfileError(f"must be a number of seconds > 0, got {time_limit}",
                            field="--time-limit")
@@ -123,7 +135,8 @@ def optimize(
     limits = MachineLimits() if machine_limits is None else MachineLimits.from_json(machine_limits)
     _check_motion(program, limits, programmed_feed, max_motion, str(path))
     result = optimize_program(program, tolerance, limits, _load_model(model), time_limit,
-                              use_nlp=nlp, programmed_feed=programmed_feed)
+                              use_nlp=nlp, programmed_feed=programmed_feed,
+                              planner=planner, solver=solver)
     data = result.to_dict()
     out.write_text(json.dumps(data, allow_nan=False))
     reason = not_ok_reason(data)

@@ -1,0 +1,110 @@
+"""The receding-horizon OCP (optimizer.ocp) and the pipeline's ``planner="nlp"``.
+
+Real solves with the shipped NARX models on short paths; every profile is checked
+independently here (backward differences on the true curve, the free-run
+prediction) against the limits and tolerance minus margin.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from optimizer.evaluation import check_profile
+from optimizer.examples import line_nurbs
+from optimizer.limits import MachineLimits
+from optimizer.ocp import OcpOptions, OcpStatus, plan_ocp, stage_geometry
+from optimizer.pipeline import load_default_model, model_margin_mm, optimize_segment
+from optimizer.result import ResultStatus
+
+LIMITS = MachineLimits()
+
+
+@pytest.fixture(scope="module")
+def narx():
+    return load_default_model()
+
+
+def test_stage_geometry_matches_the_curve_at_and_between_breakpoints():
+    from optimizer.examples import butterfly_curve
+    from optimizer.nlp_geometry import DEGREE
+
+    curve = butterfly_curve()
+    a = np.array([10.0, 500.0, 2000.0])
+    b = a + np.array([0.8, 2.0, 4.0])
+    Q = 4
+    geo = stage_geometry(curve, a, b, Q, 0.0)
+    n = Q * (DEGREE + 1)
+    for k in range(a.size):
+        s = np.linspace(a[k], b[k], 41)[:-1]
+        xn = (s - geo[k, 2 * n]) / geo[k, 2 * n + 1]
+        idx = np.clip(np.floor(xn), 0, Q - 1).astype(int)
+        tau = xn - idx
+        ref = np.asarray(curve(curve.arc_length.u_of_s(s)))[:, :2]
+        ref -= np.asarray(curve(curve.arc_length.u_of_s(np.array([a[k]]))))[0, :2]
+        for axis in range(2):
+            c = geo[k, axis * n:(axis + 1) * n].reshape(Q, DEGREE + 1)[idx]
+            val = np.polynomial.polynomial.polyval(tau, c.T, tensor=False)
+            np.testing.assert_allclose(val, ref[:, axis], atol=1e-6)
+
+
+def test_planner_nlp_on_a_short_line_holds_and_reports(narx):
+    curve = line_nurbs((100.0, 100.0), (142.5, 142.5))
+    tol = 0.05
+    res = optimize_segment(curve, tol, LIMITS, narx, planner="nlp")
+    rep = res.stages["planner"]
+    assert rep["planner"] in ("nlp", "heuristic")
+    assert rep["solver"] == "ipopt" and rep["iterations"] > 0
+    assert "heuristic_cycle_time_s" in rep
+    if rep["planner"] == "heuristic":
+        assert rep["reason"]
+    else:
+        assert res.cycle_time_s < rep["heuristic_cycle_time_s"]
+    assert res.status is ResultStatus.OK
+    target = tol - res.margin_mm
+    assert res.predicted.max_contour_error_mm <= target * (1 + 1e-9)
+
+
+def test_the_ocp_profile_is_rest_to_rest_within_limits(narx):
+    curve = line_nurbs((100.0, 100.0), (142.5, 142.5))
+    tol = 0.05
+    margin = model_margin_mm(narx)
+    heur = optimize_segment(curve, tol, LIMITS, narx, planner="heuristic")
+    from optimizer.profile import TimedProfile
+
+    warm = TimedProfile(heur.profile.sample_period_s, np.asarray(heur.profile.s_mm))
+    res = plan_ocp(curve, LIMITS, narx, tol - margin, warm, options=OcpOptions())
+    if res.status is not OcpStatus.OK:
+        pytest.xfail(f"the OCP did not plan this line: {res.message}")
+    prof = res.profile
+    assert prof.s_mm[0] == 0.0 and prof.s_mm[-1] == pytest.approx(curve.length, abs=1e-9)
+    assert np.all(np.diff(prof.s_mm) >= -1e-12)
+    check = check_profile(curve, prof, LIMITS, narx)
+    assert check.worst <= 1.0 + 1e-6
+    assert check.max_contour_error_mm <= (tol - margin) * (1 + 1e-6)
+
+
+def test_an_arx_model_keeps_the_heuristic_with_the_reason():
+    from models.linear_arx import ArxRegressor  # noqa: F401  (the test pipeline's model type)
+
+    class Arx:
+        class _R:
+            def simulate(self, u, y0=None):
+                return 1e-4 * np.asarray(u)
+        x = _R()
+        y = _R()
+        card = None
+
+    curve = line_nurbs((0.0, 0.0), (30.0, 0.0))
+    res = optimize_segment(curve, 0.05, LIMITS, Arx(), margin_mm=0.004, planner="nlp")
+    rep = res.stages["planner"]
+    assert rep["planner"] == "heuristic"
+    assert "NARX" in rep["reason"] or "heuristic ended" in rep["reason"]
+
+
+def test_an_unknown_planner_is_refused():
+    from models.errors import ContourfeedError
+
+    with pytest.raises(ContourfeedError, match="planner"):
+        optimize_segment(line_nurbs((0.0, 0.0), (10.0, 0.0)), 0.05, LIMITS, object(),
+                         margin_mm=0.004, planner="fast")
