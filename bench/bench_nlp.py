@@ -1,86 +1,109 @@
-"""Speed and scaling of the windowed feedrate NLP (optimizer.nlp), kinematic (no model).
+"""The receding-horizon OCP (``planner="nlp"``) beside the heuristic, on the twin.
 
-Prints, for the butterfly path with 1, 2 and 4 turns (``butterfly_curve(t_max)``
-with ``t_max = 2 pi, 4 pi, 8 pi``; path length roughly doubles per row): path
-length, toppra cycle time, first-pass cycle time, NLP cycle time, NLP solve time,
-real-time factor (wall solve time / NLP cycle time, and the same with CPU
-time, ``time.process_time``, which the shared machine's load does not inflate),
-number of windows, mean and max
-per-window solve time and IPOPT iterations, and the largest limit ratio of the
-output profile's backward-difference setpoints (axis_setpoints; <= 1 respects
-the limits), and the number of windows that fell back to the reference.
+For every path and tolerance: the heuristic's cycle time (first pass + retime), the
+NLP planner's (the OCP warm-started from it; the heuristic's where the OCP does not
+beat it), their ratio, who planned each segment and why, the OCP's CPU time
+(``time.process_time``: the shared machine's load does not inflate it) and its
+real-time factor (CPU time / motion time), solver iterations, whether every window
+converged, and the twin's actual max contour error of the NLP planner's answer.
 
-    .venv/bin/python bench/bench_nlp.py            # 1x, 2x, 4x
-    .venv/bin/python bench/bench_nlp.py --turns 1  # butterfly only
-    .venv/bin/python bench/bench_nlp.py --block 16 --horizon 1024 --commit 512
-    .venv/bin/python bench/bench_nlp.py --turns --toolpath g6_curva_farfalla_v1.ngc
-        # first cutting segment of tests/data/linuxcnc/<file>, unscaled
+    .venv/bin/python bench/bench_nlp.py                                  # programs as they are
+    .venv/bin/python bench/bench_nlp.py --files g6_curva_mazatrol_v1-xy.ngc --tolerances 0.05
+    .venv/bin/python bench/bench_nlp.py --scaled --tolerances 0.02 0.05 0.1   # 1000 mm table
+    .venv/bin/python bench/bench_nlp.py --butterfly 1 2 4 --tolerances 0.05   # scaling
+    .venv/bin/python bench/bench_nlp.py --files ... --solver fatrop
+
+The last line is the geometric mean of NLP / heuristic over the rows.
 """
 
 from __future__ import annotations
 
 import argparse
 import math
-import os
 import time
 from pathlib import Path
 
 import numpy as np
 
-from optimizer.baseline import kinematic_baseline
 from optimizer.examples import butterfly_curve
 from optimizer.formats import load_toolpath
 from optimizer.limits import MachineLimits
-from optimizer.nlp import NlpOptions, limit_ratios, solve_feedrate
-from optimizer.pipeline import first_pass
+from optimizer.pipeline import load_default_model, optimize_program
+from optimizer.program import Program, Segment
+from optimizer.verify import verify_on_twin
 
-TOOLPATHS = str(Path(__file__).resolve().parents[1] / "tests" / "data" / "linuxcnc")
+LINUXCNC = Path(__file__).resolve().parents[1] / "tests" / "data" / "linuxcnc"
+
+
+def _planners(result: object) -> tuple[str, str, float, int, bool]:
+    """Who planned the segments, the reasons, the OCP CPU time, iterations, converged."""
+    who, reasons, cpu, iters, conv = [], set(), 0.0, 0, True
+    for seg in result.segments:  # type: ignore[attr-defined]
+        reports = seg.stages.get("pieces")
+        reports = [r.get("planner", {}) for r in reports] if reports else [
+            seg.stages.get("planner", {})]
+        for rep in reports:
+            who.append(rep.get("planner", "?"))
+            if rep.get("planner") != "nlp" and rep.get("reason"):
+                reasons.add(str(rep["reason"])[:90])
+            cpu += float(rep.get("cpu_s", 0.0))
+            iters += int(rep.get("iterations", 0))
+            conv = conv and bool(rep.get("converged", False))
+    n_nlp = sum(w == "nlp" for w in who)
+    return f"nlp {n_nlp}/{len(who)}", "; ".join(sorted(reasons)), cpu, iters, conv
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--turns", type=int, nargs="*", default=[1, 2, 4])
-    ap.add_argument("--block", type=int, default=NlpOptions.block_samples)
-    ap.add_argument("--horizon", type=int, default=NlpOptions.horizon_samples)
-    ap.add_argument("--commit", type=int, default=NlpOptions.commit_samples)
-    ap.add_argument("--max-iter", type=int, default=NlpOptions.max_iter)
-    ap.add_argument("--jit", action="store_true")
-    ap.add_argument("--toolpath", nargs="*", default=[],
-                    help="LinuxCNC files (first segment) under tests/data/linuxcnc/")
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--tolerances", nargs="*", type=float, default=[0.01, 0.02])
+    ap.add_argument("--files", nargs="*", default=None, help="file names in the folder")
+    ap.add_argument("--scaled", action="store_true", help="fit each program to 1000 mm")
+    ap.add_argument("--butterfly", nargs="*", type=int, default=None,
+                    help="butterfly paths with these numbers of turns (no programs)")
+    ap.add_argument("--solver", default="ipopt", choices=("ipopt", "fatrop"))
+    ap.add_argument("--no-twin", action="store_true")
     args = ap.parse_args()
-    opt = NlpOptions(block_samples=args.block, horizon_samples=args.horizon,
-                     commit_samples=args.commit, max_iter=args.max_iter, jit=args.jit)
-    lim = MachineLimits()
-    print(f"options: {opt}")
-    print(f"load average: {os.getloadavg()}")
-    hdr = ("path", "L_mm", "toppra_s", "first_pass_s", "nlp_s", "solve_s", "cpu_s", "rtf",
-           "rtf_cpu",
-           "windows", "win_mean_s", "win_max_s", "iters_mean", "max_limit_ratio", "fallbacks")
-    print(" ".join(f"{h:>12}" for h in hdr))
-    cases = [(str(turns), lambda t=turns: butterfly_curve(t_max=2 * math.pi * t))
-             for turns in args.turns]
-    cases += [(name[:12], lambda n=name: load_toolpath(f"{TOOLPATHS}/{n}").segments[0].curve)
-              for name in args.toolpath]
-    for turns, make in cases:
-        curve = make()
-        base = kinematic_baseline(curve, lim)
-        fp = first_pass(curve, lim, base).profile
-        c0 = time.process_time()
-        sol = solve_feedrate(curve, lim, warm_start=fp, controllable=base, options=opt)
-        cpu = time.process_time() - c0
-        if sol.profile is None:
-            print(f"{turns:>12} {curve.length:12.1f} {sol.status.value}: {sol.message}")
-            continue
-        ratios = limit_ratios(curve, sol.profile, lim)
-        wt = np.array([w.solve_time_s for w in sol.windows])
-        it = np.array([w.iterations for w in sol.windows])
-        row = (turns, curve.length, base.cycle_time_s, fp.duration_s, sol.cycle_time_s,
-               sol.solve_time_s, cpu, sol.solve_time_s / sol.cycle_time_s,
-               cpu / sol.cycle_time_s, sol.n_windows,
-               wt.mean(), wt.max(), it.mean(), max(ratios.values()),
-               sol.extra.get("fallback_windows", 0))
-        print(" ".join(f"{v:12.4g}" if isinstance(v, float) else f"{v:>12}" for v in row),
-              flush=True)
+    model = load_default_model()
+    limits = MachineLimits()
+    cases: list[tuple[str, Program]] = []
+    if args.butterfly:
+        for turns in args.butterfly:
+            curve = butterfly_curve(t_max=2 * math.pi * turns)
+            cases.append((f"butterfly x{turns}", Program((Segment(curve),))))
+    else:
+        files = (sorted(LINUXCNC.glob("*.ngc")) if args.files is None
+                 else [LINUXCNC / f for f in args.files])
+        for path in files:
+            prog = load_toolpath(path)
+            if args.scaled:
+                prog = prog.fitted(1000.0, (600.0, 600.0))
+            cases.append((path.stem, prog))
+    print(f"solver {args.solver}; CPU times (time.process_time), shared machine")
+    print("| path | tol mm | heuristic s | nlp s | nlp/heuristic | planned | nlp CPU s | RTF "
+          "| iterations | converged | twin mm | reason |")
+    print("|---" * 12 + "|")
+    ratios = []
+    for name, prog in cases:
+        for tol in args.tolerances:
+            heur = optimize_program(prog, tol, limits, model, planner="heuristic")
+            c0 = time.process_time()
+            nlp = optimize_program(prog, tol, limits, model, planner="nlp", solver=args.solver)
+            cpu_all = time.process_time() - c0
+            who, why, cpu, iters, conv = _planners(nlp)
+            twin = float("nan")
+            if not args.no_twin:
+                twin = max(float(np.abs(verify_on_twin(seg.curve, res.profile.timed)
+                                        .contour_error_mm).max())
+                           for seg, res in zip(prog.segments, nlp.segments, strict=True))
+            r = nlp.cycle_time_s / heur.cycle_time_s
+            ratios.append(r)
+            print(f"| {name} | {tol:g} | {heur.cycle_time_s:.4f} | {nlp.cycle_time_s:.4f} | "
+                  f"{r:.4f} | {who} | {cpu:.2f} ({cpu_all:.2f}) | "
+                  f"{cpu / nlp.cycle_time_s:.2f} | {iters} | {conv} | {twin:.5f} | {why} |",
+                  flush=True)
+    if ratios:
+        print(f"geometric mean nlp/heuristic: {math.exp(np.mean(np.log(ratios))):.4f} "
+              f"over {len(ratios)} rows; longest {max(ratios):.4f}")
 
 
 if __name__ == "__main__":

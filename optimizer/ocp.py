@@ -21,10 +21,10 @@ Stage ``k`` (acados/fatrop layout: no global variables)
   ``kappa n`` exact at the breakpoints, C2), the velocity demand
   ``u_i = (x_i - x_{i-1}) / T`` and the NARX recurrence rolled over the
   stage's samples inside ``F`` (so NARX states exist only at stage boundaries);
-* path constraints at the stage's middle and last sample ``i in {M/2, M}``:
-  per-axis backward-difference velocity, acceleration and jerk within
-  ``(1 - limit_margin)`` of the limits, the feed limit, ``sd >= 0``, and the
-  contour-error estimate (Zhu et al. 2013, :func:`optimizer.nlp_contour.
+* path constraints: per-axis backward-difference acceleration and jerk at every
+  sample of the stage, velocity at its middle and last sample, within
+  ``(1 - limit_margin)`` of the limits, the feed limit, ``sd >= 0``, and at every
+  other sample the contour-error estimate (Zhu et al. 2013, :func:`optimizer.nlp_contour.
   contour_estimate_sx`) within ``|eps| <= tolerance - margin``.
 
 Objective and horizon
@@ -99,6 +99,16 @@ HISTORY = 3
 #: Scale of the NARX demand states (mm/s) and error states (mm) in the decision vector.
 U_SCALE = 1000.0
 Y_SCALE = 0.1
+#: Cost of a unit of contour slack per stage (the bound is elastic: a window is always
+#: feasible; the acceptance check on the true curve decides), against a terminal progress
+#: of order 1.
+SLACK_WEIGHT = 1e4
+#: The last window starts where the warm start has this fraction of a horizon left.
+END_FRACTION = 0.5
+#: Half-width of the (scaled) bounds that hold the last window's final stages at rest.
+PIN = 1e-9
+#: Trust-region exponent of the final solve of a window (regions 2**NARROW as wide).
+NARROW = -2
 #: Weight of the squared jerk change between stages (relative to the progress objective):
 #: removes the flat directions of bang-bang jerk without moving the optimum measurably.
 JERK_SMOOTHING = 1e-6
@@ -135,6 +145,9 @@ class OcpOptions:
     limit_margin : float
         Relative margin kept below every axis limit at the nodes (samples between
         nodes are checked on the true curve).
+    contour_margin : float
+        Relative margin kept below ``target_mm`` by the contour rows (the samples
+        between them and the true curve's NARX run are checked).
     solver : str
         ``"ipopt"`` (default) or ``"fatrop"``.
     max_iter : int
@@ -145,7 +158,7 @@ class OcpOptions:
         Compile the stage function with gcc (CasADi ``jit``).
     recentres : int
         Re-solves of a window whose solution ends on its geometry trust region
-        (the pieces are centred on that solution and widened 1.5x each time).
+        (the pieces are centred on that solution and widened 2x each time).
     retries : int
         Re-solves of a window whose committed samples break a limit or the contour
         bound between nodes (each tightens the broken bound by the excess).
@@ -156,6 +169,7 @@ class OcpOptions:
     commit_stages: int = 16
     geometry_pieces_per_stage: int = 4
     limit_margin: float = 2e-3
+    contour_margin: float = 3e-3
     solver: str = "ipopt"
     max_iter: int = 80
     tol: float = 1e-6
@@ -261,9 +275,9 @@ class WindowSolver:
         nz = 4 + nxa + nxb
         self.nz = nz
         n_coef = Q * (DEGREE + 1)
-        self.n_geo = 2 * n_coef + 2  # cx, cy, a_k, h_k
+        self.n_geo = 2 * n_coef + 2 * Q  # cx, cy, piece starts, piece lengths
         self._p_sizes = {"geo": N * self.n_geo, "lim": 7, "bound": 1, "vterm": self.N_TERM,
-                         "span": 1, "scale": 4}
+                         "aterm": self.N_TERM, "span": 1, "scale": 4}
         self._p_off: dict[str, slice] = {}
         off = 0
         for k, n in self._p_sizes.items():
@@ -278,15 +292,15 @@ class WindowSolver:
         pgeo = ca.SX.sym("geo", self.n_geo)
         pglob = ca.SX.sym("glob", 8)  # lim (7), bound
         cx, cy = pgeo[:n_coef], pgeo[n_coef:2 * n_coef]
-        a_k, h = pgeo[2 * n_coef], pgeo[2 * n_coef + 1]
+        starts, lens = pgeo[2 * n_coef:2 * n_coef + Q], pgeo[2 * n_coef + Q:]
         lim, bound = pglob[:7], pglob[7]
         s0, v0, a0, jp = zs[0], zs[1], zs[2], zs[3]
         i_fw = np.arange(1, M + 1) * T
         i_bw = np.arange(HISTORY, 0, -1) * T  # samples -3, -2, -1
         s_list = [s0 - v0 * t + a0 * t**2 / 2 - jp * t**3 / 6 for t in i_bw] + [s0]
         s_list += [s0 + v0 * t + a0 * t**2 / 2 + us * t**3 / 6 for t in i_fw]
-        geo_x = [_local_poly(cx, (s - a_k) / h, Q) for s in s_list]
-        geo_y = [_local_poly(cy, (s - a_k) / h, Q) for s in s_list]
+        geo_x = [_local_poly(cx, s, starts, lens, Q) for s in s_list]
+        geo_y = [_local_poly(cy, s, starts, lens, Q) for s in s_list]
         pos = [[g[0] for g in geo_x], [g[0] for g in geo_y]]
         rows = []
         errs = []
@@ -305,24 +319,29 @@ class WindowSolver:
                 ys.append(y)
             narx_next.append(X)
             errs.append(ys)
-            for i in (M // 2 - 1, M - 1):
+            for i in range(M):
                 k = HISTORY + 1 + i
                 acc = (q[k] - 2 * q[k - 1] + q[k - 2]) / T**2
                 jer = (q[k] - 3 * q[k - 1] + 3 * q[k - 2] - q[k - 3]) / T**3
-                rows += [vel[i] * lim[a], acc * lim[2 + a], jer * lim[4 + a]]
-        for i in (M // 2 - 1, M - 1):
+                rows += [acc * lim[2 + a], jer * lim[4 + a]]
+                if i in (M // 2 - 1, M - 1):
+                    rows.append(vel[i] * lim[a])
+        slack = ca.SX.sym("slack")
+        self.contour_samples = tuple(range(1, M, 2))
+        for i in self.contour_samples:
             k = HISTORY + 1 + i
-            dx, ddx = geo_x[k][1] / h, geo_x[k][2] / h**2
-            dy, ddy = geo_y[k][1] / h, geo_y[k][2] / h**2
+            dx, ddx = geo_x[k][1], geo_x[k][2]
+            dy, ddy = geo_y[k][1], geo_y[k][2]
             kap = dx * ddy - dy * ddx
             eps = contour_estimate_sx((errs[0][i], errs[1][i]), (dx, dy), (-dy, dx), kap)
-            rows.append(eps / bound)
+            rows += [eps / bound - slack, eps / bound + slack]
         feed = (s_list[HISTORY + M // 2] - s_list[HISTORY + M // 2 - 1]) / T
         rows.append(feed * lim[6])
         z_next = ca.vertcat(s_list[-1], v0 + a0 * M * T + us * (M * T) ** 2 / 2,
                             a0 + us * M * T, us, narx_next[0], narx_next[1])
-        self.stage = ca.Function("stage", [zs, us, pgeo, pglob], [z_next, ca.vertcat(*rows)],
-                                 ["z", "j", "geo", "glob"], ["z_next", "g"])
+        self.stage = ca.Function("stage", [zs, us, slack, pgeo, pglob],
+                                 [z_next, ca.vertcat(*rows)],
+                                 ["z", "j", "slack", "geo", "glob"], ["z_next", "g"])
         self.n_rows = len(rows)
         # -- the NLP
         p = ca.SX.sym("p", self.n_p)
@@ -338,14 +357,21 @@ class WindowSolver:
         ubg: list[np.ndarray] = []
         Z = [ca.SX.sym(f"z{k}", nz) for k in range(N + 1)]
         U = [ca.SX.sym(f"j{k}") for k in range(N)]
+        S = [ca.SX.sym(f"slack{k}") for k in range(N)]
         f = 0
         one = np.ones(self.n_rows)
         lo = -one.copy()
         lo[-1] = 0.0  # feed >= 0
+        # contour rows eps/bound - slack <= 1, eps/bound + slack >= -1 (before the feed row)
+        n_c = len(self.contour_samples)
+        for r in range(n_c):
+            lo[-1 - 2 * n_c + 2 * r] = -np.inf
+            one[-2 * n_c + 2 * r] = np.inf
         for k in range(N):
-            w_parts += [Z[k], U[k]]
+            w_parts += [Z[k], U[k], S[k]]
+            f += SLACK_WEIGHT * S[k]
             gk_geo = geo_all[k * self.n_geo:(k + 1) * self.n_geo]
-            zn, gk = self.stage(Z[k] * z_scale, U[k] * sc[3], gk_geo, glob)
+            zn, gk = self.stage(Z[k] * z_scale, U[k] * sc[3], S[k], gk_geo, glob)
             g_parts += [Z[k + 1] - zn / z_scale, gk]
             lbg += [np.zeros(nz), lo]
             ubg += [np.zeros(nz), one]
@@ -355,13 +381,20 @@ class WindowSolver:
         # terminal set: sd_N <= v_ref(s_N), piecewise linear over the span
         grid = np.linspace(0.0, 1.0, self.N_TERM)
         x_n = ca.fmin(ca.fmax(Z[N][0] * sc[0] / span, 0.0), 1.0) * (self.N_TERM - 1)
+        aterm = p[self._p_off["aterm"]]
         v_ref = vterm[0]
+        a_ref = aterm[0]
         for i in range(1, self.N_TERM):
-            v_ref += (vterm[i] - vterm[i - 1]) * ca.fmin(ca.fmax(x_n - (i - 1), 0.0), 1.0)
+            ramp = ca.fmin(ca.fmax(x_n - (i - 1), 0.0), 1.0)
+            v_ref += (vterm[i] - vterm[i - 1]) * ramp
+            a_ref += (aterm[i] - aterm[i - 1]) * ramp
         del grid
+        # the terminal set: not faster than the warm start there, and not accelerating
+        # more (or decelerating less) than it does
         g_parts.append((Z[N][1] * sc[1] - v_ref) / sc[1])
-        lbg.append(np.array([-np.inf]))
-        ubg.append(np.array([0.0]))
+        g_parts.append((Z[N][2] * sc[2] - a_ref) / sc[2])
+        lbg.append(np.array([-np.inf, -np.inf]))
+        ubg.append(np.array([0.0, 0.0]))
         f += -Z[N][0]
         self.w = ca.vertcat(*w_parts)
         self.n_w = self.w.shape[0]
@@ -370,9 +403,9 @@ class WindowSolver:
         # stage 0 is fixed by the committed state but for its jerk: its contour rows are
         # left to the acceptance check (the committed NARX state is the true curve's, not
         # the model geometry's, so the bound may be unreachable there by rounding)
-        i0 = nz + self.n_rows - 3
-        self.lbg[i0:i0 + 2] = -np.inf
-        self.ubg[i0:i0 + 2] = np.inf
+        i0 = nz + self.n_rows - 1 - 2 * n_c
+        self.lbg[i0:i0 + 2 * n_c] = -np.inf
+        self.ubg[i0:i0 + 2 * n_c] = np.inf
         nlp = {"x": self.w, "p": p, "f": f, "g": ca.vertcat(*g_parts)}
         if key.solver == "ipopt":
             sopts: dict[str, Any] = {
@@ -391,7 +424,7 @@ class WindowSolver:
             sopts.update({"jit": True, "compiler": "shell",
                           "jit_options": {"flags": ["-O1"], "verbose": False}})
         self.solver = ca.nlpsol("window", key.solver, nlp, sopts)
-        self._idx_z = [k * (nz + 1) for k in range(N + 1)]
+        self._idx_z = [k * (nz + 2) for k in range(N + 1)]
 
     def _narx_scale(self, a: int) -> np.ndarray:
         nx, du = self.n_state[a], self.n_u[a]
@@ -409,17 +442,24 @@ class WindowSolver:
     def u_index(self, k: int) -> int:
         return self._idx_z[k] + self.nz
 
+    def slack_index(self, k: int) -> int:
+        return self._idx_z[k] + self.nz + 1
 
-def _local_poly(coef: Any, xn: Any, Q: int) -> tuple[Any, Any, Any]:
-    """Value and first two derivatives in ``xn`` of ``Q`` quintic pieces (SX).
 
-    Piece ``floor(xn)`` (clamped to ``0..Q-1``) is selected by ``if_else``; outside
-    ``[0, Q)`` the end pieces extrapolate.
+def _local_poly(coef: Any, s: Any, starts: Any, lens: Any, Q: int) -> tuple[Any, Any, Any]:
+    """Value and first two arc-length derivatives at ``s`` of ``Q`` quintic pieces (SX).
+
+    Piece ``q`` covers ``[starts[q], starts[q] + lens[q]]`` in ``tau = (s - starts[q]) /
+    lens[q]``; the piece is selected by comparisons (``if_else``), the end pieces
+    extrapolate.
     """
-    idx = ca.fmin(ca.fmax(ca.floor(xn), 0), Q - 1)
-    tau = xn - idx
+    idx = 0
+    for q in range(1, Q):
+        idx += s >= starts[q]
     vals, d1s, d2s = [], [], []
     for q in range(Q):
+        h = lens[q]
+        tau = (s - starts[q]) / h
         c = [coef[q * (DEGREE + 1) + j] for j in range(DEGREE + 1)]
         val, d1, d2 = c[DEGREE], DEGREE * c[DEGREE], DEGREE * (DEGREE - 1) * c[DEGREE]
         for j in range(DEGREE - 1, -1, -1):
@@ -429,52 +469,89 @@ def _local_poly(coef: Any, xn: Any, Q: int) -> tuple[Any, Any, Any]:
             if j >= 2:
                 d2 = d2 * tau + j * (j - 1) * c[j]
         vals.append(val)
-        d1s.append(d1)
-        d2s.append(d2)
+        d1s.append(d1 / h)
+        d2s.append(d2 / h**2)
     if Q == 1:
         return vals[0], d1s[0], d2s[0]
     return (ca.conditional(idx, vals[:-1], vals[-1]), ca.conditional(idx, d1s[:-1], d1s[-1]),
             ca.conditional(idx, d2s[:-1], d2s[-1]))
 
 
+def knot_arc_lengths(curve: Any) -> np.ndarray:
+    """Arc lengths of the curve's interior knots inside ``[0, length]`` (where its third
+    derivative may jump), mm; empty for a curve without ``knots``."""
+    base = getattr(curve, "_curve", curve)
+    knots = getattr(base, "knots", None)
+    if knots is None:
+        return np.empty(0)
+    t = np.unique(np.asarray(knots, dtype=float))
+    if t.size <= 2:
+        return np.empty(0)
+    s = np.asarray(curve.arc_length.s_of_u(t[1:-1]), dtype=float)
+    out: np.ndarray = s[(s > 0.0) & (s < float(curve.length))]
+    return out
+
+
 def stage_geometry(curve: Any, a_mm: np.ndarray, b_mm: np.ndarray, Q: int,
-                   s_origin_mm: float) -> np.ndarray:
+                   s_origin_mm: float, knots_mm: np.ndarray | None = None) -> np.ndarray:
     """Per-stage geometry parameters: ``Q`` quintic Hermite pieces over ``[a_k, b_k]``.
 
     Position, unit tangent and ``kappa n`` are exact at the breakpoints (C2 across
-    pieces, as :func:`optimizer.nlp_geometry.fit_window_geometry`). Returns shape
-    ``(K, 2 Q (DEGREE + 1) + 2)``: x coefficients, y coefficients (piece-major,
-    relative to the curve at ``a_k``), ``a_k - s_origin_mm`` and the piece length.
+    pieces, as :func:`optimizer.nlp_geometry.fit_window_geometry`). The breakpoints
+    are uniform, but an interior breakpoint moves onto a knot of the curve
+    (``knots_mm``) near it, so that the jump of the third derivative there (a real
+    jerk jump of the sampled setpoints) is the pieces' too. Returns shape
+    ``(K, 2 Q (DEGREE + 1) + 2 Q)``: x coefficients, y coefficients (piece-major,
+    relative to the curve at ``a_k``), piece starts (relative to ``s_origin_mm``) and
+    piece lengths, mm.
     """
     length = float(curve.length)
     a = np.clip(np.asarray(a_mm, dtype=float), 0.0, length)
     b = np.clip(np.asarray(b_mm, dtype=float), 0.0, length)
     b = np.maximum(b, a + 1e-6)
     K = a.size
-    h = (b - a) / Q
-    sb = a[:, None] + h[:, None] * np.arange(Q + 1)[None, :]
+    h0 = (b - a) / Q
+    sb = a[:, None] + h0[:, None] * np.arange(Q + 1)[None, :]
+    if knots_mm is not None and knots_mm.size and Q > 1:
+        lo = np.searchsorted(knots_mm, a, side="right")
+        hi = np.searchsorted(knots_mm, b, side="left")
+        for k in np.flatnonzero(hi > lo):
+            for kn in knots_mm[lo[k]:hi[k]]:
+                j = int(np.clip(round((kn - a[k]) / h0[k]), 1, Q - 1))
+                if sb[k, j - 1] + 0.02 * h0[k] < kn < sb[k, j + 1] - 0.02 * h0[k]:
+                    sb[k, j] = kn
+    h = np.diff(sb, axis=1)  # (K, Q)
     flat = np.clip(sb.ravel(), 0.0, length)
-    g = curve.geometry(curve.arc_length.u_of_s(flat))
-    pt = np.asarray(g.point, dtype=float)[:, :2].reshape(K, Q + 1, 2)
-    kappa = np.nan_to_num(np.asarray(g.curvature_1_mm, dtype=float), nan=0.0).reshape(K, Q + 1)
-    tan = np.asarray(g.tangent, dtype=float)[:, :2].reshape(K, Q + 1, 2)
-    nor = np.asarray(g.normal, dtype=float)[:, :2].reshape(K, Q + 1, 2)
+    u = curve.arc_length.u_of_s(flat)
+    pt = np.asarray(curve(u), dtype=float)[:, :2].reshape(K, Q + 1, 2)
+
+    def frame(uu: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        g = curve.geometry(uu)
+        kap = np.nan_to_num(np.asarray(g.curvature_1_mm, dtype=float), nan=0.0)
+        tan = np.asarray(g.tangent, dtype=float)[:, :2]
+        kn = kap[:, None] * np.asarray(g.normal, dtype=float)[:, :2]
+        return tan.reshape(K, Q + 1, 2), kn.reshape(K, Q + 1, 2)
+
+    # one-sided frames (a knot where the curvature jumps: each piece takes its side's)
+    du = 1e-9 * max(1.0, float(np.max(np.abs(u))))
+    t_l, kn_l = frame(u - du)
+    t_r, kn_r = frame(u + du)
     p = pt - pt[:, :1]
-    d1 = h[:, None, None] * tan
-    d2 = (h**2)[:, None, None] * kappa[:, :, None] * nor
+    v0, v1 = h[:, :, None] * t_r[:, :-1], h[:, :, None] * t_l[:, 1:]
+    a0, a1 = (h**2)[:, :, None] * kn_r[:, :-1], (h**2)[:, :, None] * kn_l[:, 1:]
+    p0 = p[:, :-1]
     dp = p[:, 1:] - p[:, :-1]
-    p0, v0, a0, v1, a1 = p[:, :-1], d1[:, :-1], d2[:, :-1], d1[:, 1:], d2[:, 1:]
     c = np.empty((K, Q, DEGREE + 1, 2))
     c[:, :, 0], c[:, :, 1], c[:, :, 2] = p0, v0, a0 / 2.0
     c[:, :, 3] = 10 * dp - 6 * v0 - 4 * v1 - (3 * a0 - a1) / 2.0
     c[:, :, 4] = -15 * dp + 8 * v0 + 7 * v1 + (3 * a0 - 2 * a1) / 2.0
     c[:, :, 5] = 6 * dp - 3 * v0 - 3 * v1 - (a0 - a1) / 2.0
-    out = np.empty((K, 2 * Q * (DEGREE + 1) + 2))
     n = Q * (DEGREE + 1)
+    out = np.empty((K, 2 * n + 2 * Q))
     out[:, :n] = c[..., 0].reshape(K, n)
     out[:, n:2 * n] = c[..., 1].reshape(K, n)
-    out[:, 2 * n] = a - s_origin_mm
-    out[:, 2 * n + 1] = h
+    out[:, 2 * n:2 * n + Q] = sb[:, :-1] - s_origin_mm
+    out[:, 2 * n + Q:] = h
     return out
 
 
@@ -540,7 +617,25 @@ class _Feed:
         # the feed at s: the larger of the two samples around it (the table is a bound)
         f = np.maximum(f, np.r_[f[1:], 0.0])
         self.f = f[keep]
+        acc = np.r_[0.0, np.diff(f)] / profile.sample_period_s
+        self.a = acc[keep]
         self.duration_s = profile.duration_s
+
+    def terminal(self, s_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The terminal table at ``s_mm`` (increasing): the warm start's feed and
+        ``min(0, its acceleration)``, each the smallest over the cell around the point."""
+        s_c = np.r_[s_mm[0], 0.5 * (s_mm[1:] + s_mm[:-1]), s_mm[-1]]
+        lo = np.searchsorted(self.s, s_c[:-1], side="left")
+        hi = np.searchsorted(self.s, s_c[1:], side="right")
+        f_at = np.interp(s_mm, self.s, self.f)
+        a_at = np.interp(s_mm, self.s, self.a)
+        v = f_at.copy()
+        a = np.minimum(a_at, 0.0)
+        for i in range(s_mm.size):
+            if hi[i] > lo[i]:
+                v[i] = min(v[i], float(self.f[lo[i]:hi[i]].min()))
+                a[i] = min(a[i], float(self.a[lo[i]:hi[i]].min()))
+        return v, a
 
     def feed(self, s_mm: np.ndarray) -> np.ndarray:
         return np.interp(s_mm, self.s, self.f)
@@ -641,6 +736,7 @@ def plan_ocp(
     L = float(curve.length)
     feed = _Feed(warm_start)
     narx = _Narx(model)
+    knots = knot_arc_lengths(curve)
     lims = np.array([limits.x.v_max_mm_s, limits.y.v_max_mm_s, limits.x.a_max_mm_s2,
                      limits.y.a_max_mm_s2, limits.x.jerk_max_mm_s3, limits.y.jerk_max_mm_s3,
                      limits.feed_max_mm_s or math.inf])
@@ -666,7 +762,7 @@ def plan_ocp(
         if deadline is not None and time.perf_counter() > deadline:
             return _fail(OcpStatus.TIME_LIMIT, "time limit", ws, iters, cpu0, build, windows)
         s0 = float(state[0])
-        end_mode = feed.time_left(s0) <= 0.8 * N * stage_t
+        end_mode = feed.time_left(s0) <= END_FRACTION * N * stage_t
         # node guesses (global s, feed) of the window: the last solution shifted, then the
         # warm start's motion
         k0 = 0 if prev is None else N - C
@@ -677,10 +773,8 @@ def plan_ocp(
             start = np.r_[prev[1] + zp[0], zp[1:4]]
         kin, jerks = _rollout(start, feed, N - k0, stage_t, a_ref, j_ref, L)
         c, v = _node_guess(ws, prev, state, feed, C, stage_t, L)
-        if not end_mode:
-            # in the last window the trust regions follow the warm start's own stop
-            c[k0:] = kin[:, 0]
-            v[k0:] = kin[:, 1]
+        c[k0:] = kin[:, 0]
+        v[k0:] = kin[:, 1]
         c = np.minimum(np.maximum.accumulate(c), L)
         s_lo = max(0.0, s0 - 4.0 * T * max(state[1], 1.0) - 1e-6)
         span = max(float(min(L, c[-1] + 1.0 + 0.2 * (c[-1] - s0))) - s_lo, 1e-6)
@@ -688,22 +782,27 @@ def plan_ocp(
         zsc = np.r_[scale, ws._narx_scale(0), ws._narx_scale(1)]
         z0 = np.r_[s0 - s_lo, state[1:4], narx_state[0], narx_state[1]] / zsc
         w0 = None
-        vterm = feed.feed(s_lo + np.linspace(0.0, span, ws.N_TERM))
+        vterm, aterm = feed.terminal(s_lo + np.linspace(0.0, span, ws.N_TERM))
         cpu_w = time.process_time()
         tighten = np.ones(7)
         bound_factor = 1.0
         tries = 0
         recentres = 0
+        narrow = False
         bis = 0
         n_end: int | None = None
         w_shift: np.ndarray | None = None
         while True:
-            trust = _trust(c, v, s0, T, L, recentres)
+            trust = _trust(c, v, s0, T, L, NARROW if narrow else recentres)
+            if end_mode:
+                # the last window may stop anywhere up to the end: the regions reach it
+                trust = (trust[0], np.where(np.arange(N + 1) > 0, L, trust[1]), trust[2])
             geo = stage_geometry(curve, trust[0][:-1] - trust[2][:-1], trust[1][1:],
-                                 ws.Q, s_lo)
-            glob = np.r_[tighten / (lims * (1.0 - opt.limit_margin)), target_mm * bound_factor]
+                                 ws.Q, s_lo, knots)
+            glob = np.r_[tighten / (lims * (1.0 - opt.limit_margin)),
+                         target_mm * (1.0 - opt.contour_margin) * bound_factor]
             p = ws.pack({"geo": geo, "lim": glob[:7], "bound": glob[7], "vterm": vterm,
-                         "span": span, "scale": scale})
+                         "aterm": aterm, "span": span, "scale": scale})
             lbx = np.full(ws.n_w, -np.inf)
             ubx = np.full(ws.n_w, np.inf)
             lbx[ws.z_slice(0)] = ubx[ws.z_slice(0)] = z0
@@ -714,6 +813,7 @@ def plan_ocp(
                 lbx[i + 1] = 0.0
             for k in range(N):
                 lbx[ws.u_index(k)], ubx[ws.u_index(k)] = -2.0, 2.0
+                lbx[ws.slack_index(k)] = 0.0
             ubx[ws.z_slice(N).start + 2] = 0.0  # the terminal set: not accelerating
             if w0 is None:
                 w0 = _warm(ws, prev, z0, zsc, kin, jerks, s_lo, C, geo, glob)
@@ -732,13 +832,14 @@ def plan_ocp(
                 st = ws.solver.stats()
                 iters += int(st.get("iter_count", 0))
                 ok = _solved(ws, st) or _feasible(ws, sol, lbx, ubx)
-            if not ok and prev is not None and not end_mode and recentres < 99 \
-                    and shifted < 2:
-                # the previous window's plan goes on for C more stages: commit those
+            if not ok and prev is not None and recentres < 99 and shifted < (N - C) // C:
+                # the previous window's plan goes on for C more stages: commit those (in
+                # the last window too: the stop is planned again from there)
                 shifted += 1
                 n_shifted += 1
                 sol = {"x": w_shift, "lam_x": None, "lam_g": None}
                 recentres = 99
+                end_mode = False
                 ok = True
             if not ok:
                 status = str(st.get("return_status", st.get("success")))
@@ -751,28 +852,43 @@ def plan_ocp(
             # a trust region that binds: centre the pieces on the solution and solve again
             s_nodes = np.array([w[ws.z_slice(k).start] for k in range(N + 1)]) * scale[0] + s_lo
             active = _trust_active(s_nodes, trust, s0, L)
-            if active and recentres < opt.recentres:
-                recentres += 1
+            if recentres < 99 and not narrow and (active and recentres < opt.recentres
+                                                  or not end_mode):
+                # wide regions while the solution moves, then once narrow ones around it
+                # (accurate pieces: the sampled jerk is the pieces' third derivative)
+                if active and recentres < opt.recentres:
+                    recentres += 1
+                else:
+                    narrow = True
                 c = s_nodes
                 v = np.array([w[ws.z_slice(k).start + 1] for k in range(N + 1)]) * scale[1]
                 w0 = w
                 continue
             n_keep = n_end if end_mode else C
             assert n_keep is not None
+            # the committed stages and (not at the end) one more: the next window cannot
+            # change its first stage's error, which the committed motion carries into it
+            n_look = n_keep if end_mode else n_keep + 1
+            s_look, _ = _samples(ws, w, n_look, s_lo, zsc, T)
             s_new, state_new = _samples(ws, w, n_keep, s_lo, zsc, T)
-            run = np.r_[np.asarray(s_run[-HISTORY:]), s_new]
             if end_mode:
-                run[-1] = L
                 s_new[-1] = L
+                s_look = s_new
+            run = np.r_[np.asarray(s_run[-HISTORY:]), s_look]
             r = _true_ratios(curve, run, T, inv_lim)
             worst = r.max(axis=0) if r.size else np.zeros(6)
-            u_dem = _demands(curve, np.r_[s_run[-1], s_new], T)
-            nxt, e = narx.run(narx_state, u_dem)
-            eps = np.abs(_contour(curve, s_new, e))
+            u_dem = _demands(curve, np.r_[s_run[-1], s_look], T)
+            nxt_look, e = narx.run(narx_state, u_dem)
+            eps = np.abs(_contour(curve, s_look, e))
             over_lim = worst.max() > 1.0 + 1e-9
             over_eps = eps.size > 0 and eps.max() > target_mm * (1 + 1e-9)
             if not (over_lim or over_eps):
                 break
+            if logger.isEnabledFor(logging.DEBUG):
+                kk, cc = np.unravel_index(int(np.argmax(r)), r.shape)
+                logger.debug("window at %.3f mm: sample %d (s %.4f mm) column %d ratio %.5f; "
+                             "contour %.4g", s0, kk, float(run[kk + HISTORY]), cc,
+                             float(r.max()), float(eps.max()))
             if tries >= opt.retries:
                 return _fail(OcpStatus.FAILED,
                              f"window at s = {s0:.3f} mm breaks a bound between nodes after "
@@ -782,7 +898,7 @@ def plan_ocp(
             tighten = tighten.copy()
             tighten[:6] *= np.maximum(worst * (1 + 2e-3), 1.0)
             if over_eps:
-                bound_factor *= min(target_mm / eps.max() * 0.998, 0.999)
+                bound_factor *= min((target_mm / eps.max()) ** 2 * 0.995, 0.995)
             w0 = w
         it_stats = st.get("iterations") if isinstance(st.get("iterations"), dict) else None
         if it_stats:
@@ -792,7 +908,8 @@ def plan_ocp(
             shifted = 0
         converged = converged and _solved(ws, st) and recentres < 99
         s_run.extend(s_new.tolist())
-        narx_state = nxt
+        narx_state = nxt_look if end_mode else narx.run(
+            narx_state, _demands(curve, np.r_[s_run[-s_new.size - 1:]], T))[0]
         state = state_new
         windows.append(WindowStats(s0, n_keep, int(st.get("iter_count", 0)),
                                    time.process_time() - cpu_w,
@@ -842,7 +959,7 @@ def _trust(c: np.ndarray, v: np.ndarray, s0: float, T: float, L: float, widen: i
     N = c.size - 1
     k = np.arange(N + 1)
     step = np.r_[np.diff(c), np.diff(c)[-1:]] if N else np.zeros(1)
-    delta = (0.05 + 0.6 * np.abs(step) + 0.02 * (c - s0)) * (1.5 ** widen) * (k > 0)
+    delta = (0.1 + 0.5 * np.abs(step) + 0.1 * (c - s0)) * (2.0 ** widen) * (k > 0)
     lo = np.maximum(c - delta, s0)
     hi = np.minimum(c + delta, L)
     back = 3.0 * T * 1.5 * np.maximum(np.r_[v[0], hi[1:] - lo[:-1]] / (8 * T) + v, 10.0) + 0.01
@@ -907,7 +1024,8 @@ def _rollout(state: np.ndarray, feed: _Feed, n: int, stage_t: float, a_max: floa
     h = stage_t
     for k in range(n):
         v_ref = 0.95 * float(np.interp(z[0] + z[1] * h, feed.s, feed.f))
-        v_ref = min(v_ref, 0.95 * float(np.interp(min(z[0] + 3 * z[1] * h, L), feed.s, feed.f)))
+        v_ref = min(v_ref, 0.95 * float(np.interp(min(z[0] + 3 * z[1] * h, L), feed.s, feed.f)),
+                    math.sqrt(max(0.0, 0.3 * a_max * (L - z[0]))))
         a_des = np.clip((v_ref - z[1]) / (6 * h), -0.7 * a_max, 0.7 * a_max)
         j = float(np.clip((a_des - z[2]) / (2 * h), -0.7 * j_max, 0.7 * j_max))
         s = z[0] + z[1] * h + z[2] * h**2 / 2 + j * h**3 / 6
@@ -944,7 +1062,7 @@ def _warm(ws: WindowSolver, prev: tuple[np.ndarray, float, np.ndarray] | None,
     for k in range(k0, N):
         j = float(jerks[k - k0])
         w[ws.u_index(k)] = j / zsc[3]
-        zn, _ = ws.stage(z, j, geo[k], glob)
+        zn, _ = ws.stage(z, j, 0.0, geo[k], glob)
         zn = np.asarray(zn).ravel()
         zn[:4] = kin[k - k0 + 1] - np.r_[s_lo, 0.0, 0.0, 0.0]
         w[ws.z_slice(k + 1)] = zn / zsc
@@ -967,15 +1085,17 @@ def _end_bisection(ws: WindowSolver, w0: np.ndarray, p: np.ndarray, lbx: np.ndar
     def solve(n: int, x0: np.ndarray, lam0: tuple[Any, Any] | None
               ) -> tuple[dict[str, Any], dict[str, Any], bool]:
         lb, ub = lbx.copy(), ubx.copy()
+        # held at rest by bounds of width PIN (not equal bounds: IPOPT would take the
+        # variables out and count more equalities than variables)
         for k in range(n, N + 1):
             sl = ws.z_slice(k)
-            lb[sl.start] = ub[sl.start] = L_loc
+            lb[sl.start], ub[sl.start] = L_loc - PIN, L_loc
             for i in (1, 2):
-                lb[sl.start + i] = ub[sl.start + i] = 0.0
+                lb[sl.start + i], ub[sl.start + i] = -PIN, PIN
             if k > n:
-                lb[sl.start + 3] = ub[sl.start + 3] = 0.0
+                lb[sl.start + 3], ub[sl.start + 3] = -PIN, PIN
             if k < N:
-                lb[ws.u_index(k)] = ub[ws.u_index(k)] = 0.0
+                lb[ws.u_index(k)], ub[ws.u_index(k)] = -PIN, PIN
         x0 = np.clip(x0, lb, ub)
         kw = {} if lam0 is None else {"lam_x0": lam0[0], "lam_g0": lam0[1]}
         sol = ws.solver(x0=x0, p=p, lbx=lb, ubx=ub, lbg=ws.lbg, ubg=ws.ubg, **kw)

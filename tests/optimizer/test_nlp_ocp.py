@@ -25,21 +25,27 @@ def narx():
     return load_default_model()
 
 
-def test_stage_geometry_matches_the_curve_at_and_between_breakpoints():
+def test_stage_geometry_matches_the_curve_between_breakpoints_and_keeps_knots():
     from optimizer.examples import butterfly_curve
     from optimizer.nlp_geometry import DEGREE
+    from optimizer.ocp import knot_arc_lengths
 
     curve = butterfly_curve()
-    a = np.array([10.0, 500.0, 2000.0])
-    b = a + np.array([0.8, 2.0, 4.0])
+    knots = knot_arc_lengths(curve)
+    assert knots.size > 10 and np.all(np.diff(knots) > 0)
+    a = np.array([10.0, 500.0, 2000.0, knots[7] - 0.3])
+    b = a + np.array([0.8, 2.0, 4.0, 1.0])
     Q = 4
-    geo = stage_geometry(curve, a, b, Q, 0.0)
+    geo = stage_geometry(curve, a, b, Q, 0.0, knots)
     n = Q * (DEGREE + 1)
+    starts, lens = geo[:, 2 * n:2 * n + Q], geo[:, 2 * n + Q:]
+    np.testing.assert_allclose(starts[:, 0], a)
+    np.testing.assert_allclose(starts[:, -1] + lens[:, -1], b)
+    assert np.any(np.isclose(starts[3, 1:], knots[7], atol=1e-12))  # a breakpoint on the knot
     for k in range(a.size):
         s = np.linspace(a[k], b[k], 41)[:-1]
-        xn = (s - geo[k, 2 * n]) / geo[k, 2 * n + 1]
-        idx = np.clip(np.floor(xn), 0, Q - 1).astype(int)
-        tau = xn - idx
+        idx = np.searchsorted(starts[k], s, side="right") - 1
+        tau = (s - starts[k, idx]) / lens[k, idx]
         ref = np.asarray(curve(curve.arc_length.u_of_s(s)))[:, :2]
         ref -= np.asarray(curve(curve.arc_length.u_of_s(np.array([a[k]]))))[0, :2]
         for axis in range(2):
