@@ -131,7 +131,7 @@ class NlpOptions:
         rest is the overlap that the next window re-plans.
     geometry_intervals : int, optional
         Quintic pieces per window; default ``4 * horizon_samples`` (the sampled jerk
-        at a 3 mm wing tip of the butterfly needs pieces of about 0.05 mm).
+        at a tight turn of a few mm radius needs pieces of about 0.05 mm).
     node_samples : int
         Samples between NARX shooting nodes (contour NLP only).
     limit_margin : float
@@ -154,19 +154,15 @@ class NlpOptions:
         Limit rows the warm start keeps below this fraction of their limit are left
         out of a solve (and monotonicity rows above this scaled feed); a solution
         that violates (or comes within 2 % of) a left-out row re-solves with it,
-        warm. 0 (default) keeps every row: measured on the 60 mm circle, 0.3 drops
-        half the rows but needs 703 instead of 60 iterations (rows re-added late make
-        IPOPT re-converge), 19 s instead of 2 s CPU.
+        warm. 0 (default) keeps every row: rows re-added late make IPOPT re-converge,
+        which costs more than the rows save.
     end_tolerance_mm, end_feed_mm_s : float
         In the last window, the first sample this close to the path end and this
         slow may end the motion with a short septic stop (exactly at rest at
         ``L``) instead of the solver's slow creep; the window's check decides.
     max_iter : int
         IPOPT iteration limit per solve; a window that does not converge follows the
-        reference. Measured on the butterfly (bench_nlp, 1024/512 windows): 60 gives
-        30.9 s CPU and a 3.566 s cycle (13 of 26 windows fall back) from today's first
-        pass of 4.029 s; an earlier measurement from a 4.083 s first pass: 60 gave 34 s
-        CPU and 3.589 s, 200 gave 82 s CPU and 3.411 s (9 fall back).
+        reference.
     tol : float
         IPOPT tolerance.
     jit : bool
@@ -291,8 +287,7 @@ def _ipopt_options(opt: NlpOptions) -> tuple[tuple[str, Any], ...]:
         ("sb", "yes"),
         ("linear_solver", "mumps"),
         ("mu_strategy", "adaptive"),
-        # fewer iterative-refinement back solves (measured on the 60 mm circle: 1.68 s
-        # instead of 2.02 s CPU, 54 instead of 60 iterations)
+        # fewer iterative-refinement back solves (cheaper iterations, as many)
         ("min_refinement_steps", 0),
         ("max_refinement_steps", 3),
         ("max_iter", opt.max_iter),

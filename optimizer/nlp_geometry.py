@@ -9,16 +9,14 @@ index), then evaluates a degree-5 polynomial in the local coordinate
 ``tau in [0, 1)`` by Horner's rule. The coefficients are NLP parameters, so one
 compiled solver serves every window and every path. This is far cheaper than
 CasADi's parametric ``bspline`` node, whose derivatives rebuild the derivative
-coefficients at every mapped point (measured: 67 ms vs 0.6 ms for the Hessian at
-2000 points and 1000 pieces).
+coefficients at every mapped point (two orders of magnitude in the Hessian).
 
 The pieces are quintic Hermite interpolants of the true curve at the
 breakpoints: position, unit tangent and ``kappa n`` (the first and second
 arc-length derivatives) exact there, C2 across pieces. The axis jerk the NLP
 bounds is ``q3 v^3 + 3 q2 v a + q1 j`` (``qk`` the k-th arc-length derivative),
-so the third derivative matters: a least-squares position fit (an earlier
-version) made the sampled jerk on the true curve 0.4 % larger than the NLP's
-at 130 mm/s on the butterfly. A cubic NURBS has jumps of ``q3`` at its knots
+so the third derivative matters (a least-squares position fit gets it wrong by
+tenths of a percent of the jerk). A cubic NURBS has jumps of ``q3`` at its knots
 that no smooth piece follows exactly; the driver's a-posteriori check on the
 true curve (:func:`optimizer.nlp.solve_feedrate`) catches what the margin
 does not.

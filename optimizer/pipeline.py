@@ -24,8 +24,7 @@ For each cutting segment, rest to rest:
    broke a limit or the tolerance, repairs below the cap that held where that
    changes nothing, and keeps the fastest profile that holds
    (``REFINE_ITERATIONS``): lowering alone overshoots by its step, and the
-   refinement takes that back (on the butterfly at 0.02 mm: 39.5 s -> 35.0 s
-   at stop 8). Each try is timed under :func:`sloped_cap` of the cap, so that
+   refinement takes that back. Each try is timed under :func:`sloped_cap` of the cap, so that
    a lowered stretch is braked into and left at half the axis acceleration.
 3. **Retime** (:func:`optimizer.retime.speed_up`): the moving average has one
    width for the whole path, set by the largest acceleration swing, so every
@@ -140,11 +139,8 @@ __all__ = [
 
 logger = logging.getLogger(__name__)
 
-#: Whether the pipeline calls :mod:`optimizer.nlp` unless told otherwise. Off for
-#: now: on the butterfly its kinematic solve gives an 11 % shorter profile than the
-#: first pass (3.566 against 4.029 s) for 30.9 s of CPU, 8.7 s per second of motion
-#: (bench/bench_nlp.py --turns 1), far from the real-time budget the pipeline gives
-#: it (:func:`nlp_budget_s`). The call sites are ready; flip this when the NLP is.
+#: Whether the pipeline calls the windowed polish of :mod:`optimizer.nlp` unless told
+#: otherwise: off, it is slower than real time (the planner ``"nlp"`` is the OCP).
 USE_NLP_DEFAULT = False
 
 #: Planners of a cutting segment: ``"heuristic"`` (first pass + retime) or ``"nlp"`` (the
@@ -192,8 +188,8 @@ def _card(model: Any) -> dict[str, Any]:
     return card if isinstance(card, dict) else {}
 
 
-#: Margin in RMS validation errors. On the twin the actual max contour error came
-#: out 0.5..2 RMS above the predicted one (bench/bench_optimize.py), so 3.
+#: Margin in RMS validation errors: the twin's actual max contour error lies 0.5..2 RMS
+#: above the predicted one.
 MARGIN_SIGMAS = 3.0
 
 
@@ -284,8 +280,8 @@ def _holds(check: Check, target_mm: float) -> bool:
 
 
 #: The feed cap of the first pass is entered and left at no more than this fraction of the
-#: smallest axis acceleration limit (:func:`sloped_cap`). Measured on the 45 rows of
-#: bench/bench_optimize.py: 0.5 is faster than 0.35 in 30 rows and than 0.65 in 42.
+#: smallest axis acceleration limit (:func:`sloped_cap`): steep enough to follow the
+#: cap, shallow enough that a repair does not make an acceleration pulse.
 CAP_SLOPE_FRACTION = 0.5
 
 
@@ -298,10 +294,7 @@ def sloped_cap(grid_mm: np.ndarray, cap_mm_s: np.ndarray, accel_mm_s2: float) ->
     stretch gives an acceleration pulse much shorter than the jerk filter, whose two
     edges, a full ``+a -> -a`` swing within the filter window, break the jerk limit
     again; each repair made the next. Under the sloped cap the feed follows the
-    slopes at ``a`` instead. With ``a`` half the axis limit
-    (:data:`CAP_SLOPE_FRACTION`) the limit-only pass on g6_unipa_v1 (scaled to
-    1000 mm) gave 3.056 s against 3.437 s (the NLP warm-started from each: 2.719 /
-    2.838 s), on g6_curva_farfalla_v1 4.555 against 5.509 s (NLP 4.256 / 4.913 s).
+    slopes at ``a`` instead (``a`` half the axis limit, :data:`CAP_SLOPE_FRACTION`).
     """
     if not accel_mm_s2 > 0:
         return cap_mm_s
@@ -311,9 +304,7 @@ def sloped_cap(grid_mm: np.ndarray, cap_mm_s: np.ndarray, accel_mm_s2: float) ->
     behind = -slope + np.fmin.accumulate((c2 + slope)[::-1])[::-1]
     # The differences round by ulp(2 a s): off by ~1e-7 of the cap at the default limits
     # (a cap below sqrt(ulp(2 a s)) would round to 0: 0.02 mm/s at 1e6 mm and 1e6 mm/s^2).
-    # Left unclipped: clipping to [least cap, cap] changed the iterations' path, as any
-    # perturbation of that size may (g5_curva_delfino_v1_g5, scaled, 0.1 mm: 7.361 ->
-    # 7.742 s, g6_curva_stella_v1 0.05 mm: 7.543 -> 7.391 s).
+    # Left unclipped: the iterations' path is sensitive to perturbations of that size.
     return np.sqrt(np.fmin(ahead, behind))
 
 
@@ -390,13 +381,8 @@ def slow_motion_probe(
 #: (the width that bounds the jerk of any bang-bang profile). The full width is slow
 #: to follow small feed changes (a change of dv needs only ``2 sqrt(dv / j_max)``);
 #: a narrower filter breaks the jerk limit where the acceleration swings fully and
-#: the pass lowers the cap there. Which is faster depends on the path (jerk-limited
-#: cycle: butterfly 4.03 s at 1, 3.90 s at 0.8, 4.18 s at 0.6; g6_curva_farfalla 6.76 /
-#: 5.84 / 5.60 s); below 0.5 the repairs stall. Each segment gets the fastest, and the
-#: contour pass runs from each. 0.8 (added at stop 10) was the fastest jerk-limited width
-#: on 6 of 18 pieces of the shared programs; over the 45-row table ours got 0..4.9 %
-#: shorter (geometric mean 0.998 / 0.995 / 0.999 per tolerance) for about 11 % more
-#: solve time.
+#: the pass lowers the cap there. Which is faster depends on the path; below 0.5 the
+#: repairs stall. Each segment gets the fastest, and the contour pass runs from each.
 JERK_WINDOW_FRACTIONS = (1.0, 0.8, 0.6)
 
 
@@ -436,16 +422,13 @@ def _grid_windows(
 
 #: Refinement of the first pass (see :func:`first_pass`): iterations after the first
 #: profile that holds, and how many in a row without a faster profile end it. The
-#: bound keeps the iteration count from growing with the path: with 20, the butterfly at
-#: 0.02 mm took 15 refinement iterations for one turn and 19 for two (somewhere along a
-#: longer path a raise still gains); the 13th to 20th brought 0.04 % (1 turn) to 0.6 %
-#: (0.05 mm) of cycle time.
+#: bound keeps the iteration count from growing with the path (somewhere along a longer
+#: path a raise still gains a little).
 REFINE_ITERATIONS = 12
 REFINE_PATIENCE = 3
 #: A refinement iteration counts as progress when it shortens the profile by this
 #: fraction (a faster profile is kept either way); REFINE_PATIENCE iterations in a row
-#: without progress end the refinement. On the butterfly at 0.02 mm the last 0.1 % took a
-#: third of the iterations, more of them on longer paths.
+#: without progress end the refinement (the last 0.1 % costs many iterations).
 REFINE_MIN_GAIN = 1e-3
 #: Largest raise of the cap per refinement iteration, and the slack needed for one.
 RAISE_MAX = 1.25
@@ -548,14 +531,10 @@ FLAG_SPACING_MM = 2.0
 #: Where the predicted |contour error| ``e`` exceeds the target, the cap goes to
 #: ``(target / e) ** CONTOUR_REPAIR_EXPONENT`` times the feed there (within
 #: CONTOUR_REPAIR_MIN .. 0.95).
-#: 1 is right for the error of a servo lag, proportional to the feed; 0.5 (the first
-#: choice, cautious where friction makes the error less than proportional) needed 4..5
-#: repairs where 25 % over, each followed by limit repairs: 9..13 iterations before the
-#: butterfly held at 0.02 mm, 4..5 now (with CONTOUR_REPAIR_MIN), and the refinement
-#: takes back what 1 overshoots.
+#: 1 is right for the error of a servo lag, proportional to the feed; the refinement
+#: takes back what it overshoots where friction makes the error less than proportional.
 CONTOUR_REPAIR_EXPONENT = 1.0
-#: ... but never below this (the jerk-limited profile is 10..20x over a 0.02 mm
-#: tolerance: 0.25 gets there in 2..3 iterations, 0.5 took 5).
+#: ... but never below this (a profile 10..20x over the target gets there in 2..3 cuts).
 CONTOUR_REPAIR_MIN = 0.25
 
 
@@ -1159,13 +1138,10 @@ def _past(deadline: float | None) -> bool:
 
 
 #: A contour pass that lowered its cap for the contour error in this many iterations before
-#: it held (it crept there: small cuts whose error barely fell, on the file below) is run
-#: once more with repairs aimed at ``CREEP_TARGET_FRACTION`` of the target
-#: (g6_ruota_dentata_v1 as it is, 0.02 mm: held after 13 iterations at 24.405 s, refined to
-#: 23.537 s, slower than its 20.096 s at 0.01 mm; the restart: 20.131 s; since stop 12
-#: 18.011 -> 17.672 s). Iterations that repaired only axis limits do not count: on the
-#: butterfly at 0.05 mm a pass held after 14, 11 of them jerk repairs of 1..3 % each, and the
-#: restart, aimed at the contour error, gave 24.2 against 12.7 s.
+#: it held (it crept there: small cuts whose error barely fell, where friction keeps the
+#: error up over a band of feeds) is run once more with repairs aimed at
+#: ``CREEP_TARGET_FRACTION`` of the target. Iterations that repaired only axis limits do
+#: not count (small jerk repairs are no sign of a creep).
 CREEP_ITERATIONS = 8
 CREEP_TARGET_FRACTION = 0.5
 
@@ -1400,8 +1376,8 @@ def _heuristic_span(
         fraction, fp = min(held, key=lambda fr: fr[1].profile.duration_s)  # type: ignore[union-attr]
         if fp.contour_repairs >= CREEP_ITERATIONS:
             # The pass cut for the contour error many times before it held: a sign that
-            # feed cut after feed cut the error barely fell (on g6_ruota_dentata_v1 a band
-            # of feeds where friction keeps it up; the trigger is the count alone). Repairs
+            # feed cut after feed cut the error barely fell (a band of feeds where friction
+            # keeps it up; the trigger is the count alone). Repairs
             # aimed at a fraction of the target cut past such a band; the refinement raises
             # back where there is slack. Its profile holds the real target a fortiori; the
             # faster one is kept.
@@ -1602,10 +1578,9 @@ def optimize_segment(
     while status is ResultStatus.OK and len(outcomes) > 1 \
             and predicted.max_contour_error_mm > target * (1 + 1e-9):
         # An error carried across a corner stop: the model's state at the end of a
-        # piece enters the next. A retimed piece stops harder than its first pass did
-        # (g6_curva_farfalla_v1 at 0.02 mm: 0.12 mm predicted just after a corner, the
-        # pieces 15.8 um each): the piece before the place (then the piece itself) goes
-        # back to its profile before the retime.
+        # piece enters the next. A retimed piece stops harder than its first pass did:
+        # the piece before the place (then the piece itself) goes back to its profile
+        # before the retime.
         k = int(np.argmax(np.abs(predicted.contour_mm)))
         ends = np.cumsum([p.n_samples - 1 + dwell for p in chosen])
         here = int(np.searchsorted(ends, k))

@@ -5,9 +5,7 @@ its feed cap: the time-optimal feed under the cap, then a moving average that
 bounds the jerk. The moving average has one width for the whole path, set by
 the largest acceleration swing (``+a -> -a``), so every other transition, the
 ramps from and to rest above all, comes out slower than the jerk limit
-allows; raising the cap cannot help there, the feed is below it. On
-g6_unipa_v1 (scaled to 1000 mm) most of the jerk-limited profile ran at 40..80 %
-of every axis limit.
+allows; raising the cap cannot help there, the feed is below it.
 
 :func:`speed_up` plays the profile faster where it has room: sample ``k``
 lasts ``T / r_k`` instead of ``T``, with ``r >= 1`` a smooth lower envelope of
@@ -48,8 +46,8 @@ from optimizer.profile import TimedProfile
 
 __all__ = ["Retimed", "speed_up", "warped"]
 
-#: Half-width of the envelope of the room and of its smoothing, s (100 samples at 250 us).
-#: 0.05 / 0.0125 s: jerk-limited profiles 1..3 % longer / within 0.5 % on three paths.
+#: Half-width of the envelope of the room and of its smoothing, s (60 samples at 250 us):
+#: wide enough that the warp's own derivatives stay small against the limits.
 WARP_SPAN_S = 0.015
 #: Share of the room the first try takes (1.0 broke more and ended slower).
 WARP_SHARE = 0.9
