@@ -411,8 +411,9 @@ class WindowSolver:
             sopts: dict[str, Any] = {
                 "ipopt": {"print_level": _PRINT, "sb": "yes", "linear_solver": "mumps",
                           "mu_strategy": "adaptive", "max_iter": key.max_iter,
-                          "tol": key.tol, "acceptable_tol": 1e-4, "acceptable_iter": 5,
-                          "constr_viol_tol": 1e-8, "warm_start_init_point": "yes",
+                          "tol": key.tol, "acceptable_tol": 1e-3, "acceptable_iter": 2,
+                          "acceptable_constr_viol_tol": 1e-6, "constr_viol_tol": 1e-8,
+                          "warm_start_init_point": "yes",
                           "warm_start_bound_push": 1e-6, "warm_start_mult_bound_push": 1e-6,
                           "mu_init": 1e-3, "nlp_scaling_method": "none"},
                 "print_time": False}
@@ -792,6 +793,7 @@ def plan_ocp(
         bis = 0
         n_end: int | None = None
         w_shift: np.ndarray | None = None
+        last_good: tuple[dict[str, Any], dict[str, Any]] | None = None
         while True:
             trust = _trust(c, v, s0, T, L, NARROW if narrow else recentres)
             if end_mode:
@@ -832,6 +834,16 @@ def plan_ocp(
                 st = ws.solver.stats()
                 iters += int(st.get("iter_count", 0))
                 ok = _solved(ws, st) or _feasible(ws, sol, lbx, ubx)
+            if not ok and last_good is not None:
+                # a re-solve (wider or narrower regions, tighter bounds) that fails: the
+                # last solution that succeeded stands, checked like any other
+                sol, st = last_good
+                last_good = None
+                narrow = True
+                recentres = max(recentres, opt.recentres)
+                ok = True
+            elif ok:
+                last_good = (sol, st)
             if not ok and prev is not None and recentres < 99 and shifted < (N - C) // C:
                 # the previous window's plan goes on for C more stages: commit those (in
                 # the last window too: the stop is planned again from there)
