@@ -104,7 +104,7 @@ Y_SCALE = 0.1
 #: of order 1.
 SLACK_WEIGHT = 1e4
 #: The last window starts where the warm start has this fraction of a horizon left.
-END_FRACTION = 0.5
+END_FRACTION = 0.9
 #: Half-width of the (scaled) bounds that hold the last window's final stages at rest.
 PIN = 1e-9
 #: Trust-region exponent of the final solve of a window (regions 2**NARROW as wide).
@@ -419,6 +419,8 @@ class WindowSolver:
                 "print_time": False}
         else:
             sopts = {"structure_detection": "auto", "print_time": False, "debug": False,
+                     "equality": [bool(lo == hi) for lo, hi in zip(self.lbg, self.ubg,
+                                                                  strict=True)],
                      "fatrop": {"print_level": 0, "max_iter": key.max_iter, "tol": key.tol,
                                 "mu_init": 1e-2}}
         if key.jit:
@@ -784,6 +786,8 @@ def plan_ocp(
         z0 = np.r_[s0 - s_lo, state[1:4], narx_state[0], narx_state[1]] / zsc
         w0 = None
         vterm, aterm = feed.terminal(s_lo + np.linspace(0.0, span, ws.N_TERM))
+        if end_mode:
+            aterm = np.zeros_like(aterm)  # the stop is held by bounds
         cpu_w = time.process_time()
         tighten = np.ones(7)
         bound_factor = 1.0
