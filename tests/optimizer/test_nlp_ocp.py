@@ -13,8 +13,8 @@ import pytest
 from optimizer.evaluation import check_profile
 from optimizer.examples import line_nurbs
 from optimizer.limits import MachineLimits
-from optimizer.ocp import OcpOptions, OcpStatus, plan_ocp, stage_geometry
-from optimizer.pipeline import load_default_model, model_margin_mm, optimize_segment
+from optimizer.ocp import stage_geometry
+from optimizer.pipeline import load_default_model, optimize_segment
 from optimizer.result import ResultStatus
 
 LIMITS = MachineLimits()
@@ -54,40 +54,46 @@ def test_stage_geometry_matches_the_curve_between_breakpoints_and_keeps_knots():
             np.testing.assert_allclose(val, ref[:, axis], atol=1e-6)
 
 
-def test_planner_nlp_on_a_short_line_holds_and_reports(narx):
-    curve = line_nurbs((100.0, 100.0), (142.5, 142.5))
-    tol = 0.05
-    res = optimize_segment(curve, tol, LIMITS, narx, planner="nlp")
+@pytest.fixture(scope="module")
+def line_result(narx):
+    """A 30 mm diagonal at 0.05 mm (the model predicts a lag-mismatch error near the target
+    at full feed) planned with ``planner="nlp"``: one OCP run for the tests below."""
+    curve = line_nurbs((100.0, 100.0), (121.0, 121.0))
+    return curve, optimize_segment(curve, 0.05, LIMITS, narx, planner="nlp")
+
+
+def test_planner_nlp_reports_what_planned_the_segment(line_result):
+    _, res = line_result
     rep = res.stages["planner"]
     assert rep["planner"] in ("nlp", "heuristic")
-    assert rep["solver"] == "ipopt" and rep["iterations"] > 0
-    assert "heuristic_cycle_time_s" in rep
+    assert rep["solver"] == "ipopt" and rep["iterations"] > 0 and rep["cpu_s"] > 0
     if rep["planner"] == "heuristic":
         assert rep["reason"]
     else:
         assert res.cycle_time_s < rep["heuristic_cycle_time_s"]
+        assert rep["nlp_cycle_time_s"] == pytest.approx(res.cycle_time_s)
     assert res.status is ResultStatus.OK
-    target = tol - res.margin_mm
-    assert res.predicted.max_contour_error_mm <= target * (1 + 1e-9)
 
 
-def test_the_ocp_profile_is_rest_to_rest_within_limits(narx):
-    curve = line_nurbs((100.0, 100.0), (142.5, 142.5))
-    tol = 0.05
-    margin = model_margin_mm(narx)
-    heur = optimize_segment(curve, tol, LIMITS, narx, planner="heuristic")
+def test_the_planned_profile_is_rest_to_rest_within_limits_and_tolerance(line_result, narx):
     from optimizer.profile import TimedProfile
 
-    warm = TimedProfile(heur.profile.sample_period_s, np.asarray(heur.profile.s_mm))
-    res = plan_ocp(curve, LIMITS, narx, tol - margin, warm, options=OcpOptions())
-    if res.status is not OcpStatus.OK:
-        pytest.xfail(f"the OCP did not plan this line: {res.message}")
-    prof = res.profile
+    curve, res = line_result
+    prof = TimedProfile(res.profile.sample_period_s, np.asarray(res.profile.s_mm))
     assert prof.s_mm[0] == 0.0 and prof.s_mm[-1] == pytest.approx(curve.length, abs=1e-9)
     assert np.all(np.diff(prof.s_mm) >= -1e-12)
+    # the axis setpoints' backward differences, computed here, within every limit
+    pos = np.asarray(curve(curve.arc_length.u_of_s(prof.s_mm)))[:, :2]
+    T = prof.sample_period_s
+    v = np.diff(pos, axis=0) / T
+    a = np.diff(v, axis=0) / T
+    j = np.diff(a, axis=0) / T
+    for k, ax in enumerate(LIMITS.axes):
+        assert np.abs(v[:, k]).max() <= ax.v_max_mm_s * (1 + 1e-9)
+        assert np.abs(a[:, k]).max() <= ax.a_max_mm_s2 * (1 + 1e-9)
+        assert np.abs(j[:, k]).max() <= ax.jerk_max_mm_s3 * (1 + 1e-9)
     check = check_profile(curve, prof, LIMITS, narx)
-    assert check.worst <= 1.0 + 1e-6
-    assert check.max_contour_error_mm <= (tol - margin) * (1 + 1e-6)
+    assert check.max_contour_error_mm <= (0.05 - res.margin_mm) * (1 + 1e-9)
 
 
 def test_an_arx_model_keeps_the_heuristic_with_the_reason():
