@@ -120,3 +120,17 @@ def test_an_unknown_planner_is_refused():
     with pytest.raises(ContourfeedError, match="planner"):
         optimize_segment(line_nurbs((0.0, 0.0), (10.0, 0.0)), 0.05, LIMITS, object(),
                          margin_mm=0.004, planner="fast")
+
+
+def test_the_rest_request_takes_the_planner_and_refuses_others():
+    from pydantic import ValidationError
+
+    from service.schemas import OptimizeRequest
+
+    body = {"toolpath": {"units": "mm", "segments": [
+        {"degree": 1, "control_points": [[0.0, 0.0], [10.0, 0.0]]}]}, "tolerance_mm": 0.05}
+    assert OptimizeRequest.model_validate(body).planner == "heuristic"
+    req = OptimizeRequest.model_validate({**body, "planner": "nlp", "solver": "fatrop"})
+    assert (req.planner, req.solver) == ("nlp", "fatrop")
+    with pytest.raises(ValidationError, match="planner"):
+        OptimizeRequest.model_validate({**body, "planner": "fast"})
