@@ -112,7 +112,6 @@ NARROW = -2
 #: Weight of the squared jerk change between stages (relative to the progress objective):
 #: removes the flat directions of bang-bang jerk without moving the optimum measurably.
 JERK_SMOOTHING = 1e-6
-_PRINT = int(__import__("os").environ.get("OCP_PRINT", "0"))
 
 
 class OcpStatus(enum.StrEnum):
@@ -409,7 +408,7 @@ class WindowSolver:
         nlp = {"x": self.w, "p": p, "f": f, "g": ca.vertcat(*g_parts)}
         if key.solver == "ipopt":
             sopts: dict[str, Any] = {
-                "ipopt": {"print_level": _PRINT, "sb": "yes", "linear_solver": "mumps",
+                "ipopt": {"print_level": 0, "sb": "yes", "linear_solver": "mumps",
                           "mu_strategy": "adaptive", "max_iter": key.max_iter,
                           "tol": key.tol, "acceptable_tol": 1e-3, "acceptable_iter": 2,
                           "acceptable_constr_viol_tol": 1e-6, "constr_viol_tol": 1e-8,
