@@ -351,6 +351,8 @@ def optimize(request: dict[str, Any], models_dir: Path | None = None) -> dict[st
         join=bool(request.get("join", True)),
         path_tolerance_mm=request.get("path_tolerance_mm"),
         corner_deg=request.get("corner_angle_deg"),
+        planner=request.get("planner") or "heuristic",
+        solver=request.get("solver") or "ipopt",
     )
     out: dict[str, Any] = result.to_dict()
     return out

@@ -1,0 +1,136 @@
+"""The receding-horizon OCP (optimizer.ocp) and the pipeline's ``planner="nlp"``.
+
+Real solves with the shipped NARX models on short paths; every profile is checked
+independently here (backward differences on the true curve, the free-run
+prediction) against the limits and tolerance minus margin.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from optimizer.evaluation import check_profile
+from optimizer.examples import line_nurbs
+from optimizer.limits import MachineLimits
+from optimizer.ocp import stage_geometry
+from optimizer.pipeline import load_default_model, optimize_segment
+from optimizer.result import ResultStatus
+
+LIMITS = MachineLimits()
+
+
+@pytest.fixture(scope="module")
+def narx():
+    return load_default_model()
+
+
+def test_stage_geometry_matches_the_curve_between_breakpoints_and_keeps_knots():
+    from optimizer.examples import butterfly_curve
+    from optimizer.nlp_geometry import DEGREE
+    from optimizer.ocp import knot_arc_lengths
+
+    curve = butterfly_curve()
+    knots = knot_arc_lengths(curve)
+    assert knots.size > 10 and np.all(np.diff(knots) > 0)
+    a = np.array([10.0, 500.0, 2000.0, knots[7] - 0.3])
+    b = a + np.array([0.8, 2.0, 4.0, 1.0])
+    Q = 4
+    geo = stage_geometry(curve, a, b, Q, 0.0, knots)
+    n = Q * (DEGREE + 1)
+    starts, lens = geo[:, 2 * n:2 * n + Q], geo[:, 2 * n + Q:]
+    np.testing.assert_allclose(starts[:, 0], a)
+    np.testing.assert_allclose(starts[:, -1] + lens[:, -1], b)
+    assert np.any(np.isclose(starts[3, 1:], knots[7], atol=1e-12))  # a breakpoint on the knot
+    for k in range(a.size):
+        s = np.linspace(a[k], b[k], 41)[:-1]
+        idx = np.searchsorted(starts[k], s, side="right") - 1
+        tau = (s - starts[k, idx]) / lens[k, idx]
+        ref = np.asarray(curve(curve.arc_length.u_of_s(s)))[:, :2]
+        ref -= np.asarray(curve(curve.arc_length.u_of_s(np.array([a[k]]))))[0, :2]
+        for axis in range(2):
+            c = geo[k, axis * n:(axis + 1) * n].reshape(Q, DEGREE + 1)[idx]
+            val = np.polynomial.polynomial.polyval(tau, c.T, tensor=False)
+            np.testing.assert_allclose(val, ref[:, axis], atol=1e-6)
+
+
+@pytest.fixture(scope="module")
+def line_result(narx):
+    """A 30 mm diagonal at 0.05 mm (the model predicts a lag-mismatch error near the target
+    at full feed) planned with ``planner="nlp"``: one OCP run for the tests below."""
+    curve = line_nurbs((100.0, 100.0), (121.0, 121.0))
+    return curve, optimize_segment(curve, 0.05, LIMITS, narx, planner="nlp")
+
+
+def test_planner_nlp_reports_what_planned_the_segment(line_result):
+    _, res = line_result
+    rep = res.stages["planner"]
+    assert rep["planner"] in ("nlp", "heuristic")
+    assert rep["solver"] == "ipopt" and rep["iterations"] > 0 and rep["cpu_s"] > 0
+    if rep["planner"] == "heuristic":
+        assert rep["reason"]
+    else:
+        assert res.cycle_time_s < rep["heuristic_cycle_time_s"]
+        assert rep["nlp_cycle_time_s"] == pytest.approx(res.cycle_time_s)
+    assert res.status is ResultStatus.OK
+
+
+def test_the_planned_profile_is_rest_to_rest_within_limits_and_tolerance(line_result, narx):
+    from optimizer.profile import TimedProfile
+
+    curve, res = line_result
+    prof = TimedProfile(res.profile.sample_period_s, np.asarray(res.profile.s_mm))
+    assert prof.s_mm[0] == 0.0 and prof.s_mm[-1] == pytest.approx(curve.length, abs=1e-9)
+    assert np.all(np.diff(prof.s_mm) >= -1e-12)
+    # the axis setpoints' backward differences, computed here, within every limit
+    pos = np.asarray(curve(curve.arc_length.u_of_s(prof.s_mm)))[:, :2]
+    T = prof.sample_period_s
+    v = np.diff(pos, axis=0) / T
+    a = np.diff(v, axis=0) / T
+    j = np.diff(a, axis=0) / T
+    for k, ax in enumerate(LIMITS.axes):
+        assert np.abs(v[:, k]).max() <= ax.v_max_mm_s * (1 + 1e-9)
+        assert np.abs(a[:, k]).max() <= ax.a_max_mm_s2 * (1 + 1e-9)
+        assert np.abs(j[:, k]).max() <= ax.jerk_max_mm_s3 * (1 + 1e-9)
+    check = check_profile(curve, prof, LIMITS, narx)
+    assert check.max_contour_error_mm <= (0.05 - res.margin_mm) * (1 + 1e-9)
+
+
+def test_an_arx_model_keeps_the_heuristic_with_the_reason():
+    from models.linear_arx import ArxRegressor  # noqa: F401  (the test pipeline's model type)
+
+    class Arx:
+        class _R:
+            def simulate(self, u, y0=None):
+                return 1e-4 * np.asarray(u)
+        x = _R()
+        y = _R()
+        card = None
+
+    curve = line_nurbs((0.0, 0.0), (30.0, 0.0))
+    res = optimize_segment(curve, 0.05, LIMITS, Arx(), margin_mm=0.004, planner="nlp")
+    rep = res.stages["planner"]
+    assert rep["planner"] == "heuristic"
+    assert "NARX" in rep["reason"] or "heuristic ended" in rep["reason"]
+
+
+def test_an_unknown_planner_is_refused():
+    from models.errors import ContourfeedError
+
+    with pytest.raises(ContourfeedError, match="planner"):
+        optimize_segment(line_nurbs((0.0, 0.0), (10.0, 0.0)), 0.05, LIMITS, object(),
+                         margin_mm=0.004, planner="fast")
+
+
+def test_the_rest_request_takes_the_planner_and_refuses_others():
+    from pydantic import ValidationError
+
+    from service.schemas import OptimizeRequest
+
+    body = {"toolpath": {"units": "mm", "segments": [
+        {"degree": 1, "control_points": [[0.0, 0.0], [10.0, 0.0]]}]}, "tolerance_mm": 0.05}
+    assert OptimizeRequest.model_validate(body).planner == "heuristic"
+    req = OptimizeRequest.model_validate({**body, "planner": "nlp", "solver": "fatrop"})
+    assert (req.planner, req.solver) == ("nlp", "fatrop")
+    with pytest.raises(ValidationError, match="planner"):
+        OptimizeRequest.model_validate({**body, "planner": "fast"})
