@@ -933,7 +933,9 @@ def plan_ocp(
                      windows[-1].iterations, tries, recentres, windows[-1].cpu_s)
         prev = (w, s_lo, zsc)
         done = end_mode
-    s_all = np.minimum(np.asarray(s_run[HISTORY:]), L)
+    # progress never runs backwards: the triple integrator between nodes can dip by
+    # rounding (1e-9 mm) where the solver leaves s_dot at its bound 0
+    s_all = np.clip(np.maximum.accumulate(np.asarray(s_run[HISTORY:])), 0.0, L)
     s_all[-1] = L
     profile = TimedProfile(T, np.r_[s_all, L])
     return OcpResult(OcpStatus.OK, profile, ws.key.solver, iters, time.process_time() - cpu0,
