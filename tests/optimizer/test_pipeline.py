@@ -317,9 +317,9 @@ def test_interior_corner_is_a_stop_and_limits_hold(model):
 
 def test_a_feature_finer_than_the_grid_is_reported_not_hidden(model, monkeypatch):
     """g5_curva_delfino_v1_g5.ngc ends in a 0.021 mm hook (a cusp) the 0.5 mm grid cannot
-    resolve. Planned as a corner it is fine (next test); taken as part of the end (corners
-    within 0.05 mm of the ends were, up to stop 11) no feed passes it within the limits,
-    and the result says so instead of hiding it."""
+    resolve. Planned as a corner it is fine (next test); taken as part of the end (as corners
+    within 0.05 mm of the ends once were) no feed passes it within the limits, and the
+    result says so instead of hiding it."""
     import optimizer.pipeline as pipeline
     from optimizer.formats import load_toolpath
 
@@ -401,7 +401,7 @@ def test_sloped_cap_is_the_largest_cap_below_with_the_slope():
 def test_limit_only_pass_refines_towards_the_limits(seed, monkeypatch):
     """The jerk-limited profile: its refinement raises the cap where every limit has slack
     (seed 4, width 1.0: 2.849 -> 2.220 s), and the sloped cap and the refinement together
-    beat the pass as it was before stop 12 (plain cap, no refinement) at every width."""
+    beat the pass with a plain cap and no refinement at every width."""
     import optimizer.pipeline as pipeline
 
     c = random_nurbs(8, seed=seed, area_mm=(100.0, 1100.0))
@@ -508,10 +508,10 @@ def test_a_pass_that_creeps_to_its_hold_is_run_again_with_harder_cuts(monkeypatc
     mm the model predicts 16..19 um at 3..6 mm/s (friction) but < 6 um at 8..12 mm/s, so the
     pass cut the feed there 12 times by a few percent each and held at 24.4 s (23.5 s after its
     refinement), slower than its own result at 0.01 mm (20.1 s). The restart aims its repairs at
-    half the target, cuts past that band of feeds, and is kept: faster (20.1 s; since the sloped
-    cap of stop 12 the pass still creeps, to 18.0 s, and the restart gives 17.7 s). Since the
-    retime of stop 13 the jerk-limited profile holds 0.02 mm there (10.0 s): the first pass is
-    tested here without the retime."""
+    half the target, cuts past that band of feeds, and is kept: faster (with the sloped cap the
+    pass still creeps, to 18.0 s, and the restart gives 17.7 s). With the retime the
+    jerk-limited profile holds 0.02 mm there (10.0 s): the first pass is tested here without
+    the retime."""
     import optimizer.pipeline as pipeline
     from optimizer.formats import load_toolpath
     from optimizer.pipeline import CREEP_ITERATIONS
@@ -537,9 +537,9 @@ def test_a_pass_that_creeps_to_its_hold_is_run_again_with_harder_cuts(monkeypatc
     ([(100, 100), (150, 100), (150, 100.31), (150.3, 100.31)], [50.0, 50.31]),  # two, close
 ])
 def test_corners_next_to_each_other_or_to_an_end_are_all_stops(model, points, corners):
-    """Up to stop 11 corners within 0.05 mm of an end were dropped (then within 1 um) and
-    corners within 0.5 mm of each other merged: each of these ended solver_failed or
-    crawled at the feed floor."""
+    """Corners close to an end or to each other are stops too: dropping those within 0.05 mm
+    of an end and merging those within 0.5 mm of each other made each of these end
+    solver_failed or crawl at the feed floor."""
     from optimizer.examples import polyline_nurbs
     from optimizer.pipeline import corner_arc_lengths
 
