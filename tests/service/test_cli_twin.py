@@ -227,8 +227,9 @@ def test_plot_optimization_of_a_two_segment_program_and_a_foreign_result(tmp_pat
 
 def test_plot_optimization_of_a_solver_failed_segment(tmp_path, monkeypatch):
     """g5_curva_delfino_v1_g5 with its end cusp taken as part of the end (as corners within
-    0.05 mm of an end once were): solver_failed, and its baselines cannot be planned either; the figure is still drawn
-    (without them, the limit panel tall enough for the violation)."""
+    0.05 mm of an end once were): solver_failed, and its baselines cannot be planned
+    either; the figure is still drawn (without them, the limit panel tall enough for the
+    violation)."""
     import optimizer.pipeline as pipeline
     from optimizer.formats import load_toolpath
     from optimizer.limits import MachineLimits
