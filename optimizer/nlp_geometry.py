@@ -167,7 +167,13 @@ def piecewise_poly_derivatives(coef_flat: ca.MX, xn: ca.MX, n_intervals: int
     idx = ca.fmin(ca.fmax(ca.floor(xn), 0), n_intervals - 1)
     tau = xn - idx
     base = idx * (DEGREE + 1)
-    c = [coef_flat.get_nz(False, base + j) for j in range(DEGREE + 1)]
+    return horner_derivatives([coef_flat.get_nz(False, base + j) for j in range(DEGREE + 1)],
+                              tau)
+
+
+def horner_derivatives(c: list, tau: object) -> tuple:
+    """``p(tau), p'(tau), p''(tau)`` of ``p = sum_j c[j] tau**j`` by Horner's scheme
+    (``c`` of length ``DEGREE + 1``; any type with ``*`` and ``+``: floats, SX, MX)."""
     val, d1, d2 = c[DEGREE], DEGREE * c[DEGREE], DEGREE * (DEGREE - 1) * c[DEGREE]
     for j in range(DEGREE - 1, -1, -1):
         val = val * tau + c[j]

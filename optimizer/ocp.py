@@ -78,7 +78,7 @@ import numpy as np
 
 from optimizer.limits import MachineLimits
 from optimizer.nlp_contour import contour_estimate_sx
-from optimizer.nlp_geometry import DEGREE
+from optimizer.nlp_geometry import DEGREE, horner_derivatives
 from optimizer.profile import TimedProfile
 
 __all__ = [
@@ -462,14 +462,8 @@ def _local_poly(coef: Any, s: Any, starts: Any, lens: Any, Q: int) -> tuple[Any,
     for q in range(Q):
         h = lens[q]
         tau = (s - starts[q]) / h
-        c = [coef[q * (DEGREE + 1) + j] for j in range(DEGREE + 1)]
-        val, d1, d2 = c[DEGREE], DEGREE * c[DEGREE], DEGREE * (DEGREE - 1) * c[DEGREE]
-        for j in range(DEGREE - 1, -1, -1):
-            val = val * tau + c[j]
-            if j >= 1:
-                d1 = d1 * tau + j * c[j]
-            if j >= 2:
-                d2 = d2 * tau + j * (j - 1) * c[j]
+        val, d1, d2 = horner_derivatives(
+            [coef[q * (DEGREE + 1) + j] for j in range(DEGREE + 1)], tau)
         vals.append(val)
         d1s.append(d1 / h)
         d2s.append(d2 / h**2)
