@@ -109,6 +109,11 @@ END_FRACTION = 0.9
 PIN = 1e-9
 #: Trust-region exponent of the final solve of a window (regions 2**NARROW as wide).
 NARROW = -2
+#: Weight of the mean node progress beside the terminal progress: where the terminal set
+#: fixes ``s_N`` (a slow point of the warm start inside the window) the committed stages
+#: are otherwise free to dawdle; the time-optimal motion is the furthest along at every
+#: node (it dominates), so this only selects it among the motions of largest ``s_N``.
+PROGRESS_WEIGHT = 0.05
 #: Weight of the squared jerk change between stages (relative to the progress objective):
 #: removes the flat directions of bang-bang jerk without moving the optimum measurably.
 JERK_SMOOTHING = 1e-6
@@ -394,7 +399,7 @@ class WindowSolver:
         g_parts.append((Z[N][2] * sc[2] - a_ref) / sc[2])
         lbg.append(np.array([-np.inf, -np.inf]))
         ubg.append(np.array([0.0, 0.0]))
-        f += -Z[N][0]
+        f += -Z[N][0] - PROGRESS_WEIGHT * sum(Z[k][0] for k in range(1, N + 1)) / N
         self.w = ca.vertcat(*w_parts)
         self.n_w = self.w.shape[0]
         self.lbg = np.concatenate(lbg)
@@ -616,6 +621,10 @@ class _Feed:
         acc = np.r_[0.0, np.diff(f)] / profile.sample_period_s
         self.a = acc[keep]
         self.duration_s = profile.duration_s
+        # the warm start in time: progress, feed (central differences)
+        self.t_all = np.asarray(profile.t_s, dtype=float)
+        self.s_all = np.asarray(profile.s_mm, dtype=float)
+        self.v_all = np.gradient(self.s_all, profile.sample_period_s)
 
     def terminal(self, s_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The terminal table at ``s_mm`` (increasing): the warm start's feed and
@@ -767,7 +776,7 @@ def plan_ocp(
         else:
             zp = prev[0][prev[0].size - ws.nz:] * prev[2]
             start = np.r_[prev[1] + zp[0], zp[1:4]]
-        kin, jerks = _rollout(start, feed, N - k0, stage_t, a_ref, j_ref, L)
+        kin, jerks = _track(start, feed, N - k0, stage_t, j_ref, L)
         c, v = _node_guess(ws, prev, state, feed, C, stage_t, L)
         c[k0:] = kin[:, 0]
         v[k0:] = kin[:, 1]
@@ -790,9 +799,17 @@ def plan_ocp(
         bis = 0
         n_end: int | None = None
         w_shift: np.ndarray | None = None
-        last_good: tuple[dict[str, Any], dict[str, Any]] | None = None
+        last_good: tuple[dict[str, Any], dict[str, Any], int, np.ndarray, np.ndarray] | None = None
+        # trust regions of the last solve that succeeded, once a re-solve failed: the
+        # tightened re-solves keep those (the failed regions would fail again)
+        fixed: tuple[int, np.ndarray, np.ndarray] | None = None
+        cold = False
+        warm_prev = prev
         while True:
-            trust = _trust(c, v, s0, T, L, NARROW if narrow else recentres)
+            widen = NARROW if narrow else recentres
+            if fixed is not None:
+                widen, c, v = fixed
+            trust = _trust(c, v, s0, T, L, widen)
             if end_mode:
                 # the last window may stop anywhere up to the end: the regions reach it
                 trust = (trust[0], np.where(np.arange(N + 1) > 0, L, trust[1]), trust[2])
@@ -815,7 +832,7 @@ def plan_ocp(
                 lbx[ws.slack_index(k)] = 0.0
             ubx[ws.z_slice(N).start + 2] = 0.0  # the terminal set: not accelerating
             if w0 is None:
-                w0 = _warm(ws, prev, z0, zsc, kin, jerks, s_lo, C, geo, glob)
+                w0 = _warm(ws, warm_prev, z0, zsc, kin, jerks, s_lo, C, geo, glob)
             w0 = np.clip(w0, lbx, ubx)
             if w_shift is None:
                 w_shift = w0.copy()
@@ -834,13 +851,24 @@ def plan_ocp(
             if not ok and last_good is not None:
                 # a re-solve (wider or narrower regions, tighter bounds) that fails: the
                 # last solution that succeeded stands, checked like any other
-                sol, st = last_good
+                sol, st = last_good[0], last_good[1]
+                fixed = last_good[2:]
                 last_good = None
                 narrow = True
                 recentres = max(recentres, opt.recentres)
                 ok = True
             elif ok:
-                last_good = (sol, st)
+                last_good = (sol, st, widen, c.copy(), v.copy())
+            if not ok and not cold and prev is not None and recentres < 99:
+                # once per window: a fresh start that follows the warm start from the
+                # committed state (no shifted plan, no multipliers)
+                cold = True
+                kin, jerks = _track(state, feed, N, stage_t, j_ref, L)
+                c, v = kin[:, 0].copy(), kin[:, 1].copy()
+                recentres, narrow, fixed, lam, warm_prev, w0 = 0, False, None, None, None, None
+                tighten = np.ones(7)
+                bound_factor = 1.0
+                continue
             if not ok and prev is not None and recentres < 99 and shifted < (N - C) // C:
                 # the previous window's plan goes on for C more stages: commit those (in
                 # the last window too: the stop is planned again from there)
@@ -1023,31 +1051,56 @@ def _samples(ws: WindowSolver, w: np.ndarray, n_stages: int, s_lo: float, zsc: n
     return np.concatenate(out) if out else np.empty(0), np.r_[s_lo + z[0], z[1:4]]
 
 
-def _rollout(state: np.ndarray, feed: _Feed, n: int, stage_t: float, a_max: float,
-             j_max: float, L: float) -> tuple[np.ndarray, np.ndarray]:
+def _track(state: np.ndarray, feed: _Feed, n: int, stage_t: float, j_max: float,
+           L: float) -> tuple[np.ndarray, np.ndarray]:
     """Kinematic states ``(s, sd, sdd, j_prev)`` at ``n + 1`` nodes and ``n`` stage jerks of a
-    motion from ``state`` that tracks the warm start's feed from below (exact propagation,
-    jerk chosen per stage by a critically damped feed tracker)."""
-    z = np.array(state, dtype=float)
-    zs = np.empty((n + 1, 4))
-    js = np.empty(n)
-    zs[0] = z
+    motion from ``state`` that follows the warm start in time.
+
+    The warm start is aligned at the time ``t*`` where it passes ``state``'s progress;
+    the stage jerks ``j`` minimise, by linear least squares over the exact triple
+    integrator ``x_{k+1} = A x_k + B j_k`` (``x = (s, sd, sdd)``, stage duration ``h``),
+
+    ``sum_k ((s_k - s_w(t* + k h)) / h_s)^2 + ((sd_k - sd_w(t* + k h)) / h_v)^2
+    + (j_k / j_max)^2 * 1e-4``
+
+    with ``h_s = max(sd_w) h`` and ``h_v = max(sd_w)`` (``s_w``, ``sd_w`` the warm
+    start's progress and feed). From rest this is the warm start's own launch (a
+    feed-tracking rule in arc length would stay near rest where the warm start's feed
+    at ``s = 0`` is 0); a motion ahead of the warm start is brought back to it. The
+    progress is then kept within ``[s, L]`` and non-decreasing.
+    """
     h = stage_t
+    A = np.array([[1.0, h, h * h / 2], [0.0, 1.0, h], [0.0, 0.0, 1.0]])
+    B = np.array([h**3 / 6, h * h / 2, h])
+    x0 = np.asarray(state[:3], dtype=float)
+    # prediction matrices: x_k = P_k x0 + sum_{i<k} G_{k,i} j_i
+    P = np.empty((n + 1, 3, 3))
+    P[0] = np.eye(3)
     for k in range(n):
-        v_ref = 0.95 * float(np.interp(z[0] + z[1] * h, feed.s, feed.f))
-        v_ref = min(v_ref, 0.95 * float(np.interp(min(z[0] + 3 * z[1] * h, L), feed.s, feed.f)),
-                    math.sqrt(max(0.0, 0.3 * a_max * (L - z[0]))))
-        a_des = np.clip((v_ref - z[1]) / (6 * h), -0.7 * a_max, 0.7 * a_max)
-        j = float(np.clip((a_des - z[2]) / (2 * h), -0.7 * j_max, 0.7 * j_max))
-        s = z[0] + z[1] * h + z[2] * h**2 / 2 + j * h**3 / 6
-        v = z[1] + z[2] * h + j * h**2 / 2
-        a = z[2] + j * h
-        if v < 0.0:
-            v, a, j = 0.0, 0.0, 0.0
-            s = z[0]
-        z = np.array([min(s, L), v, a, j])
-        zs[k + 1] = z
-        js[k] = j
+        P[k + 1] = A @ P[k]
+    G = np.zeros((n + 1, 3, n))
+    for k in range(n):
+        G[k + 1] = A @ G[k]
+        G[k + 1, :, k] = B
+    t_star = float(np.interp(x0[0], feed.s, feed.t))
+    t_k = t_star + h * np.arange(1, n + 1)
+    s_t = np.interp(t_k, feed.t_all, feed.s_all, right=L)
+    v_t = np.interp(t_k, feed.t_all, feed.v_all, right=0.0)
+    v_sc = max(float(feed.v_all.max()), 1.0)
+    w_s, w_v = 1.0 / (v_sc * h), 1.0 / v_sc
+    free = (P[1:] @ x0)  # (n, 3)
+    rows = [w_s * G[1:, 0, :], w_v * G[1:, 1, :], 1e-2 / j_max * np.eye(n)]
+    rhs = [w_s * (s_t - free[:, 0]), w_v * (v_t - free[:, 1]), np.zeros(n)]
+    js = np.linalg.lstsq(np.vstack(rows), np.concatenate(rhs), rcond=None)[0]
+    js = np.clip(js, -0.9 * j_max, 0.9 * j_max)
+    zs = np.empty((n + 1, 4))
+    zs[0] = state
+    x = x0.copy()
+    for k in range(n):
+        x = A @ x + B * js[k]
+        zs[k + 1, :3] = x
+        zs[k + 1, 3] = js[k]
+    zs[:, 0] = np.minimum(np.maximum.accumulate(zs[:, 0]), L)
     return zs, js
 
 

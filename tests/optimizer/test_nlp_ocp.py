@@ -7,6 +7,8 @@ prediction) against the limits and tolerance minus margin.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -134,3 +136,32 @@ def test_the_rest_request_takes_the_planner_and_refuses_others():
     assert (req.planner, req.solver) == ("nlp", "fatrop")
     with pytest.raises(ValidationError, match="planner"):
         OptimizeRequest.model_validate({**body, "planner": "fast"})
+
+
+def test_the_window_guess_from_rest_follows_the_warm_starts_launch():
+    """From rest the guessed stage jerks launch the motion as the warm start does (a rule
+    that tracks the warm start's feed as a function of arc length stays near rest where
+    that feed is 0 at s = 0), and the guess obeys the exact triple integrator."""
+    from optimizer.ocp import _Feed, _track
+    from optimizer.profile import TimedProfile
+
+    T, j_max, L = 250e-6, 5e5, 20.0
+    t = np.arange(0, 0.3, T)
+    # a jerk-limited launch to 100 mm/s (jerk 2e5 mm/s^3 for 22.4 ms each way), then cruise
+    tj = math.sqrt(100.0 / 2e5)
+    v = np.where(t < tj, 0.5 * 2e5 * t**2,
+                 np.where(t < 2 * tj, 100.0 - 0.5 * 2e5 * (2 * tj - t) ** 2, 100.0))
+    s = np.minimum(np.r_[0.0, np.cumsum(0.5 * (v[1:] + v[:-1]) * T)], L)
+    prof = TimedProfile(T, s)
+    h, n = 8 * T, 40
+    zs, js = _track(np.zeros(4), _Feed(prof), n, h, j_max, L)
+    ref = np.interp(h * np.arange(n + 1), prof.t_s, prof.s_mm)
+    assert zs[-1, 0] == pytest.approx(ref[-1], rel=0.02)
+    assert np.abs(zs[:, 0] - ref).max() <= 0.02 * ref[-1]
+    assert np.abs(js).max() <= 0.9 * j_max
+    # exact propagation: s, sd, sdd of node k + 1 from node k and the stage jerk
+    for k in range(n):
+        s0, v0, a0 = zs[k, :3]
+        assert zs[k + 1, 1] == pytest.approx(v0 + a0 * h + js[k] * h**2 / 2, abs=1e-9)
+        assert zs[k + 1, 0] == pytest.approx(s0 + v0 * h + a0 * h**2 / 2 + js[k] * h**3 / 6,
+                                             abs=1e-9)
