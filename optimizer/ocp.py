@@ -306,7 +306,10 @@ class WindowSolver:
         geo_x = [_local_poly(cx, s, starts, lens, Q) for s in s_list]
         geo_y = [_local_poly(cy, s, starts, lens, Q) for s in s_list]
         pos = [[g[0] for g in geo_x], [g[0] for g in geo_y]]
-        rows = []
+        # progress non-decreasing at every sample (s_dot >= 0 at the nodes does not keep
+        # the cubic between them from running back where the motion creeps)
+        rows = [(s_list[HISTORY + 1 + i] - s_list[HISTORY + i]) / T * 1e-3 for i in range(M)]
+        n_mono = len(rows)
         errs = []
         narx_next = []
         x_off = 4
@@ -366,6 +369,7 @@ class WindowSolver:
         one = np.ones(self.n_rows)
         lo = -one.copy()
         lo[-1] = 0.0  # feed >= 0
+        lo[:n_mono], one[:n_mono] = 0.0, np.inf
         # contour rows eps/bound - slack <= 1, eps/bound + slack >= -1 (before the feed row)
         n_c = len(self.contour_samples)
         for r in range(n_c):
