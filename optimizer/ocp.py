@@ -23,7 +23,8 @@ Stage ``k`` (acados/fatrop layout: no global variables)
   stage's samples inside ``F`` (so NARX states exist only at stage boundaries);
 * path constraints: per-axis backward-difference acceleration and jerk at every
   sample of the stage, velocity at its middle and last sample, within
-  ``(1 - limit_margin)`` of the limits, the feed limit, ``sd >= 0``, and at every
+  ``(1 - limit_margin)`` of the limits, the feed limit, ``sd >= 0`` at the nodes and
+  ``s_i >= s_{i-1}`` at every sample, and at every
   other sample the contour-error estimate (Zhu et al. 2013, :func:`optimizer.nlp_contour.
   contour_estimate_sx`) within ``|eps| <= tolerance - margin``.
 
@@ -31,12 +32,15 @@ Objective and horizon
 ---------------------
 A window of fixed duration ``N M T`` maximizes its terminal progress ``s_N``
 (the dual of minimum time: the largest distance reachable in a given time is
-the inverse function of the least time to reach a given distance), with the
+the inverse function of the least time to reach a given distance), plus
+``PROGRESS_WEIGHT`` times the mean node progress as a tie-breaker, with the
 terminal set ``sd_N <= v_ref(s_N)``, ``v_ref`` the warm-start profile's feed
 as a function of arc length (piecewise linear): from there on the warm start,
 which is feasible, is slower than the state reached, so the rest of the path
 stays followable in the sense of toppra's controllable set (Pham & Pham 2018)
-restricted to the contour-feasible feeds the warm start found. Only the first
+restricted to the contour-feasible feeds the warm start found. The stages a
+window adds beyond the previous window's plan follow the warm start in time
+(:func:`_track`). Only the first
 ``C`` stages are committed; the next window starts from the committed state
 (its NARX states run on the true curve's demands).
 
