@@ -51,8 +51,8 @@ import numpy as np
 from numba import njit
 from numpy.typing import ArrayLike
 
+from optimizer._nurbs_kernels import _binomials, _eval_point_on
 from optimizer.errors import ToolpathError
-from optimizer.nurbs import _binomials, _eval_point_on
 
 if TYPE_CHECKING:
     from optimizer.nurbs import Nurbs

@@ -62,7 +62,7 @@ import numpy as np
 from numba import njit
 from numpy.typing import ArrayLike
 
-from optimizer.nurbs import _binomials, _eval_point, _eval_point_on, _find_piece
+from optimizer._nurbs_kernels import _binomials, _eval_point, _eval_point_on, _find_piece
 
 if TYPE_CHECKING:
     from optimizer.nurbs import Nurbs

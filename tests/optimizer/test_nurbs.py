@@ -330,7 +330,7 @@ def test_degree_above_the_maximum_is_refused():
 def test_basis_derivatives_do_not_overflow_at_high_degree():
     """A2.3's factor p!/(p-k)! was an int64 and overflowed from p = 21 on (length 1.6e10
     mm instead of 24.23 mm at degree 24): the p-th derivative of a Bezier is p! D^p P."""
-    from optimizer.nurbs import _eval_homogeneous_many
+    from optimizer._nurbs_kernels import _eval_homogeneous_many
 
     p = 24
     cp = np.array([[float(i), float(i % 2)] for i in range(p + 1)])
