@@ -43,10 +43,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from models.calibration import card_calibration, margin_at
 from models.constants import COMMAND_PERIOD_S
 from models.errors import ModelFileError
 from models.linear_arx import ArxRegressor
 from models.narx import NarxRegressor
+from models.traces import axis_signals
 
 __all__ = [
     "CARD_FORMAT",
@@ -121,24 +123,6 @@ def training_data_sha256(u_x_mm_s: FloatArray, e_x_mm: FloatArray, u_y_mm_s: Flo
         h.update(np.int64(v.size).tobytes())
         h.update(v.tobytes())
     return h.hexdigest()
-
-
-def axis_signals(
-    x_ref_mm: FloatArray,
-    y_ref_mm: FloatArray,
-    x_mm: FloatArray,
-    y_mm: FloatArray,
-    sample_period_s: float = COMMAND_PERIOD_S,
-) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-    """Model inputs and targets of both axes from commanded and measured positions.
-
-    Returns ``(u_x mm/s, e_x mm, u_y mm/s, e_y mm)`` with the project's one
-    definition of velocity demand and following error (:mod:`models.traces`).
-    """
-    from models.traces import following_error, velocity_demand
-
-    return (velocity_demand(x_ref_mm, sample_period_s), following_error(x_ref_mm, x_mm),
-            velocity_demand(y_ref_mm, sample_period_s), following_error(y_ref_mm, y_mm))
 
 
 def _file_sha256(path: Path) -> str:
@@ -540,8 +524,6 @@ def model_margin(card: dict[str, Any], coverage: float | None = None) -> tuple[f
     See :mod:`models.calibration` (split-conformal quantile of the contour-error
     residual over held-out windows).
     """
-    from models.calibration import card_calibration, margin_at
-
     if card_calibration(card) is None:
         return None
     return margin_at(card, coverage)

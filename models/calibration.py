@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 
 from models.errors import ContourfeedError, ModelFileError
+from models.traces import axis_signals
 
 __all__ = [
     "CALIBRATION_METHOD",
@@ -130,7 +131,8 @@ def window_scores(e_pred_mm: np.ndarray, e_true_mm: np.ndarray, *, window: int,
     m = r.size // window
     if m == 0:
         return np.empty(0)
-    return r[: m * window].reshape(m, window).max(axis=1)
+    scores: np.ndarray = r[: m * window].reshape(m, window).max(axis=1)
+    return scores
 
 
 @dataclass(frozen=True)
@@ -327,8 +329,6 @@ def trace_residual(model: Any, x_ref_mm: np.ndarray, y_ref_mm: np.ndarray, x_mm:
         First sample scored (the model runs free from sample 0, so a held-out
         second half is scored with the history of the first).
     """
-    from models.artifacts import axis_signals
-
     ux, ex, uy, ey = axis_signals(x_ref_mm, y_ref_mm, x_mm, y_mm, sample_period_s)
     px, py = model.simulate(ux, uy)
     d = np.column_stack([px - ex, py - ey])[score_from:]

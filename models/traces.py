@@ -36,6 +36,7 @@ from typing import TYPE_CHECKING, TypedDict
 
 import numpy as np
 
+from models.constants import COMMAND_PERIOD_S
 from models.errors import TraceError
 
 if TYPE_CHECKING:
@@ -51,6 +52,7 @@ __all__ = [
     "MIN_ROWS",
     "POSITION_TOLERANCE_MM",
     "Trace",
+    "axis_signals",
     "following_error",
     "parquet_size_problem",
     "read_trace",
@@ -128,6 +130,23 @@ def following_error(ref_mm: np.ndarray, actual_mm: np.ndarray) -> np.ndarray:
     ndarray, shape (N,)
     """
     return np.asarray(ref_mm, dtype=np.float64) - np.asarray(actual_mm, dtype=np.float64)
+
+
+def axis_signals(
+    x_ref_mm: np.ndarray,
+    y_ref_mm: np.ndarray,
+    x_mm: np.ndarray,
+    y_mm: np.ndarray,
+    sample_period_s: float = COMMAND_PERIOD_S,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Model inputs and targets of both axes from commanded and measured positions.
+
+    Returns ``(u_x mm/s, e_x mm, u_y mm/s, e_y mm)`` with the project's one
+    definition of velocity demand and following error (:func:`velocity_demand`,
+    :func:`following_error`); each array has the shape (N,) of the positions.
+    """
+    return (velocity_demand(x_ref_mm, sample_period_s), following_error(x_ref_mm, x_mm),
+            velocity_demand(y_ref_mm, sample_period_s), following_error(y_ref_mm, y_mm))
 
 
 class _Where(TypedDict):

@@ -191,9 +191,10 @@ def friction_map(axis_params: AxisParams, velocities_mm_s: np.ndarray | None = N
 
 
 def _table_current(ax: AxisParams, x_mm: np.ndarray) -> np.ndarray:
-    return ax.cogging_comp_gain * ax.cogging_amplitude_a * np.sin(
+    current_a: np.ndarray = ax.cogging_comp_gain * ax.cogging_amplitude_a * np.sin(
         2.0 * np.pi * x_mm / ax.cogging_period_mm + ax.cogging_phase_rad
         + ax.cogging_comp_phase_error_rad)
+    return current_a
 
 
 def cogging_map(axis_params: AxisParams, velocity_mm_s: float = 5.0, length_mm: float = 36.0,

@@ -66,6 +66,7 @@ import logging
 import math
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numba import njit
@@ -439,7 +440,8 @@ def _as_1d(name: str, values: object) -> np.ndarray:
 def _noise(rng: np.random.Generator, std: float, size: int) -> np.ndarray:
     if std <= 0.0:
         return np.empty(0)
-    return fill_standard_normal(rng, size) * std
+    noise: np.ndarray = fill_standard_normal(rng, size) * std
+    return noise
 
 
 def _run_axis(ax: AxisParams, drive: np.ndarray, current_mode: bool, command_period_s: float,
@@ -475,7 +477,8 @@ def stacked_friction_a(params: MachineParams, day: MachineDay, y_ref_mm: np.ndar
     a_y = np.zeros_like(y_ref_mm)
     a_y[2:] = ((y_ref_mm[2:] - y_ref_mm[1:-1]) - (y_ref_mm[1:-1] - y_ref_mm[:-2])) / (T * T)
     force_n = (params.y.moving_mass_kg + day.payload_kg) * np.abs(a_y) / 1000.0
-    return mu * force_n / params.x.force_constant_n_per_a
+    current_a: np.ndarray = mu * force_n / params.x.force_constant_n_per_a
+    return current_a
 
 
 def simulate_axis(axis_params: AxisParams, ref_mm: object,
@@ -587,9 +590,9 @@ def simulate_machine(params: MachineParams, x_ref_mm: object, y_ref_mm: object,
     day = params.day(seed)
     common = (params.command_period_s, params.servo_substeps, params.physics_substeps,
               params.interpolation)
-    kw_x = {"day_axis": 0, "day": day, "timing_jitter_s": params.timing_jitter_s,
+    kw_x: dict[str, Any] = {"day_axis": 0, "day": day, "timing_jitter_s": params.timing_jitter_s,
             "extra_friction_a": stacked_friction_a(params, day, yr)}
-    kw_y = {"day_axis": 1, "day": day, "timing_jitter_s": params.timing_jitter_s}
+    kw_y: dict[str, Any] = {"day_axis": 1, "day": day, "timing_jitter_s": params.timing_jitter_s}
     if xr.shape[0] >= _PARALLEL_MIN_SAMPLES:
         # the axes are independent given the commands and the kernel releases the GIL
         with ThreadPoolExecutor(max_workers=2) as pool:
