@@ -30,8 +30,8 @@ from optimizer.contour import predict_errors
 from optimizer.examples import butterfly_curve
 from optimizer.limits import MachineLimits
 from optimizer.pipeline import jerk_limited_profile, time_scaled
+from optimizer.plots import plot_prediction
 from optimizer.verify import verify_on_twin
-from service.plots import plot_prediction
 
 PAPER_CONTOUR_MSE_MM2 = 2.6921e-4
 

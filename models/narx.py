@@ -12,7 +12,7 @@ in normalized units ``u_n = (u - u_mean) / u_std``, ``y_n = (y - y_mean) / y_std
 The defaults are the paper's architecture (5 input delays, 4 feedback delays,
 6 tanh neurons, linear output: 67 weights). We use input delays ``0..4``
 (the demand at ``k`` is known when ``e[k]`` is predicted: the interpolator
-sends it before the axis moves); ``1..5`` is compared in ``bench/bench_narx.py``.
+sends it before the axis moves); ``1..5`` is compared in docs/BENCHMARKS.md ("NARX models").
 
 History conventions (shared with :mod:`models.narx_fast` and
 :mod:`models.linear_arx`): inputs before ``k = 0`` are zero (a run starts at

@@ -232,6 +232,64 @@ def closed_loop_residual_fns(
 # --------------------------------------------------------------------------- LM + BR
 
 
+def _damped_step(r_only: ResidualFn, theta: FloatArray, jtj: FloatArray, grad: FloatArray,
+                 f_old: float, alpha: float, beta: float, mu: float, *, mu_dec: float,
+                 mu_inc: float, mu_max: float) -> tuple[FloatArray | None, float]:
+    """One accepted Levenberg-Marquardt step of ``F = beta E_D + alpha E_W``, or none.
+
+    Solves :math:`(\\beta J^T J + \\alpha I + \\mu\\, \\mathrm{diag}(d))\\, \\delta = -g`
+    with :math:`g = \\beta J^T r + \\alpha \\theta` (``grad``) and Marquardt's scaling
+    :math:`d = \\beta (\\mathrm{diag}(J^T J) + 10^{-12} \\mathrm{tr}(J^T J) / P)`, so the
+    range of ``mu`` does not depend on the data size or on ``beta``; ``mu`` grows by
+    ``mu_inc`` until ``F`` decreases (then shrinks by ``mu_dec``) or passes ``mu_max``.
+
+    Returns
+    -------
+    theta_new : ndarray, shape (P,), or None
+        The accepted parameters; None when ``mu`` passed ``mu_max`` first.
+    mu : float
+        The damping for the next epoch.
+    """
+    n_par = theta.size
+    eye = np.eye(n_par)
+    damp = beta * (np.diag(jtj) + 1e-12 * float(np.trace(jtj)) / n_par + 1e-300)
+    while mu <= mu_max:
+        a_mat = beta * jtj + alpha * eye + mu * np.diag(damp)
+        try:
+            step = np.linalg.solve(a_mat, -grad)
+        except np.linalg.LinAlgError:
+            mu *= mu_inc
+            continue
+        theta_new = theta + step
+        r_new = r_only(theta_new)
+        ed_new = float(r_new @ r_new)
+        f_new = beta * ed_new + alpha * float(theta_new @ theta_new)
+        if np.isfinite(f_new) and f_new < f_old:
+            return theta_new, max(mu * mu_dec, 1e-20)
+        mu *= mu_inc
+    return None, mu
+
+
+def _bayes_hyperparameters(theta: FloatArray, jtj: FloatArray, ed: float, alpha: float,
+                           beta: float, n_obs: int) -> tuple[float, float, float]:
+    """MacKay's re-estimate of ``alpha, beta`` and the effective parameter count ``gamma``.
+
+    :math:`\\gamma = P - \\alpha\\, \\mathrm{tr}((\\beta J^T J + \\alpha I)^{-1})` (clipped
+    to ``[1, P]``; ``P`` when the Hessian is singular),
+    :math:`\\alpha = \\gamma / (2 E_W)`, :math:`\\beta = (N - \\gamma) / (2 E_D)` with
+    :math:`E_W = \\theta^T\\theta`, :math:`E_D = r^T r` (``ed``) over ``N`` residuals
+    (Foresee & Hagan 1997, as MATLAB's ``trainbr``).
+    """
+    n_par = theta.size
+    ew = float(theta @ theta)
+    try:
+        h_inv = np.linalg.inv(beta * jtj + alpha * np.eye(n_par))
+        gamma = float(np.clip(n_par - alpha * np.trace(h_inv), 1.0, n_par))
+    except np.linalg.LinAlgError:
+        gamma = float(n_par)
+    return gamma / (2.0 * max(ew, 1e-300)), (n_obs - gamma) / (2.0 * max(ed, 1e-300)), gamma
+
+
 def levenberg_marquardt_br(
     rj: ResidualJacobianFn,
     r_only: ResidualFn,
@@ -298,7 +356,6 @@ def levenberg_marquardt_br(
     best_epoch = 0
     best_val = val_fn(theta) if val_fn is not None else ed
     stopped = "epochs"
-    eye = np.eye(n_par)
     bar = tqdm(total=epochs, desc=desc, disable=not progress, leave=False, mininterval=0.5)
     epoch = 0
     try:
@@ -309,41 +366,16 @@ def levenberg_marquardt_br(
             if float(np.linalg.norm(grad)) < min_grad * max(1.0, beta):
                 stopped = "min_grad"
                 break
-            accepted = False
-            # Marquardt scaling: the damping is relative to diag(J^T J), so mu's
-            # range does not depend on the data size or on beta.
-            damp = beta * (np.diag(jtj) + 1e-12 * float(np.trace(jtj)) / n_par + 1e-300)
-            while mu <= mu_max:
-                a_mat = beta * jtj + alpha * eye + mu * np.diag(damp)
-                try:
-                    step = np.linalg.solve(a_mat, -grad)
-                except np.linalg.LinAlgError:
-                    mu *= mu_inc
-                    continue
-                theta_new = theta + step
-                r_new = r_only(theta_new)
-                ed_new = float(r_new @ r_new)
-                f_new = beta * ed_new + alpha * float(theta_new @ theta_new)
-                if np.isfinite(f_new) and f_new < f_old:
-                    accepted = True
-                    mu = max(mu * mu_dec, 1e-20)
-                    break
-                mu *= mu_inc
-            if not accepted:
+            theta_new, mu = _damped_step(r_only, theta, jtj, grad, f_old, alpha, beta, mu,
+                                         mu_dec=mu_dec, mu_inc=mu_inc, mu_max=mu_max)
+            if theta_new is None:
                 stopped = "mu_max"
                 break
             theta = theta_new
             r, jtj, jtr = rj(theta)
             ed = float(r @ r)
             if bayesian:
-                ew = float(theta @ theta)
-                try:
-                    h_inv = np.linalg.inv(beta * jtj + alpha * eye)
-                    gamma = float(np.clip(n_par - alpha * np.trace(h_inv), 1.0, n_par))
-                except np.linalg.LinAlgError:
-                    gamma = float(n_par)
-                alpha = gamma / (2.0 * max(ew, 1e-300))
-                beta = (n_obs - gamma) / (2.0 * max(ed, 1e-300))
+                alpha, beta, gamma = _bayes_hyperparameters(theta, jtj, ed, alpha, beta, n_obs)
             train_mse.append(ed / n_obs)
             if val_fn is not None:
                 v = float(val_fn(theta))

@@ -21,7 +21,7 @@ far-off coordinates or extreme weights refined to depth 40 everywhere);
 otherwise it is halved (adaptive refinement, depth first in compiled code;
 needed near zero-speed points and on strongly rational spans). A knot span
 gets at most 2048 pieces, so time and memory are bounded for any curve. A
-50-segment path builds in about 10 ms (``bench/bench_geometry.py``).
+50-segment path builds in about 10 ms (docs/BENCHMARKS.md, "Geometry").
 
 The inverse u(s) first locates the piece in the monotone table of piece
 boundaries ``(s_j, u_j)``, starts from the linear interpolant between them,

@@ -27,7 +27,7 @@ same book) give the span's homogeneous polynomial in the local variable
 Evaluation is then a binary search for the span plus Horner's scheme with
 derivatives and the quotient rule, so one pass gives every order at once:
 1,000,000 parameters with C, C', C'' take about 0.06 s of CPU time
-(``bench/bench_geometry.py``). Agreement with geomdl's A4.2 is 1e-14..1e-13
+(docs/BENCHMARKS.md, "Geometry"). Agreement with geomdl's A4.2 is 1e-14..1e-13
 relative (``tests/optimizer/test_nurbs.py``). At an interior knot the span to
 the right is used (right-continuous derivatives).
 

@@ -228,6 +228,44 @@ def _capsule_lower_bound(q: np.ndarray, p0: np.ndarray, p1: np.ndarray,
 
 
 @njit(cache=True, nogil=True)
+def _signed_foot(q: np.ndarray, u: float, brk: np.ndarray, coef: np.ndarray, u_end: float,
+                 hom: np.ndarray, binom: np.ndarray, out: np.ndarray, foot: np.ndarray,
+                 row: int) -> float:  # pragma: no cover - compiled
+    """Foot point C(u) of ``q`` (into ``foot[row]``) and the signed distance ``|q - C(u)|``.
+
+    In 2-D the sign is that of :math:`T \\times (q - C)` (positive on the left of
+    the direction of travel); where :math:`C'(u) = 0` the tangent direction is
+    the first non-zero derivative: the second one (pointing backwards at the
+    domain end ``u_end``, where the curve arrives), else the third.
+    """
+    dim = q.shape[0]
+    _eval_point(brk, coef, u, 3, hom, binom, out)
+    d2 = 0.0
+    for c in range(dim):
+        r = q[c] - out[0, c]
+        foot[row, c] = out[0, c]
+        d2 += r * r
+    dist = math.sqrt(d2)
+    if dim == 2:
+        tx = out[1, 0]
+        ty = out[1, 1]
+        side = 1.0
+        if tx == 0.0 and ty == 0.0:
+            tx = out[2, 0]
+            ty = out[2, 1]
+            if u >= u_end:
+                side = -1.0
+            if tx == 0.0 and ty == 0.0:
+                tx = out[3, 0]
+                ty = out[3, 1]
+                side = 1.0
+        cross = side * (tx * (q[1] - out[0, 1]) - ty * (q[0] - out[0, 0]))
+        if cross < 0.0:
+            dist = -dist
+    return dist
+
+
+@njit(cache=True, nogil=True)
 def _project_kernel(points: np.ndarray, u_ref: np.ndarray, has_ref: bool, window: float,
                     brk: np.ndarray, coef: np.ndarray, leaf_lo: np.ndarray,
                     leaf_hi: np.ndarray, leaf_p0: np.ndarray, leaf_p1: np.ndarray,
@@ -333,33 +371,8 @@ def _project_kernel(points: np.ndarray, u_ref: np.ndarray, has_ref: bool, window
                 stack_level[sp] = lev - 1
                 stack_index[sp] = child
                 sp += 1
-        # foot, distance and sign
-        _eval_point(brk, coef, best_u, 3, hom, binom, out)
-        d2 = 0.0
-        for c in range(dim):
-            r = q[c] - out[0, c]
-            out_foot[i, c] = out[0, c]
-            d2 += r * r
-        dist = math.sqrt(d2)
-        if dim == 2:
-            tx = out[1, 0]
-            ty = out[1, 1]
-            side = 1.0
-            if tx == 0.0 and ty == 0.0:
-                # zero speed: tangent direction from the first non-zero derivative
-                tx = out[2, 0]
-                ty = out[2, 1]
-                if best_u >= d_u1:
-                    side = -1.0
-                if tx == 0.0 and ty == 0.0:
-                    tx = out[3, 0]
-                    ty = out[3, 1]
-                    side = 1.0
-            cross = side * (tx * (q[1] - out[0, 1]) - ty * (q[0] - out[0, 0]))
-            if cross < 0.0:
-                dist = -dist
         out_u[i] = best_u
-        out_dist[i] = dist
+        out_dist[i] = _signed_foot(q, best_u, brk, coef, d_u1, hom, binom, out, out_foot, i)
 
 
 # --------------------------------------------------------------------------

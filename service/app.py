@@ -23,12 +23,12 @@ from fastapi.staticfiles import StaticFiles
 
 from service import engine
 from service.auth import require_api_key
+from service.body_size import BodySizeLimitMiddleware
 from service.deps import Services
 from service.errors import install_error_handlers
 from service.jobs.executor import PoolExecutor, make_executor
 from service.jobs.store import JobStore
 from service.jobs.worker import Worker
-from service.limits import BodySizeLimitMiddleware
 from service.metrics import Metrics, MetricsMiddleware
 from service.routers import health, jobs, models, optimize, page, predict, preview
 from service.settings import Settings, get_settings

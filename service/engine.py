@@ -3,15 +3,12 @@
 Routes and job items call these functions with plain JSON-ready dicts (the
 validated request bodies) and get plain dicts back; everything numerical lives
 in :mod:`optimizer` and :mod:`models`. Errors a user caused propagate as
-:class:`models.errors.ContourfeedError` subclasses (the service answers 422);
-a piece of the optimizer that is not there raises :class:`NotImplementedError`
-(the service answers 501) — the service never invents a result.
+:class:`models.errors.ContourfeedError` subclasses (the service answers 422).
 """
 
 from __future__ import annotations
 
 import functools
-import importlib
 import json
 import logging
 import re
@@ -22,10 +19,24 @@ from typing import Any
 
 import numpy as np
 
+from models.artifacts import REGISTRY_DIR, MachineModel, check_model_period
+from models.constants import COMMAND_PERIOD_S
 from models.errors import ContourfeedError, ModelFileError
+from models.fit import fit_machine_model
+from models.model_check import check_model as check_model_on_trace
+from models.traces import read_trace
+from optimizer.chains import count_pieces
+from optimizer.errors import ToolpathError
+from optimizer.export import export_csv, export_gcode
+from optimizer.formats import parse_toolpath
+from optimizer.formats.bounds import discontinuity_problem, zero_length_problem
+from optimizer.limits import MachineLimits, check_tolerance_mm
+from optimizer.pipeline import check_limits, optimize_program, predict_program
+from optimizer.plots import plot_optimization
+from optimizer.profile import TimedProfile
+from optimizer.result import ProgramResult
 
 __all__ = [
-    "EngineUnavailable",
     "ResultMismatch",
     "ToolpathTooLarge",
     "check_program_caps",
@@ -52,10 +63,6 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 
-class EngineUnavailable(NotImplementedError):
-    """A part of the optimizer the service needs is not installed or not written yet."""
-
-
 class UnknownModel(ContourfeedError):
     """No model with the requested id (the service answers 404)."""
 
@@ -66,13 +73,6 @@ class ToolpathTooLarge(ContourfeedError):
 
 class ResultMismatch(RuntimeError):
     """A stored result does not belong to its stored toolpath (the service answers 409)."""
-
-
-def _require(module: str, name: str) -> Any:
-    try:
-        return getattr(importlib.import_module(module), name)
-    except (ImportError, AttributeError) as err:
-        raise EngineUnavailable(f"{module}.{name} is not available: {err}") from err
 
 
 # --- toolpaths -------------------------------------------------------------------
@@ -109,7 +109,6 @@ def check_program_caps(program: Any, name: str, *, join: bool = False) -> None:
     ToolpathTooLarge
         Naming the cap and the count.
     """
-    from optimizer.chains import count_pieces
     from service.schemas import MAX_BLOCKS, MAX_CONTROL_POINTS, MAX_SEGMENTS
 
     n_blocks = len(program.segments)
@@ -140,21 +139,17 @@ def load_program(toolpath: dict[str, Any], *, join: bool = False) -> Any:
     ToolpathTooLarge
         More segments or control points than the caps (:func:`check_program_caps`).
     """
-    parse_toolpath = _require("optimizer.formats", "parse_toolpath")
-    toolpath_error = _require("optimizer.errors", "ToolpathError")
-    zero_length_problem = _require("optimizer.formats.bounds", "zero_length_problem")
-    discontinuity_problem = _require("optimizer.formats.bounds", "discontinuity_problem")
     text, fmt, name = toolpath_source(toolpath)
     program = parse_toolpath(text, fmt, name)
     if not program.segments:
-        raise toolpath_error("no cutting segments", file=name)
+        raise ToolpathError("no cutting segments", file=name)
     check_program_caps(program, name, join=join)
     for index, segment in enumerate(program.segments):
         # the readers refuse these already; the request's program is checked once more
         problem = (zero_length_problem(segment.curve, index)
                    or discontinuity_problem(segment.curve, index))
         if problem is not None:
-            raise toolpath_error(problem, file=name, line=segment.source_line,
+            raise ToolpathError(problem, file=name, line=segment.source_line,
                                  field=f"segments[{index}]")
     return program
 
@@ -163,8 +158,6 @@ def program_size(toolpath: dict[str, Any], *, join: bool = False) -> dict[str, A
     """``n_segments`` (planned segments: with ``join``, cutting runs) and ``length_mm``
     (cutting length, rapids excluded) of a request's toolpath, parsed and checked by
     :func:`load_program`."""
-    from optimizer.chains import count_pieces
-
     program = load_program(toolpath, join=join)
     return {"n_segments": count_pieces(program) if join else len(program.segments),
             "length_mm": float(sum(segment.curve.length for segment in program.segments))}
@@ -183,8 +176,7 @@ def min_motion_time_s(length_mm: float, limits: dict[str, Any] | None) -> float:
     :attr:`optimizer.limits.MachineLimits.fastest_feed_mm_s`, the bound
     ``contourfeed optimize`` checks too.
     """
-    machine_limits = _require("optimizer.limits", "MachineLimits")
-    parsed = machine_limits.from_dict(limits or {}, source="limits")
+    parsed = MachineLimits.from_dict(limits or {}, source="limits")
     return float(length_mm) / float(parsed.fastest_feed_mm_s)
 
 
@@ -236,11 +228,7 @@ def _model_roots(models_dir: Path | None = None) -> list[Path]:
     """
     from service.settings import get_settings
 
-    roots = []
-    try:
-        roots.append(Path(importlib.import_module("models.artifacts").REGISTRY_DIR))
-    except (ImportError, AttributeError):
-        roots.append(Path(__file__).resolve().parents[1] / "models" / "registry")
+    roots = [Path(REGISTRY_DIR)]
     roots.append(Path(models_dir) if models_dir is not None else get_settings().models_dir)
     return roots
 
@@ -293,19 +281,10 @@ def get_model(model_id: str, models_dir: Path | None = None) -> dict[str, Any]:
     return {"id": model_id, "card": _read_card(_model_dir(model_id, models_dir))}
 
 
-def _model_class() -> Any:
-    for module in ("models.artifacts", "models.narx"):
-        try:
-            return importlib.import_module(module).MachineModel
-        except (ImportError, AttributeError):
-            continue
-    raise EngineUnavailable("models.artifacts.MachineModel is not available")
-
-
 @functools.lru_cache(maxsize=8)
 def _load_model_cached(model_dir: str, card_mtime_ns: int) -> Any:
     logger.info("loading model %s", model_dir)
-    return _model_class().load(Path(model_dir))
+    return MachineModel.load(Path(model_dir))
 
 
 def _load_model(model_id: str, models_dir: Path | None = None) -> Any:
@@ -332,15 +311,11 @@ def optimize(request: dict[str, Any], models_dir: Path | None = None) -> dict[st
         :meth:`optimizer.result.ProgramResult.to_dict`: ``status``, ``totals``
         and one result per cutting segment (profile at every 250 us sample).
     """
-    optimize_program = _require("optimizer.pipeline", "optimize_program")
-    machine_limits = _require("optimizer.limits", "MachineLimits")
-    check_tolerance_mm = _require("optimizer.limits", "check_tolerance_mm")
     program = load_program(request["toolpath"], join=bool(request.get("join", True)))
-    limits = machine_limits.from_dict(request.get("limits") or {}, source="limits", checked=True)
+    limits = MachineLimits.from_dict(request.get("limits") or {}, source="limits", checked=True)
     tolerance_mm = check_tolerance_mm(request["tolerance_mm"])
     model = _load_model(request.get("model") or "default", models_dir)
-    _require("models.artifacts", "check_model_period")(model, name=request.get("model")
-                                                       or "default")
+    check_model_period(model, name=request.get("model") or "default")
     result = optimize_program(
         program,
         tolerance_mm,
@@ -378,8 +353,6 @@ def warm_up_routes(model_id: str, models_dir: Path | None = None) -> None:
 
 def _model_period_s(model: Any) -> float:
     """The sample period a model works at, s (its card's; 250 us if it says none)."""
-    from models.constants import COMMAND_PERIOD_S
-
     return float(getattr(model, "sample_period_s", COMMAND_PERIOD_S))
 
 
@@ -392,7 +365,6 @@ def limit_report(curve: Any, profile: Any, limits: Any) -> dict[str, Any]:
     means nothing. ``which`` is the limit of the largest ratio (``velocity``
     includes the tangential ``feed_max_mm_s``).
     """
-    check_limits = _require("optimizer.pipeline", "check_limits")
     check = check_limits(curve, profile, limits)
     k = int(np.argmax(check.ratio))
     which = {1: "velocity", 2: "acceleration", 3: "jerk"}[int(check.order[k])]
@@ -433,16 +405,12 @@ def predict(request: dict[str, Any], models_dir: Path | None = None) -> dict[str
         ``ey_mm``, ``contour_mm`` (one value per sample), their maximum and
         ``limits`` (:func:`limit_report`).
     """
-    predict_program = _require("optimizer.pipeline", "predict_program")
-    timed_profile = _require("optimizer.profile", "TimedProfile")
-    machine_limits = _require("optimizer.limits", "MachineLimits")
     program = load_program(request["toolpath"])
-    limits = machine_limits.from_dict(request.get("limits") or {}, source="limits", checked=True)
+    limits = MachineLimits.from_dict(request.get("limits") or {}, source="limits", checked=True)
     model = _load_model(request.get("model") or "default", models_dir)
-    _require("models.artifacts", "check_model_period")(model, name=request.get("model")
-                                                       or "default")
+    check_model_period(model, name=request.get("model") or "default")
     profiles = [
-        timed_profile.from_dict(profile, source=f"profiles[{index}]",
+        TimedProfile.from_dict(profile, source=f"profiles[{index}]",
                                 sample_period_s=_model_period_s(model),
                                 period_of=f"the model {request.get('model') or 'default'!r}")
         for index, profile in enumerate(request["profiles"])
@@ -528,8 +496,6 @@ def export_result(request: dict[str, Any], result: dict[str, Any], fmt: str) -> 
         ``csv``: :func:`optimizer.export.export_csv` (with the cut height) at every
         sample of every cutting segment; ``gcode``: one program ending in ``M2``.
     """
-    export_csv = _require("optimizer.export", "export_csv")
-    export_gcode = _require("optimizer.export", "export_gcode")
     program = _program_of(request, result)
     if fmt == "csv":
         text: str = export_csv(result, program)
@@ -541,17 +507,14 @@ def export_result(request: dict[str, Any], result: dict[str, Any], fmt: str) -> 
 def plot_result(request: dict[str, Any], result: dict[str, Any]) -> bytes:
     """A finished optimize result as the PNG ``contourfeed optimize --plot`` writes.
 
-    :func:`service.plots.plot_optimization`: every segment run on the twin (its
+    :func:`optimizer.plots.plot_optimization`: every segment run on the twin (its
     default machine) and the baselines planned again under the request's limits,
     so it takes about as long as the optimization did (in the API process, on a
     worker thread).
     """
-    plot_optimization = _require("service.plots", "plot_optimization")
-    program_result = _require("optimizer.result", "ProgramResult")
-    machine_limits = _require("optimizer.limits", "MachineLimits")
     program = _program_of(request, result)
-    parsed = program_result.from_dict(result)
-    limits = machine_limits.from_dict(request.get("limits") or {}, source="limits")
+    parsed = ProgramResult.from_dict(result)
+    limits = MachineLimits.from_dict(request.get("limits") or {}, source="limits")
     with tempfile.TemporaryDirectory() as tmp:
         png: Path = plot_optimization(program=program, result=parsed, limits=limits,
                                       out_dir=Path(tmp), name="result.png")
@@ -561,7 +524,6 @@ def plot_result(request: dict[str, Any], result: dict[str, Any]) -> bytes:
 # --- training ----------------------------------------------------------------------------
 def validate_trace(trace_path: str | Path) -> dict[str, Any]:
     """Read a trace file (raises :class:`models.errors.TraceError`); its size and period."""
-    read_trace = _require("models.traces", "read_trace")
     trace = read_trace(Path(trace_path))
     return {"n_samples": int(len(trace.t_s)), "sample_period_s": float(trace.sample_period_s)}
 
@@ -570,11 +532,9 @@ def check_model(model_id: str, trace_path: str | Path, models_dir: Path | None =
                 *, source: str | None = None) -> dict[str, Any]:
     """Whether model ``model_id`` still fits the machine ``trace_path`` was recorded on
     (:func:`models.model_check.check_model`)."""
-    read_trace = _require("models.traces", "read_trace")
-    check = _require("models.model_check", "check_model")
     model = _load_model(model_id, models_dir)
     trace = read_trace(Path(trace_path))
-    out: dict[str, Any] = check(model, trace, source=source).to_dict()
+    out: dict[str, Any] = check_model_on_trace(model, trace, source=source).to_dict()
     return out
 
 
@@ -587,8 +547,6 @@ def train_model(
     so a half-written model never appears in ``list_models``. ``fit`` holds
     keyword arguments of :func:`models.fit.fit_machine_model` (epochs, ...).
     """
-    fit_machine_model = _require("models.fit", "fit_machine_model")
-    read_trace = _require("models.traces", "read_trace")
     trace_file = Path(trace_path)
     trace = read_trace(trace_file)
     out = Path(out_dir)

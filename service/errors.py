@@ -188,11 +188,6 @@ def install_error_handlers(app: FastAPI) -> None:
         logger.error("solver failed on %s: %s", request.url.path, exc)
         return JSONResponse(status_code=500, content=_body(f"solver failure: {exc}"))
 
-    @app.exception_handler(NotImplementedError)
-    async def _unavailable(request: Request, exc: NotImplementedError) -> JSONResponse:
-        logger.warning("not available: %s", exc)
-        return JSONResponse(status_code=501, content=_body(f"not available yet: {exc}"))
-
     @app.exception_handler(Exception)
     async def _internal(request: Request, exc: Exception) -> JSONResponse:
         logger.exception("unhandled error on %s %s", request.method, request.url.path)
@@ -223,7 +218,6 @@ ERROR_RESPONSES: dict[int, dict[str, Any]] = {
     500: _ref("The solver process crashed (a server fault, logged)."),
     504: _ref("The solver overran its time limit plus the grace period and was stopped "
               "(`status`: `time_limit`)."),
-    501: _ref("The optimizer part this needs is not available in this build."),
     503: _ref("All slots busy or queue full; retry after Retry-After seconds.", _RETRY_AFTER),
 }
 
@@ -237,8 +231,7 @@ def outcome_or_raise(outcome: dict[str, Any]) -> dict[str, Any]:
     """The result of a :func:`service.jobs.kinds.run_item` outcome, or the matching error.
 
     User errors come back as their :class:`ContourfeedError` (422, or 404 for an
-    unknown model), a missing optimizer part as :class:`NotImplementedError` (501),
-    anything else as :class:`SolverFailed` (500).
+    unknown model), anything else as :class:`SolverFailed` (500).
     """
     if outcome["status"] == "ok":
         result: dict[str, Any] = outcome["result"]
@@ -250,8 +243,6 @@ def outcome_or_raise(outcome: dict[str, Any]) -> dict[str, Any]:
             ContourfeedError)
         raise cls(str(error.get("message", "")), file=error.get("file"), line=error.get("line"),
                   field=error.get("field"))
-    if kind == "unavailable":
-        raise NotImplementedError(str(error.get("message", "")))
     if kind == "time_limit":
         raise SolverTimeLimit(str(error.get("message", "time_limit")))
     raise SolverFailed(str(error.get("message", "no result")))

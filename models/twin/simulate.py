@@ -156,6 +156,71 @@ def _pack(ax: AxisParams, command_period_s: float, servo_substeps: int,
     return p
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _servo_current(ri: float, meas: float, vr: float, ar: float, vf: float, comp: float,
+                   integ: float, kv: float, kvff: float, kp: float, kih: float, kaff: float,
+                   ilim: float) -> tuple[float, float]:  # pragma: no cover - compiled
+    """Current command of the cascaded position/velocity loop, A, and the new integrator.
+
+    Position loop ``v_c = kv (r - meas) + kvff v_r``, velocity PI on
+    ``e_v = v_c - v_f`` with acceleration feed-forward and the cogging table,
+    ``i = kp e_v + I + kih e_v + kaff a_r + comp``, clamped to ``+-ilim``; the
+    integrator ``I += kih e_v`` stops where it would wind further into the clamp
+    (conditional integration).
+    """
+    vc = kv * (ri - meas) + kvff * vr
+    ev = vc - vf
+    raw = kp * ev + integ + kih * ev + kaff * ar + comp
+    if raw > ilim:
+        if ev < 0.0:
+            integ += kih * ev
+        return ilim, integ
+    if raw < -ilim:
+        if ev > 0.0:
+            integ += kih * ev
+        return -ilim, integ
+    return raw, integ + kih * ev
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _sliding_velocity(v: float, ia: float, s: float, hg: float, asym: float, ic_k: float,
+                      di_k: float, inv_vs: float, strib_cut: float, delta_is_2: bool,
+                      delta: float, b: float, inv_vk: float, nk_is_4: bool, nk: float,
+                      inv_nk: float) -> float:  # pragma: no cover - compiled
+    """Velocity after one implicit-friction substep of a sliding carriage, mm/s.
+
+    ``s`` is the sign of the requested current (the direction of sliding) and
+    ``fac = 1 + s asym`` the direction asymmetry. Moving in that direction, the
+    Stribeck level ``ic + di exp(-(|v| / v_s)^delta)`` (left out past
+    ``strib_cut``) and the viscous slope ``b / (1 + (|v| / v_k)^nk)^(1 / nk)``
+    (plain ``b`` below ``|v| / v_k = 0.05``); from rest or against it, the
+    breakaway level ``ic + di`` and ``b``. The friction is implicit in ``v``:
+    ``v' = (v + hg (i_a - s fac strib)) / (1 + hg fac b_eff)``.
+    """
+    fac = 1.0 + s * asym
+    av = abs(v)
+    if v * s > 0.0:
+        z = av * inv_vs
+        if z < strib_cut:
+            zd = z * z if delta_is_2 else det_pow(z, delta)
+            strib = ic_k + di_k * det_exp(-zd)
+        else:
+            strib = ic_k
+        zk = av * inv_vk
+        if zk > 0.05:
+            if nk_is_4:
+                zk2 = zk * zk
+                b_eff = b / math.sqrt(math.sqrt(1.0 + zk2 * zk2))
+            else:
+                b_eff = b / det_pow(1.0 + det_pow(zk, nk), inv_nk)
+        else:
+            b_eff = b
+    else:
+        strib = ic_k + di_k
+        b_eff = b
+    return (v + hg * (ia - s * fac * strib)) / (1.0 + hg * fac * b_eff)
+
+
 @njit(cache=True, nogil=True)
 def _axis_kernel(ref: np.ndarray, current_mode: bool, p: np.ndarray, n_servo: int, n_phys: int,
                  interp_linear: bool, meas_noise: np.ndarray, force_noise: np.ndarray,
@@ -168,38 +233,14 @@ def _axis_kernel(ref: np.ndarray, current_mode: bool, p: np.ndarray, n_servo: in
     out_vel = np.empty(n)
     out_cur = np.empty(n)
     out_cmd = np.empty(n)
-    g = p[_G]
-    is_pos = p[_IS_POS]
-    is_neg = p[_IS_NEG]
-    i_c0 = p[_IC]
-    d_i = p[_DI]
-    inv_vs = p[_INV_VS]
-    delta = p[_DELTA]
-    strib_cut = p[_STRIB_CUT]
-    b = p[_B]
-    inv_vk = p[_INV_VK]
-    nk = p[_NK]
-    asym = p[_ASYM]
-    bias = p[_BIAS]
-    kc = p[_KC]
-    a1 = p[_A1]
-    phi1 = p[_PHI1]
-    a2 = p[_A2]
-    phi2 = p[_PHI2]
-    ca = p[_CA]
-    cphi = p[_CPHI]
-    ilim = p[_ILIM]
-    e_i = p[_EI]
-    c_avg = p[_CAVG]
-    kv = p[_KV]
-    kp = p[_KP]
-    kih = p[_KIH]
-    kvff = p[_KVFF]
-    kaff = p[_KAFF]
-    avf = p[_AVF]
-    res = p[_RES]
-    h_c = p[_HC]
-    h = p[_HP]
+    g, is_pos, is_neg, i_c0 = p[_G], p[_IS_POS], p[_IS_NEG], p[_IC]
+    d_i, inv_vs, delta, strib_cut = p[_DI], p[_INV_VS], p[_DELTA], p[_STRIB_CUT]
+    b, inv_vk, nk, asym = p[_B], p[_INV_VK], p[_NK], p[_ASYM]
+    bias, kc, a1, phi1 = p[_BIAS], p[_KC], p[_A1], p[_PHI1]
+    a2, phi2, ca, cphi = p[_A2], p[_PHI2], p[_CA], p[_CPHI]
+    ilim, e_i, c_avg, kv = p[_ILIM], p[_EI], p[_CAVG], p[_KV]
+    kp, kih, kvff, kaff = p[_KP], p[_KIH], p[_KVFF], p[_KAFF]
+    avf, res, h_c, h = p[_AVF], p[_RES], p[_HC], p[_HP]
     period = p[_T]
     hg = h * g
     inv_hg = 1.0 / hg
@@ -211,14 +252,8 @@ def _axis_kernel(ref: np.ndarray, current_mode: bool, p: np.ndarray, n_servo: in
     has_fnoise = force_noise.shape[0] > 0
     has_extra = extra_friction.shape[0] > 0
     has_jitter = jitter.shape[0] > 0
-    fsv = p[_FSV]
-    kfs = p[_KFS]
-    phifs = p[_PHIFS]
-    cable = p[_CABLE]
-    stroke_mid = p[_STROKE_MID]
-    fw2 = p[_FW2]
-    fzw = p[_FZW]
-    fmu = p[_FMU]
+    fsv, kfs, phifs, cable = p[_FSV], p[_KFS], p[_PHIFS], p[_CABLE]
+    stroke_mid, fw2, fzw, fmu = p[_STROKE_MID], p[_FW2], p[_FZW], p[_FMU]
     has_frame = fmu > 0.0
     xf = 0.0   # frame displacement, mm
     vfr = 0.0  # frame velocity, mm/s
@@ -265,24 +300,9 @@ def _axis_kernel(ref: np.ndarray, current_mode: bool, p: np.ndarray, n_servo: in
                 elif ic < -ilim:
                     ic = -ilim
             else:
-                if interp_linear:
-                    ri = r_prev + (rk - r_prev) * (j / n_servo - lag)
-                else:
-                    ri = rk
-                vc = kv * (ri - meas) + kvff * vr
-                ev = vc - vf
-                raw = kp * ev + integ + kih * ev + kaff * ar + comp
-                if raw > ilim:
-                    ic = ilim
-                    if ev < 0.0:
-                        integ += kih * ev
-                elif raw < -ilim:
-                    ic = -ilim
-                    if ev > 0.0:
-                        integ += kih * ev
-                else:
-                    ic = raw
-                    integ += kih * ev
+                ri = r_prev + (rk - r_prev) * (j / n_servo - lag) if interp_linear else rk
+                ic, integ = _servo_current(ri, meas, vr, ar, vf, comp, integ, kv, kvff, kp,
+                                           kih, kaff, ilim)
             if j == 0:
                 out_cmd[k] = ic
             idx += 1
@@ -304,32 +324,9 @@ def _axis_kernel(ref: np.ndarray, current_mode: bool, p: np.ndarray, n_servo: in
                 if i_req <= is_pos_k and i_req >= -is_neg_k:
                     v_new = 0.0
                 else:
-                    s = 1.0 if i_req > 0.0 else -1.0
-                    fac = 1.0 + s * asym
-                    av = abs(v)
-                    if v * s > 0.0:
-                        z = av * inv_vs
-                        if z < strib_cut:
-                            if delta_is_2:
-                                zd = z * z
-                            else:
-                                zd = det_pow(z, delta)
-                            strib = ic_k + di_k * det_exp(-zd)
-                        else:
-                            strib = ic_k
-                        zk = av * inv_vk
-                        if zk > 0.05:
-                            if nk_is_4:
-                                zk2 = zk * zk
-                                b_eff = b / math.sqrt(math.sqrt(1.0 + zk2 * zk2))
-                            else:
-                                b_eff = b / det_pow(1.0 + det_pow(zk, nk), inv_nk)
-                        else:
-                            b_eff = b
-                    else:
-                        strib = ic_k + di_k
-                        b_eff = b
-                    v_new = (v + hg * (ia - s * fac * strib)) / (1.0 + hg * fac * b_eff)
+                    v_new = _sliding_velocity(v, ia, 1.0 if i_req > 0.0 else -1.0, hg, asym,
+                                              ic_k, di_k, inv_vs, strib_cut, delta_is_2, delta,
+                                              b, inv_vk, nk_is_4, nk, inv_nk)
                 x += 0.5 * h * (v + v_new)
                 if has_frame:
                     # frame mode driven by the carriage's reaction (explicit coupling:

@@ -43,114 +43,78 @@ def _load_model(model_dir: Path | None) -> Any:
     return model
 
 
-@app.command("optimize")
-@user_errors
-def optimize(
-    path: ToolpathArg,
-    tolerance: Annotated[float, typer.Option("--tolerance", help="Contour tolerance, mm.")],
-    out: Annotated[Path, typer.Option("--out", help="Where to write RESULT.json.")],
-    model: Annotated[
-        Path | None, typer.Option("--model", help="Model directory (default: shipped model).")
-    ] = None,
-    machine_limits: Annotated[
-        Path | None,
-        typer.Option("--machine-limits", help="limits.json (default 2500 mm/s, 25000 mm/s^2, "
-                     "500000 mm/s^3 per axis)."),
-    ] = None,
-    export_format: Annotated[
-        ExportFormat | None, typer.Option("--format", help="Also export as csv or gcode.")
-    ] = None,
-    export: Annotated[
-        Path | None, typer.Option("--export", help="File for the --format export.")
-    ] = None,
-    time_limit: Annotated[
-        float | None, typer.Option("--time-limit", help="Wall-clock budget, s.")
-    ] = None,
-    nlp: Annotated[
-        bool, typer.Option("--nlp/--no-nlp", help="Also run the NLP (jerk-limited optimum "
-                           "and polish); off by default while optimizer.nlp is in progress.")
-    ] = False,
-    planner: Annotated[
-        str, typer.Option("--planner", help="heuristic (first pass + retime) or nlp (the "
-                          "receding-horizon OCP from the heuristic's profile, kept where "
-                          "shorter and it holds).")
-    ] = "heuristic",
-    solver: Annotated[
-        str, typer.Option("--solver", help="The NLP's solver: ipopt or fatrop.")
-    ] = "ipopt",
-    plot: Annotated[
-        Path | None,
-        typer.Option("--plot", help="Folder for a PNG of the result: path coloured by feed, "
-                     "feed against toppra's and the jerk-limited profile, predicted and twin "
-                     "contour error against the tolerance, twin minus predicted, the binding "
-                     "axis limit."),
-    ] = None,
-    machine: Annotated[
-        Path | None,
-        typer.Option("--machine", help="The machine the program is for (JSON overriding any "
-                     "subset of the twin's parameters): warns when the model was trained on "
-                     "another machine; with --plot, the twin of the figure (default the "
-                     "paper's)."),
-    ] = None,
-    programmed_feed: Annotated[
-        bool, typer.Option("--programmed-feed/--no-programmed-feed",
-                           help="Cap each segment's feed at its programmed F word (where it "
-                           "has one) as well as at the limits.")
-    ] = False,
-    export_anyway: Annotated[
-        bool, typer.Option("--export-anyway", help="Write the --export file even when the "
-                           "result is not ok (it then starts with a WARNING comment).")
-    ] = False,
-    max_motion: Annotated[
-        float, typer.Option("--max-motion", help="Refuse, before planning, a toolpath whose "
-                            "motion at the fastest allowed feed is longer than this, s.")
-    ] = MAX_MOTION_S,
-    join: Annotated[
-        bool, typer.Option("--join/--no-join",
-                           help="Plan every cutting run (blocks joined end to start, no rapid "
-                           "or plunge between) as one smooth path within the tolerance; "
-                           "--no-join plans every block from rest to rest.")
-    ] = True,
-    path_tolerance: Annotated[
-        float | None,
-        typer.Option("--path-tolerance", help="With --join: the share of the tolerance the "
-                     "planned path may deviate from the program as written, mm (default: "
-                     "chosen per run, about a tenth of tolerance minus margin, or 0.62 chord "
-                     "sagittas for G1 chains).")
-    ] = None,
-    corner_deg: Annotated[
-        float, typer.Option("--corner-angle", help="With --join: a turn sharper than this "
-                            "between blocks is a corner, planned as a stop, deg.")
-    ] = 30.0,
-    progress: Annotated[
-        bool, typer.Option("--progress/--no-progress", help="Progress bar on stderr.")
-    ] = True,
-    feed_mode: Annotated[
-        FeedMode, typer.Option("--feed-mode", help="G-code export: g93 (inverse time, each "
-                               "G1 piece's F is 1 / its minutes in the plan: the controller "
-                               "keeps the plan's timing) or g94 (mm/min, the piece's mean "
-                               "feed).")
-    ] = FeedMode.g94,
-) -> None:
-    """Optimize the feedrate of PATH; print the totals as JSON.
+ToleranceOpt = Annotated[float, typer.Option("--tolerance", help="Contour tolerance, mm.")]
+OutOpt = Annotated[Path, typer.Option("--out", help="Where to write RESULT.json.")]
+ModelOpt = Annotated[
+    Path | None, typer.Option("--model", help="Model directory (default: shipped model).")]
+MachineLimitsOpt = Annotated[
+    Path | None,
+    typer.Option("--machine-limits", help="limits.json (default 2500 mm/s, 25000 mm/s^2, "
+                 "500000 mm/s^3 per axis).")]
+ExportFormatOpt = Annotated[
+    ExportFormat | None, typer.Option("--format", help="Also export as csv or gcode.")]
+ExportOpt = Annotated[Path | None, typer.Option("--export", help="File for the --format export.")]
+TimeLimitOpt = Annotated[float | None, typer.Option("--time-limit", help="Wall-clock budget, s.")]
+NlpOpt = Annotated[
+    bool, typer.Option("--nlp/--no-nlp", help="Also run the NLP (jerk-limited optimum "
+                       "and polish); off by default while optimizer.nlp is in progress.")]
+PlannerOpt = Annotated[
+    str, typer.Option("--planner", help="heuristic (first pass + retime) or nlp (the "
+                      "receding-horizon OCP from the heuristic's profile, kept where "
+                      "shorter and it holds).")]
+SolverOpt = Annotated[str, typer.Option("--solver", help="The NLP's solver: ipopt or fatrop.")]
+PlotOpt = Annotated[
+    Path | None,
+    typer.Option("--plot", help="Folder for a PNG of the result: path coloured by feed, "
+                 "feed against toppra's and the jerk-limited profile, predicted and twin "
+                 "contour error against the tolerance, twin minus predicted, the binding "
+                 "axis limit.")]
+MachineOpt = Annotated[
+    Path | None,
+    typer.Option("--machine", help="The machine the program is for (JSON overriding any "
+                 "subset of the twin's parameters): warns when the model was trained on "
+                 "another machine; with --plot, the twin of the figure (default the "
+                 "paper's).")]
+ProgrammedFeedOpt = Annotated[
+    bool, typer.Option("--programmed-feed/--no-programmed-feed",
+                       help="Cap each segment's feed at its programmed F word (where it "
+                       "has one) as well as at the limits.")]
+ExportAnywayOpt = Annotated[
+    bool, typer.Option("--export-anyway", help="Write the --export file even when the "
+                       "result is not ok (it then starts with a WARNING comment).")]
+MaxMotionOpt = Annotated[
+    float, typer.Option("--max-motion", help="Refuse, before planning, a toolpath whose "
+                        "motion at the fastest allowed feed is longer than this, s.")]
+JoinOpt = Annotated[
+    bool, typer.Option("--join/--no-join",
+                       help="Plan every cutting run (blocks joined end to start, no rapid "
+                       "or plunge between) as one smooth path within the tolerance; "
+                       "--no-join plans every block from rest to rest.")]
+PathToleranceOpt = Annotated[
+    float | None,
+    typer.Option("--path-tolerance", help="With --join: the share of the tolerance the "
+                 "planned path may deviate from the program as written, mm (default: "
+                 "chosen per run, about a tenth of tolerance minus margin, or 0.62 chord "
+                 "sagittas for G1 chains).")]
+CornerOpt = Annotated[
+    float, typer.Option("--corner-angle", help="With --join: a turn sharper than this "
+                        "between blocks is a corner, planned as a stop, deg.")]
+ProgressOpt = Annotated[
+    bool, typer.Option("--progress/--no-progress", help="Progress bar on stderr.")]
+FeedModeOpt = Annotated[
+    FeedMode, typer.Option("--feed-mode", help="G-code export: g93 (inverse time, each "
+                           "G1 piece's F is 1 / its minutes in the plan: the controller "
+                           "keeps the plan's timing) or g94 (mm/min, the piece's mean "
+                           "feed).")]
 
-    By default every cutting run (blocks joined end to start) is planned as one
-    smooth path within the tolerance: the planned path's certified deviation from
-    the program as written, the predicted contour error and the model margin
-    together stay within --tolerance (RESULT.json: path_deviation_mm,
-    dynamic_error_mm, margin_mm).
 
-    RESULT.json is always written. A result that is not ok (infeasible, time_limit,
-    solver_failed: do not run it) exits 1 with its status and reason on stderr, and
-    the --export file is not written unless --export-anyway is given. Bad input
-    exits 2. With --plot the result is also run on the machine twin (--machine,
-    default the paper's machine) for the figure's actual contour error.
-    """
+def _check_options(*, tolerance: float, export_format: ExportFormat | None,
+                   export: Path | None, export_anyway: bool, planner: str, solver: str,
+                   time_limit: float | None, max_motion: float, join: bool,
+                   path_tolerance: float | None) -> None:
+    """Refuse inconsistent or out-of-range options, naming the option (exit 2)."""
     from optimizer.errors import ProfileError
-    from optimizer.export import export_csv, export_gcode, not_ok_reason
-    from optimizer.formats import load_toolpath
-    from optimizer.limits import MachineLimits, check_tolerance_mm
-    from optimizer.pipeline import optimize_program
+    from optimizer.limits import check_tolerance_mm
 
     if (export_format is None) != (export is None):
         raise ProfileError("--format and --export go together", field="--export")
@@ -168,6 +132,103 @@ def optimize(
     if not (math.isfinite(max_motion) and max_motion > 0):
         raise ProfileError(f"must be a number of seconds > 0, got {max_motion}",
                            field="--max-motion")
+    if path_tolerance is not None and not join:
+        raise ProfileError("--path-tolerance goes with --join", field="--path-tolerance")
+
+
+def _write_export(data: dict[str, Any], program: Any, reason: str | None,
+                  export_format: ExportFormat | None, export: Path | None,
+                  export_anyway: bool, feed_mode: FeedMode) -> str:
+    """Write the --format export (unless the result is not ok without --export-anyway).
+
+    Returns the note the error line of a not-ok result ends with ("" otherwise).
+    """
+    from optimizer.export import export_csv, export_gcode
+
+    if export_format is None or export is None:
+        return ""
+    kind = "CSV" if export_format is ExportFormat.csv else "G-code"
+    if reason is not None and not export_anyway:
+        return f"; the {kind} export {export} was not written (--export-anyway writes it)"
+    text = (export_csv(data, program) if export_format is ExportFormat.csv else
+            export_gcode(data, program, inverse_time=feed_mode is FeedMode.g93))
+    export.write_text(text)
+    if reason is None:
+        return ""
+    return (f"; the {kind} export {export} was written anyway "
+            "(--export-anyway), with a WARNING header")
+
+
+def _margin_entry(card: dict[str, Any]) -> dict[str, Any]:
+    """RESULT.json's ``margin``: the card's calibrated (split-conformal) margin, if any."""
+    from models.artifacts import model_margin
+
+    calibrated = model_margin(card)
+    return ({"method": "split-conformal", "margin_mm": calibrated[0],
+             "coverage": calibrated[1]} if calibrated is not None
+            else {"method": "validation worst case", "coverage": None})
+
+
+def _not_ok_summary(data: dict[str, Any]) -> dict[str, Any]:
+    """The first :data:`MAX_LISTED` segments that are not ok, and how many were left off."""
+    bad = [s for s in data["segments"] if s["status"] != "ok"]
+    out: dict[str, Any] = {"segments_not_ok": [
+        {k: s[k] for k in ("index", "source_line", "status", "message")}
+        for s in bad[:MAX_LISTED]]}
+    if len(bad) > MAX_LISTED:
+        out["segments_not_ok_left_off"] = len(bad) - MAX_LISTED
+    return out
+
+
+@app.command("optimize")
+@user_errors
+def optimize(
+    path: ToolpathArg,
+    tolerance: ToleranceOpt,
+    out: OutOpt,
+    model: ModelOpt = None,
+    machine_limits: MachineLimitsOpt = None,
+    export_format: ExportFormatOpt = None,
+    export: ExportOpt = None,
+    time_limit: TimeLimitOpt = None,
+    nlp: NlpOpt = False,
+    planner: PlannerOpt = "heuristic",
+    solver: SolverOpt = "ipopt",
+    plot: PlotOpt = None,
+    machine: MachineOpt = None,
+    programmed_feed: ProgrammedFeedOpt = False,
+    export_anyway: ExportAnywayOpt = False,
+    max_motion: MaxMotionOpt = MAX_MOTION_S,
+    join: JoinOpt = True,
+    path_tolerance: PathToleranceOpt = None,
+    corner_deg: CornerOpt = 30.0,
+    progress: ProgressOpt = True,
+    feed_mode: FeedModeOpt = FeedMode.g94,
+) -> None:
+    """Optimize the feedrate of PATH; print the totals as JSON.
+
+    By default every cutting run (blocks joined end to start) is planned as one
+    smooth path within the tolerance: the planned path's certified deviation from
+    the program as written, the predicted contour error and the model margin
+    together stay within --tolerance (RESULT.json: path_deviation_mm,
+    dynamic_error_mm, margin_mm).
+
+    RESULT.json is always written. A result that is not ok (infeasible, time_limit,
+    solver_failed: do not run it) exits 1 with its status and reason on stderr, and
+    the --export file is not written unless --export-anyway is given. Bad input
+    exits 2. With --plot the result is also run on the machine twin (--machine,
+    default the paper's machine) for the figure's actual contour error.
+    """
+    from models.artifacts import machine_mismatch_warning
+    from optimizer.export import not_ok_reason
+    from optimizer.formats import load_toolpath
+    from optimizer.limits import MachineLimits
+    from optimizer.pipeline import optimize_program
+
+    _check_options(tolerance=tolerance, export_format=export_format, export=export,
+                   export_anyway=export_anyway, planner=planner, solver=solver,
+                   time_limit=time_limit, max_motion=max_motion, join=join,
+                   path_tolerance=path_tolerance)
     params = None if machine is None else machine_params(machine)  # fails before the solve
     program = load_toolpath(path)
     limits = MachineLimits() if machine_limits is None else MachineLimits.from_json(machine_limits)
@@ -175,13 +236,9 @@ def optimize(
     mdl = _load_model(model)
     warnings: list[str] = []
     if params is not None:
-        from models.artifacts import machine_mismatch_warning
-
         mismatch = machine_mismatch_warning(mdl.card, params.fingerprint(), str(machine))
         if mismatch is not None:
             warnings.append(mismatch)
-    if path_tolerance is not None and not join:
-        raise ProfileError("--path-tolerance goes with --join", field="--path-tolerance")
     with _progress_bar(progress, float(sum(s.curve.length for s in program.segments))) as bar:
         result = optimize_program(program, tolerance, limits, mdl, time_limit,
                                   use_nlp=nlp, programmed_feed=programmed_feed, join=join,
@@ -190,27 +247,11 @@ def optimize(
     data = result.to_dict()
     if warnings:
         data["warnings"] = list(data.get("warnings", [])) + warnings
-    from models.artifacts import model_margin
-
-    calibrated = model_margin(mdl.card)
-    data["margin"] = ({"method": "split-conformal", "margin_mm": calibrated[0],
-                       "coverage": calibrated[1]} if calibrated is not None
-                      else {"method": "validation worst case", "coverage": None})
+    data["margin"] = _margin_entry(mdl.card)
     out.write_text(json.dumps(data, allow_nan=False))
     reason = not_ok_reason(data)
-    export_note = ""
-    if export_format is not None and export is not None:
-        kind = "CSV" if export_format is ExportFormat.csv else "G-code"
-        if reason is None or export_anyway:
-            text = (export_csv(data, program) if export_format is ExportFormat.csv else
-                    export_gcode(data, program, inverse_time=feed_mode is FeedMode.g93))
-            export.write_text(text)
-            if reason is not None:
-                export_note = (f"; the {kind} export {export} was written anyway "
-                               "(--export-anyway), with a WARNING header")
-        else:
-            export_note = (f"; the {kind} export {export} was not written "
-                           "(--export-anyway writes it)")
+    export_note = _write_export(data, program, reason, export_format, export, export_anyway,
+                                feed_mode)
     summary = dict(data["totals"])
     summary["out"] = str(out)
     summary["margin"] = data["margin"]
@@ -219,19 +260,14 @@ def optimize(
     if export is not None:
         summary["export"] = str(export) if reason is None or export_anyway else None
     if plot is not None:
-        from service.plots import plot_optimization
+        from optimizer.plots import plot_optimization
 
         plot.mkdir(parents=True, exist_ok=True)
         summary["plot"] = str(plot_optimization(
             program=_planned_program(program, result), result=result, limits=limits,
             out_dir=plot,
             name=f"{Path(path).stem}_{tolerance:g}mm.png", machine=params))
-    bad = [s for s in data["segments"] if s["status"] != "ok"]
-    summary["segments_not_ok"] = [
-        {k: s[k] for k in ("index", "source_line", "status", "message")}
-        for s in bad[:MAX_LISTED]]
-    if len(bad) > MAX_LISTED:
-        summary["segments_not_ok_left_off"] = len(bad) - MAX_LISTED
+    summary.update(_not_ok_summary(data))
     echo_json(summary)
     for warning in warnings:
         typer.echo(f"warning: {warning}", err=True)

@@ -199,7 +199,7 @@ def plot(
 ) -> None:
     """Write the paper's figures as PNGs: friction map (fig. 5), cogging (fig. 6),
     identification path (fig. 9), velocity demand (fig. 10), following errors (fig. 11)."""
-    from service import plots
+    from optimizer import plots
 
     params = machine_params(machine)
     out.mkdir(parents=True, exist_ok=True)

@@ -83,7 +83,7 @@ def run_item(kind: str, item: dict[str, Any], options: dict[str, Any]) -> dict[s
     -------
     dict
         ``{"status": "ok", "result": ..., "run_time_s": ...}`` or
-        ``{"status": "error", "error": {...}, "error_kind": "user"|"unavailable"|"internal",
+        ``{"status": "error", "error": {...}, "error_kind": "user"|"internal",
         "run_time_s": ...}``.
     """
     func = JOB_KINDS[kind]
@@ -93,13 +93,6 @@ def run_item(kind: str, item: dict[str, Any], options: dict[str, Any]) -> dict[s
     except ContourfeedError as err:
         return {"status": "error", "error": err.to_dict(), "error_kind": "user",
                 "run_time_s": time.perf_counter() - t0}
-    except NotImplementedError as err:
-        return {
-            "status": "error",
-            "error": {"message": str(err), "detail": f"not available: {err}"},
-            "error_kind": "unavailable",
-            "run_time_s": time.perf_counter() - t0,
-        }
     except Exception as err:  # an item's crash must not take the batch down
         logger.exception("job item of kind %s crashed", kind)
         return {

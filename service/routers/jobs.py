@@ -156,7 +156,7 @@ def get_job(job_id: str, services: ServicesDep, caller: CallerDep) -> JobStatus:
                         "text/plain": {"schema": {"type": "string"}},
                         "image/png": {"schema": {"type": "string", "format": "binary"}}},
         },
-        **responses(401, 404, 409, 413, 422, 501, 503),
+        **responses(401, 404, 409, 413, 422, 503),
     },
     summary="Results of a finished job",
 )

@@ -49,7 +49,7 @@ def get_model(model_id: str, services: ServicesDep) -> ModelInfo:
     status_code=202,
     response_model=JobStatus,
     responses={200: {"model": JobStatus, "description": "The same training job exists."},
-               **responses(400, 401, 409, 413, 422, 501, 503)},
+               **responses(400, 401, 409, 413, 422, 503)},
     summary="Train a model from an uploaded trace (as a job)",
 )
 def train_model(

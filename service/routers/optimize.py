@@ -48,7 +48,7 @@ def count_values(value: Any) -> int:
     response_model=OptimizeResult,
     responses={
         202: {"model": JobStatus, "description": "Too large to answer now: queued as a job."},
-        **responses(400, 401, 404, 413, 422, 500, 501, 503, 504),
+        **responses(400, 401, 404, 413, 422, 500, 503, 504),
     },
     summary="Optimize the feedrate of a toolpath",
 )

@@ -28,7 +28,7 @@ router = APIRouter(prefix="/v1/predict", tags=["predict"])
 @router.post(
     "",
     response_model=PredictResult,
-    responses=responses(400, 401, 404, 413, 422, 500, 501, 503, 504),
+    responses=responses(400, 401, 404, 413, 422, 500, 503, 504),
     summary="Predict the errors of a feedrate profile",
 )
 def predict(body: PredictRequest, services: ServicesDep) -> Any:
