@@ -10,6 +10,8 @@ import sys
 import tomllib
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 LINT_IMPORTS = Path(sys.executable).with_name("lint-imports")
 CONFIG = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["importlinter"]
@@ -45,9 +47,8 @@ def _toy(root: Path, contract: dict, files: dict[str, str]) -> None:
     (root / "pyproject.toml").write_text("\n".join(lines) + "\n")
 
 
-def _contract(kind: str) -> dict:
-    (found,) = [c for c in CONFIG["contracts"] if c["type"] == kind]
-    return found
+def _contracts(kind: str) -> list[dict]:
+    return [c for c in CONFIG["contracts"] if c["type"] == kind]
 
 
 def test_the_contracts_are_kept():
@@ -58,14 +59,15 @@ def test_the_contracts_are_kept():
 
 
 def test_the_layers_contract_catches_an_upward_import(tmp_path):
-    _toy(tmp_path, _contract("layers"), {"models/__init__.py": "import service\n"})
+    (layers,) = _contracts("layers")
+    _toy(tmp_path, layers, {"models/__init__.py": "import service\n"})
     run = _lint(tmp_path)
     assert run.returncode != 0
     assert "BROKEN" in run.stdout and "models -> service" in run.stdout
 
 
-def test_the_geometry_contract_catches_a_function_level_import_of_planning(tmp_path):
-    contract = _contract("forbidden")
+@pytest.mark.parametrize("contract", _contracts("forbidden"), ids=lambda c: c["name"])
+def test_a_forbidden_contract_catches_a_function_level_import(tmp_path, contract):
     source, forbidden = contract["source_modules"][-1], contract["forbidden_modules"][0]
     path = Path(*source.split(".")) / "__init__.py"
     _toy(tmp_path, contract, {path.as_posix(): f"def f():\n    import {forbidden}\n"})
