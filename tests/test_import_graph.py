@@ -21,7 +21,8 @@ PACKAGES = ("optimizer", "models", "service")
 #: files. An entry must go as soon as its cycle is gone (the test fails on a stale
 #: entry), and nothing may be added: the list only shrinks.
 KNOWN_CYCLES: dict[frozenset[str], str] = {
-    frozenset({"optimizer.chains", "optimizer.pipeline"}): "planning (pipeline.py, chains.py)",
+    frozenset({"optimizer.chains", "optimizer.pipeline"}):
+        "planning (pipeline.py, chains.py)",
 }
 
 
