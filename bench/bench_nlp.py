@@ -35,9 +35,11 @@ from optimizer.verify import verify_on_twin
 LINUXCNC = Path(__file__).resolve().parents[1] / "tests" / "data" / "linuxcnc"
 
 
-def _planners(result: object) -> tuple[str, str, float, int, bool]:
-    """Who planned the segments, the reasons, the OCP CPU time, iterations, converged."""
+def _planners(result: object) -> tuple[str, str, float, int, bool, dict[str, float]]:
+    """Who planned the segments, the reasons, the OCP CPU time, iterations, converged, and
+    the solver's CPU time by part."""
     who, reasons, cpu, iters, conv = [], set(), 0.0, 0, True
+    split: dict[str, float] = {}
     for seg in result.segments:  # type: ignore[attr-defined]
         reports = seg.stages.get("pieces")
         reports = [r.get("planner", {}) for r in reports] if reports else [
@@ -49,8 +51,20 @@ def _planners(result: object) -> tuple[str, str, float, int, bool]:
             cpu += float(rep.get("cpu_s", 0.0))
             iters += int(rep.get("iterations", 0))
             conv = conv and bool(rep.get("converged", False))
+            for k, v in rep.get("solver_cpu_s", {}).items():
+                split[k] = split.get(k, 0.0) + v
     n_nlp = sum(w == "nlp" for w in who)
-    return f"nlp {n_nlp}/{len(who)}", "; ".join(sorted(reasons)), cpu, iters, conv
+    return f"nlp {n_nlp}/{len(who)}", "; ".join(sorted(reasons)), cpu, iters, conv, split
+
+
+def _split(split: dict[str, float]) -> str:
+    """The solver's CPU time and the shares of the Hessian, the constraint Jacobian and the
+    constraints in it."""
+    tot = split.get("total", 0.0)
+    if tot <= 0.0:
+        return "- | -"
+    parts = (split.get(k, 0.0) / tot for k in ("nlp_hess_l", "nlp_jac_g", "nlp_g"))
+    return f"{tot:.2f} | " + " / ".join(f"{100 * x:.0f} %" for x in parts)
 
 
 def main() -> None:
@@ -80,8 +94,9 @@ def main() -> None:
             cases.append((path.stem, prog))
     print(f"solver {args.solver}; CPU times (time.process_time), shared machine")
     print("| path | tol mm | heuristic s | nlp s | nlp/heuristic | planned | nlp CPU s | RTF "
-          "| iterations | converged | twin mm | reason |")
-    print("|---" * 12 + "|")
+          "| iterations | converged | twin mm | solver CPU s | of it Hessian / Jacobian / g "
+          "| ms per iteration | reason |")
+    print("|---" * 15 + "|")
     ratios = []
     for name, prog in cases:
         for tol in args.tolerances:
@@ -89,7 +104,7 @@ def main() -> None:
             c0 = time.process_time()
             nlp = optimize_program(prog, tol, limits, model, planner="nlp", solver=args.solver)
             cpu_all = time.process_time() - c0
-            who, why, cpu, iters, conv = _planners(nlp)
+            who, why, cpu, iters, conv, split = _planners(nlp)
             twin = float("nan")
             if not args.no_twin:
                 twin = max(float(np.abs(verify_on_twin(seg.curve, res.profile.timed)
@@ -99,7 +114,9 @@ def main() -> None:
             ratios.append(r)
             print(f"| {name} | {tol:g} | {heur.cycle_time_s:.4f} | {nlp.cycle_time_s:.4f} | "
                   f"{r:.4f} | {who} | {cpu:.2f} ({cpu_all:.2f}) | "
-                  f"{cpu / nlp.cycle_time_s:.2f} | {iters} | {conv} | {twin:.5f} | {why} |",
+                  f"{cpu / nlp.cycle_time_s:.2f} | {iters} | {conv} | {twin:.5f} | "
+                  f"{_split(split)} | {1e3 * split.get('total', 0.0) / max(iters, 1):.1f} | "
+                  f"{why} |",
                   flush=True)
     if ratios:
         print(f"geometric mean nlp/heuristic: {math.exp(np.mean(np.log(ratios))):.4f} "

@@ -229,6 +229,9 @@ class OcpResult:
     converged : bool
         Every committed solve ended ``Solve_Succeeded`` (or fatrop's success).
     message : str
+    extra : dict
+        ``shifted_windows``; ``solver_cpu_s``: the solver's CPU time by part summed over
+        every solve (``total``, ``nlp_hess_l``, ``nlp_jac_g``, ``nlp_g``, ...), s.
     """
 
     status: OcpStatus
@@ -771,9 +774,10 @@ def plan_ocp(
     done = False
     shifted = 0
     n_shifted = 0
+    split: dict[str, float] = {}  # solver CPU time by part, summed over the solves
     while not done:
         if deadline is not None and time.perf_counter() > deadline:
-            return _fail(OcpStatus.TIME_LIMIT, "time limit", ws, iters, cpu0, build, windows)
+            return _fail(OcpStatus.TIME_LIMIT, "time limit", ws, iters, cpu0, build, windows, split)
         s0 = float(state[0])
         end_mode = feed.time_left(s0) <= END_FRACTION * N * stage_t
         # node guesses (global s, feed) of the window: the last solution shifted, then the
@@ -846,14 +850,15 @@ def plan_ocp(
                 w_shift = w0.copy()
             if end_mode:
                 sol, n_end, it, st, b = _end_bisection(ws, w0, p, lbx, ubx, s_lo, L,
-                                                       scale[0], feed, s0, stage_t, lam)
+                                                       scale[0], feed, s0, stage_t, lam,
+                                                       split)
                 bis += b
                 iters += it
                 ok = sol is not None
             else:
                 kw = {} if lam is None else {"lam_x0": lam[0], "lam_g0": lam[1]}
-                sol = ws.solver(x0=w0, p=p, lbx=lbx, ubx=ubx, lbg=ws.lbg, ubg=ws.ubg, **kw)
-                st = ws.solver.stats()
+                sol, st = _call(ws, split, x0=w0, p=p, lbx=lbx, ubx=ubx, lbg=ws.lbg,
+                                ubg=ws.ubg, **kw)
                 iters += int(st.get("iter_count", 0))
                 ok = _solved(ws, st) or _feasible(ws, sol, lbx, ubx)
             if not ok and last_good is not None:
@@ -890,7 +895,7 @@ def plan_ocp(
                 status = str(st.get("return_status", st.get("success")))
                 return _fail(OcpStatus.FAILED,
                              f"window at s = {s0:.3f} mm: {ws.key.solver} {status}", ws, iters,
-                             cpu0, build, windows)
+                             cpu0, build, windows, split)
             assert sol is not None
             w = np.asarray(sol["x"]).ravel()
             lam = None if sol["lam_x"] is None else (sol["lam_x"], sol["lam_g"])
@@ -938,7 +943,7 @@ def plan_ocp(
                 return _fail(OcpStatus.FAILED,
                              f"window at s = {s0:.3f} mm breaks a bound between nodes after "
                              f"{tries} tightenings (limit ratio {worst.max():.4f}, contour "
-                             f"{eps.max():.4g} mm)", ws, iters, cpu0, build, windows)
+                             f"{eps.max():.4g} mm)", ws, iters, cpu0, build, windows, split)
             tries += 1
             tighten = tighten.copy()
             tighten[:6] *= np.maximum(worst * (1 + 2e-3), 1.0)
@@ -971,7 +976,7 @@ def plan_ocp(
     return OcpResult(OcpStatus.OK, profile, ws.key.solver, iters, time.process_time() - cpu0,
                      build, tuple(windows), max_du, max_pr, converged,
                      f"{n_shifted} window(s) kept the previous window's plan" if n_shifted
-                     else "", {"shifted_windows": n_shifted})
+                     else "", {"shifted_windows": n_shifted, "solver_cpu_s": split})
 
 
 def _node_guess(ws: WindowSolver, prev: tuple[np.ndarray, float, np.ndarray] | None,
@@ -1024,10 +1029,23 @@ def _trust_active(s: np.ndarray, trust: tuple[np.ndarray, np.ndarray, np.ndarray
 
 
 def _fail(status: OcpStatus, message: str, ws: WindowSolver, iters: int, cpu0: float,
-          build: float, windows: list[WindowStats]) -> OcpResult:
+          build: float, windows: list[WindowStats], split: dict[str, float]) -> OcpResult:
     logger.info("OCP: %s", message)
     return OcpResult(status, None, ws.key.solver, iters, time.process_time() - cpu0, build,
-                     tuple(windows), message=message)
+                     tuple(windows), message=message, extra={"solver_cpu_s": dict(split)})
+
+
+def _call(ws: WindowSolver, split: dict[str, float], **kw: Any
+          ) -> tuple[dict[str, Any], dict[str, Any]]:
+    """One solve of the window NLP; adds its CPU times by part (the solver's ``t_proc_*``
+    statistics: ``total``, ``nlp_f``, ``nlp_g``, ``nlp_grad_f``, ``nlp_jac_g``,
+    ``nlp_hess_l``, s) to ``split``."""
+    sol = ws.solver(**kw)
+    st = ws.solver.stats()
+    for k, v in st.items():
+        if k.startswith("t_proc_") and isinstance(v, float):
+            split[k[7:]] = split.get(k[7:], 0.0) + v
+    return sol, st
 
 
 def _feasible(ws: WindowSolver, sol: dict[str, Any], lbx: np.ndarray, ubx: np.ndarray) -> bool:
@@ -1144,7 +1162,8 @@ def _warm(ws: WindowSolver, prev: tuple[np.ndarray, float, np.ndarray] | None,
 
 def _end_bisection(ws: WindowSolver, w0: np.ndarray, p: np.ndarray, lbx: np.ndarray,
                    ubx: np.ndarray, s_lo: float, L: float, s_scale: float, feed: _Feed,
-                   s0: float, stage_t: float, lam: tuple[Any, Any] | None
+                   s0: float, stage_t: float, lam: tuple[Any, Any] | None,
+                   split: dict[str, float]
                    ) -> tuple[dict[str, Any] | None, int | None, int, dict[str, Any], int]:
     """Least number of stages ``n`` that reaches rest at ``L``: stages ``n..N`` held there.
 
@@ -1170,8 +1189,7 @@ def _end_bisection(ws: WindowSolver, w0: np.ndarray, p: np.ndarray, lbx: np.ndar
                 lb[ws.u_index(k)], ub[ws.u_index(k)] = -PIN, PIN
         x0 = np.clip(x0, lb, ub)
         kw = {} if lam0 is None else {"lam_x0": lam0[0], "lam_g0": lam0[1]}
-        sol = ws.solver(x0=x0, p=p, lbx=lb, ubx=ub, lbg=ws.lbg, ubg=ws.ubg, **kw)
-        st = ws.solver.stats()
+        sol, st = _call(ws, split, x0=x0, p=p, lbx=lb, ubx=ub, lbg=ws.lbg, ubg=ws.ubg, **kw)
         return sol, st, _solved(ws, st) or _feasible(ws, sol, lb, ub)
 
     # upper guess: the warm start's time left, then every stage

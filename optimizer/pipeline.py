@@ -1258,7 +1258,8 @@ def _ocp_span(curve: Any, target: float, limits: MachineLimits, model: Any,
                    "max_dual_infeasibility": res.max_dual_infeasibility,
                    "max_constraint_violation": res.max_constraint_violation,
                    "cpu_s": res.cpu_s, "build_cpu_s": res.build_cpu_s,
-                   "windows": len(res.windows)})
+                   "windows": len(res.windows),
+                   "solver_cpu_s": res.extra.get("solver_cpu_s", {})})
     if res.status is not OcpStatus.OK or res.profile is None:
         report.update(planner="heuristic", reason=f"the NLP {res.status}: {res.message}")
     else:

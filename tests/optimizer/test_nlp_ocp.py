@@ -69,6 +69,9 @@ def test_planner_nlp_reports_what_planned_the_segment(line_result):
     rep = res.stages["planner"]
     assert rep["planner"] in ("nlp", "heuristic")
     assert rep["solver"] == "ipopt" and rep["iterations"] > 0 and rep["cpu_s"] > 0
+    split = rep["solver_cpu_s"]  # the solver's CPU time by part, within the OCP's
+    assert 0 < split["total"] <= rep["cpu_s"]
+    assert 0 < split["nlp_hess_l"] < split["total"]
     if rep["planner"] == "heuristic":
         assert rep["reason"]
     else:
