@@ -1037,10 +1037,13 @@ def _fail(status: OcpStatus, message: str, ws: WindowSolver, iters: int, cpu0: f
 
 def _call(ws: WindowSolver, split: dict[str, float], **kw: Any
           ) -> tuple[dict[str, Any], dict[str, Any]]:
-    """One solve of the window NLP; adds its CPU times by part (the solver's ``t_proc_*``
-    statistics: ``total``, ``nlp_f``, ``nlp_g``, ``nlp_grad_f``, ``nlp_jac_g``,
-    ``nlp_hess_l``, s) to ``split``."""
+    """One solve of the window NLP; adds its CPU times to ``split``, s: ``total`` (the
+    call, ``time.process_time``) and by part (the solver's ``t_proc_*`` statistics:
+    ``nlp_f``, ``nlp_g``, ``nlp_grad_f``, ``nlp_jac_g``, ``nlp_hess_l``; the rest of
+    ``total`` is the solver's own linear algebra and bookkeeping)."""
+    t0 = time.process_time()
     sol = ws.solver(**kw)
+    split["total"] = split.get("total", 0.0) + time.process_time() - t0
     st = ws.solver.stats()
     for k, v in st.items():
         if k.startswith("t_proc_") and isinstance(v, float):
