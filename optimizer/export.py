@@ -39,6 +39,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from optimizer.profile import TimedProfile, axis_setpoints
+from optimizer.result import check_full_profile
 
 if TYPE_CHECKING:
     from optimizer.program import MachineWord, Program, RapidMove
@@ -47,8 +48,10 @@ __all__ = [
     "export_csv",
     "export_gcode",
     "gcode_lines",
+    "bezier_pieces",
     "gcode_piece_breaks",
     "not_ok_reason",
+    "nurbs_blocks",
     "write_feed_table_csv",
     "write_gcode",
     "write_setpoints_csv",
@@ -58,6 +61,13 @@ __all__ = [
 CHORD_TOLERANCE_MM = 0.001
 #: Default longest G1 piece, mm.
 MAX_PIECE_MM = 5.0
+#: ``G5.2`` export: a polynomial piece of the path is split into blocks of equal length
+#: where the plan's feed over it varies by more than this fraction of its mean ...
+FEED_STEP = 0.1
+#: ... into blocks no shorter than this, mm.
+MIN_BLOCK_MM = 0.25
+#: The motion modes of the G-code export: ``G1`` pieces or ``G5.2`` NURBS blocks.
+MOTION_MODES = ("g1", "g5.2")
 
 
 def _write_csv(path: str | Path, header: str, columns: list[np.ndarray], fmt: str) -> None:
@@ -162,6 +172,124 @@ def _piece_minutes(curve: Any, profile: TimedProfile, chord_tolerance_mm: float,
     return minutes
 
 
+def _insert_knot(t: np.ndarray, pw: np.ndarray, p: int, u: float
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Boehm's knot insertion, once: knots ``t`` and homogeneous control points ``pw``
+    (n, d + 1) of a degree ``p`` curve with ``u`` inserted, the curve unchanged
+    (Piegl & Tiller, *The NURBS Book*, algorithm A5.1, with ``r = 1``)."""
+    k = int(np.searchsorted(t, u, side="right")) - 1  # t[k] <= u < t[k + 1]
+    out = np.empty((pw.shape[0] + 1, pw.shape[1]))
+    out[:k - p + 1] = pw[:k - p + 1]
+    out[k + 1:] = pw[k:]
+    for i in range(k - p + 1, k + 1):
+        a = (u - t[i]) / (t[i + p] - t[i])
+        out[i] = a * pw[i] + (1.0 - a) * pw[i - 1]
+    return np.insert(t, k + 1, u), out
+
+
+def bezier_pieces(curve: Any, u_breaks: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The rational Bézier pieces of ``curve`` between consecutive ``u_breaks``.
+
+    Every interior break (the curve's own interior knots must be among them) is
+    inserted to multiplicity ``p`` (:func:`_insert_knot`); the curve on
+    ``[u_j, u_{j+1}]`` is then the Bézier curve of ``p + 1`` consecutive
+    homogeneous control points, exactly. Degree-1 pieces are raised to degree 2
+    (the middle point half way, also exact): ``G5.2`` has no order below 3.
+
+    Parameters
+    ----------
+    curve : optimizer.nurbs.Nurbs
+        Clamped (its ends are its first and last control points).
+    u_breaks : ndarray, shape (M,)
+        Increasing parameters from ``curve.domain[0]`` to ``curve.domain[1]``.
+
+    Returns
+    -------
+    list of (control_points (p + 1, 2), weights (p + 1,))
+        One per interval, the weights scaled so that the first is 1 (a rational
+        Bézier curve is unchanged when all its weights are scaled alike).
+
+    Raises
+    ------
+    ValueError
+        The curve is not clamped.
+    """
+    p = int(curve.degree)
+    t = np.asarray(curve.knots, dtype=float)
+    w = np.asarray(curve.weights, dtype=float)
+    cp = np.asarray(curve.control_points, dtype=float)[:, :2]
+    if np.any(t[:p + 1] != t[0]) or np.any(t[-p - 1:] != t[-1]):
+        raise ValueError("only clamped curves (ends on their first and last control "
+                         "points) can be written as G5.2 blocks")
+    pw = np.column_stack([cp * w[:, None], w])
+    for u in np.asarray(u_breaks, dtype=float)[1:-1]:
+        mult = int(np.count_nonzero(t == u))
+        for _ in range(p - mult):
+            t, pw = _insert_knot(t, pw, p, float(u))
+    pieces = []
+    for u0 in np.asarray(u_breaks, dtype=float)[:-1]:
+        i = int(np.searchsorted(t, u0, side="right")) - 1  # the span [u0, next break)
+        hom = pw[i - p:i + 1]
+        if p == 1:
+            hom = np.vstack([hom[0], 0.5 * (hom[0] + hom[1]), hom[1]])
+        hom = hom / hom[0, 2]
+        pieces.append((hom[:, :2] / hom[:, 2:3], hom[:, 2].copy()))
+    return pieces
+
+
+def nurbs_blocks(curve: Any, profile: TimedProfile, *, feed_step: float = FEED_STEP,
+                 min_block_mm: float = MIN_BLOCK_MM
+                 ) -> tuple[list[tuple[np.ndarray, np.ndarray]], np.ndarray, np.ndarray]:
+    """The ``G5.2`` blocks of ``profile`` along ``curve``: Bézier pieces and their feeds.
+
+    The curve is cut at its knots (the pieces of :func:`bezier_pieces`), and a
+    piece over which the plan's feed varies by more than ``feed_step`` of its
+    mean is cut further into ``ceil(variation / feed_step)`` blocks of equal
+    arc length (none shorter than ``min_block_mm``). The F word of a block is
+    the plan's mean feed over it: its arc length over the time the profile takes
+    for it, mm/min.
+
+    Returns
+    -------
+    pieces : list of (control_points, weights)
+        See :func:`bezier_pieces`.
+    s_breaks : ndarray, shape (M + 1,)
+        Arc length at the block ends, mm.
+    feed_mm_min : ndarray, shape (M,)
+    """
+    a, b = curve.domain
+    t = np.asarray(curve.knots, dtype=float)
+    u_knots = np.unique(np.concatenate([[a, b], t[(t > a) & (t < b)]]))
+    s_knots = np.asarray(curve.arc_length.s_of_u(u_knots), dtype=float)
+    s_knots[0], s_knots[-1] = 0.0, float(curve.length)
+    s = profile.s_mm
+    keep = np.concatenate([[True], np.diff(s) > 0])
+    s_k, t_k = s[keep], profile.t_s[keep]
+    v = np.concatenate([[0.0], np.diff(s)]) / profile.sample_period_s
+    u_all, s_all = [float(a)], [0.0]
+    for j in range(len(u_knots) - 1):
+        s0, s1 = float(s_knots[j]), float(s_knots[j + 1])
+        inside = (s >= s0) & (s <= s1)
+        n = 1
+        if np.any(inside) and s1 - s0 > 2 * min_block_mm:
+            vj = v[inside]
+            mean = (s1 - s0) / max(float(np.interp(s1, s_k, t_k) - np.interp(s0, s_k, t_k)),
+                                   1e-12)
+            n = int(math.ceil((float(vj.max()) - float(vj.min())) / (feed_step * mean)))
+            n = max(1, min(n, int((s1 - s0) // min_block_mm)))
+        if n > 1:
+            s_mid = s0 + (s1 - s0) * np.arange(1, n) / n
+            u_all.extend(np.asarray(curve.arc_length.u_of_s(s_mid), dtype=float).tolist())
+            s_all.extend(s_mid.tolist())
+        u_all.append(float(u_knots[j + 1]))
+        s_all.append(s1)
+    u_breaks, s_breaks = np.asarray(u_all), np.asarray(s_all)
+    t_b = np.interp(s_breaks, s_k, t_k)
+    t_b[-1] = max(t_b[-1], profile.duration_s)
+    feed = np.maximum(np.diff(s_breaks) / np.maximum(np.diff(t_b), 1e-9) * 60.0, 1e-3)
+    return bezier_pieces(curve, u_breaks), s_breaks, feed
+
+
 def gcode_lines(
     curve: Any,
     profile: TimedProfile,
@@ -258,6 +386,7 @@ def export_csv(result: Any, program: Program | None = None) -> str:
     z = 0.0
     for i, seg in enumerate(segments):
         prof = seg["profile"]
+        check_full_profile(prof, f"segments[{i}].profile")
         T = float(prof["sample_period_s"])
         x = np.asarray(prof["x_mm"], dtype=float)
         y = np.asarray(prof["y_mm"], dtype=float)
@@ -327,7 +456,7 @@ def _planned_curves(segments: list[dict[str, Any]]) -> list[Any] | None:
 def export_gcode(result: Any, program: Program | None = None, *,
                  chord_tolerance_mm: float = CHORD_TOLERANCE_MM,
                  max_piece_mm: float = MAX_PIECE_MM, decimals: int = 5,
-                 inverse_time: bool = False) -> str:
+                 inverse_time: bool = False, motion_mode: str = "g1") -> str:
     """G-code of a whole result (``G21 G90 G17 G94``, ``G1`` pieces with F words, ``M2``).
 
     Parameters
@@ -351,6 +480,15 @@ def export_gcode(result: Any, program: Program | None = None, *,
         controller then keeps the plan's timing piece by piece, whatever its
         own acceleration planning would make of a feed), ``G94`` again for the
         non-cutting moves. Default ``G94`` F words (the piece's mean feed).
+    motion_mode : {"g1", "g5.2"}
+        ``g1``: the cutting path as ``G1`` chords (above). ``g5.2``: the path
+        itself as LinuxCNC ``G5.2``/``G5.3`` NURBS blocks, one rational Bézier
+        piece per block (:func:`nurbs_blocks`: cut at the curve's knots and
+        where the plan's feed changes), ``L`` the order, ``P`` the weights, an
+        ``F`` word (mm/min, the plan's mean feed over the block) on each
+        ``G5.2`` line. Exact but for the coordinate rounding: the blocks are
+        the planned curve's own polynomial pieces. Needs ``program`` and
+        ``G94`` (LinuxCNC's NURBS blocks have no inverse-time form).
 
     A joined result (its segments carry planned paths, :mod:`optimizer.chains`)
     is written along its planned paths, each cutting run's non-cutting moves
@@ -364,8 +502,19 @@ def export_gcode(result: Any, program: Program | None = None, *,
     Raises
     ------
     ValueError
-        ``program`` has another number of cutting segments than ``result``.
+        ``program`` has another number of cutting segments than ``result``;
+        ``motion_mode`` is not one of :data:`MOTION_MODES`, or ``g5.2`` without
+        ``program`` or with ``inverse_time``.
     """
+    if motion_mode not in MOTION_MODES:
+        raise ValueError(f"motion mode must be one of {', '.join(MOTION_MODES)}, "
+                         f"got {motion_mode!r}")
+    nurbs = motion_mode == "g5.2"
+    if nurbs and inverse_time:
+        raise ValueError("G5.2 NURBS blocks are written with G94 feeds (mm/min): LinuxCNC "
+                         "has no inverse-time (G93) NURBS; use feed mode g94 or motion g1")
+    if nurbs and program is None:
+        raise ValueError("G5.2 NURBS blocks need the toolpath the result answers")
     data = _as_result_dict(result)
     segments = data["segments"]
     planned = _planned_curves(segments)
@@ -379,8 +528,12 @@ def export_gcode(result: Any, program: Program | None = None, *,
     writer = _GcodeWriter(decimals)
     lines = [f"({line})" for line in _warning_lines(data)]
     cycle = sum(float(seg.get("cycle_time_s", 0.0)) for seg in segments)
-    lines.append(f"(contourfeed: {len(segments)} cutting segments, chord tolerance "
-                 f"{chord_tolerance_mm} mm, cutting time {cycle:.4f} s)")
+    if nurbs:
+        lines.append(f"(contourfeed: {len(segments)} cutting segments as G5.2 NURBS blocks, "
+                     f"cutting time {cycle:.4f} s)")
+    else:
+        lines.append(f"(contourfeed: {len(segments)} cutting segments, chord tolerance "
+                     f"{chord_tolerance_mm} mm, cutting time {cycle:.4f} s)")
     if program is None:
         lines.append("(no toolpath given: no retracts, plunges or rapids between the "
                      "segments, each starts with a G0 at the current Z)")
@@ -391,25 +544,40 @@ def export_gcode(result: Any, program: Program | None = None, *,
                      f"{len(program.words)} lines of M, S and T words - spindle, coolant, "
                      "tool changes - in place; not reproduced: dwells, work and tool "
                      "length offsets: add them before running)")
-    lines.append(f"(set path blending to G64 P{chord_tolerance_mm:g} or tighter: the G1 pieces "
-                 "are the planned path within that; wider blending cuts into the contour "
-                 "budget and changes the timing)")
+    if nurbs:
+        lines.append("(each G5.2 block is one polynomial piece of the planned path, its F the "
+                     "plan's mean feed over it; blocks of a run join with the same tangent - "
+                     "curvature-continuous inside a fitted run - so blending has nothing to "
+                     "round there; a stop of the plan is a block end where the tangent turns)")
+        lines.append(f"(set path blending to G64 P{chord_tolerance_mm:g} or tighter: it bounds "
+                     "how far the controller's own NURBS approximation and its blending at "
+                     "the plan's stops may leave the planned path - wider cuts into the "
+                     "contour budget; G61 exact stop would stop at every block end)")
+    else:
+        lines.append(f"(set path blending to G64 P{chord_tolerance_mm:g} or tighter: the G1 "
+                     "pieces are the planned path within that; wider blending cuts into the "
+                     "contour budget and changes the timing)")
     if inverse_time:
         lines.append("(G93 inverse time: each cutting piece's F is 1 / its minutes in the plan)")
     lines.append(f"G21 G90 G17 G94 G64 P{chord_tolerance_mm:g}")
     for i, seg in enumerate(segments):
         prof = seg["profile"]
+        check_full_profile(prof, f"segments[{i}].profile")
         if planned is not None and program is not None:
             curve = planned[i].curve
             first = planned[i].source_segments[0]
             timed = TimedProfile.from_dict(prof, source=f"segments[{i}].profile", strict=False)
-            ends, feeds = _cut_pieces(curve, timed, chord_tolerance_mm, max_piece_mm)
+            if nurbs:
+                pieces, _, feeds = nurbs_blocks(curve, timed)
+                ends = np.array([pc[0][0] for pc in pieces] + [pieces[-1][0][-1]])
+            else:
+                ends, feeds = _cut_pieces(curve, timed, chord_tolerance_mm, max_piece_mm)
             lines.extend(writer.moves_before(program.rapids_before(first), first=i == 0,
                                              start=(float(ends[0, 0]), float(ends[0, 1])),
                                              words=program.words_before(first),
                                              rapid_offset=_rapids_until(program, first)))
             lines.append(f"(cutting run {i}: segments {first}..{planned[i].source_segments[1] - 1}"
-                         f" as one path, {len(ends) - 1} pieces, "
+                         f" as one path, {len(ends) - 1} {'blocks' if nurbs else 'pieces'}, "
                          f"{float(seg.get('cycle_time_s', timed.duration_s)):.4f} s)")
             start = writer.move("G0", (float(ends[0, 0]), float(ends[0, 1]), None))
             if start:
@@ -430,7 +598,11 @@ def export_gcode(result: Any, program: Program | None = None, *,
         else:
             curve = program.segments[i].curve
             timed = TimedProfile.from_dict(prof, source=f"segments[{i}].profile", strict=False)
-            ends, feeds = _cut_pieces(curve, timed, chord_tolerance_mm, max_piece_mm)
+            if nurbs:
+                pieces, _, feeds = nurbs_blocks(curve, timed)
+                ends = np.array([pc[0][0] for pc in pieces] + [pieces[-1][0][-1]])
+            else:
+                ends, feeds = _cut_pieces(curve, timed, chord_tolerance_mm, max_piece_mm)
             lines.extend(writer.moves_before(program.rapids_before(i), first=i == 0,
                                              start=(float(ends[0, 0]), float(ends[0, 1])),
                                              words=program.words_before(i),
@@ -440,7 +612,9 @@ def export_gcode(result: Any, program: Program | None = None, *,
             start = writer.move("G0", (float(ends[0, 0]), float(ends[0, 1]), None))
             if start:
                 lines.append(start)
-        if inverse_time and program is not None:
+        if nurbs:
+            lines.extend(_g5_lines(writer, pieces, feeds))
+        elif inverse_time and program is not None:
             cut_curve = curve if planned is not None else program.segments[i].curve
             minutes = _piece_minutes(cut_curve, timed, chord_tolerance_mm, max_piece_mm)
             lines.append("G93")
@@ -459,6 +633,25 @@ def export_gcode(result: Any, program: Program | None = None, *,
                                          rapid_offset=_rapids_until(program, end)))
     lines.append("M2")
     return "\n".join(line for line in lines if line) + "\n"
+
+
+def _g5_lines(writer: _GcodeWriter, pieces: list[tuple[np.ndarray, np.ndarray]],
+              feeds: np.ndarray) -> list[str]:
+    """``G5.2`` ... ``G5.3`` per Bézier piece: its first control point is where the tool
+    is (LinuxCNC's rule), the ``G5.2`` line carries the second with ``L`` (the order)
+    and the block's ``F``, one line per further control point."""
+    lines = []
+    for (cp, w), f in zip(pieces, feeds, strict=True):
+        order = max(3, len(cp))
+        for k in range(1, len(cp)):
+            x, y = writer.fmt.format(cp[k, 0]), writer.fmt.format(cp[k, 1])
+            words = f"X{x} Y{y} P{w[k]:.12g}"
+            if k == 1:
+                words = f"G5.2 {words} L{order} F{f:.3f}"
+            lines.append(words)
+        writer.pos[0], writer.pos[1] = x, y
+        lines.append("G5.3")
+    return lines
 
 
 def _rapids_until(program: Program, index: int) -> int:

@@ -155,6 +155,12 @@ class TimedProfile:
         """
         if not isinstance(data, dict):
             raise ProfileError("a profile must be a JSON object", file=source)
+        if "decimated" in data:  # optimizer.result.decimate_result: not every sample
+            raise ProfileError(
+                "is a decimated profile (some of its samples, for reading and plotting): it "
+                "cannot be run; write the result with full profiles (contourfeed optimize "
+                "--full-profiles, or full_profiles in the request)", file=source,
+                field="decimated")
         shape = "feed_table" if "feed_table" in data else "s_mm"
         if shape not in data:
             raise ProfileError(

@@ -48,6 +48,8 @@ __all__ = [
     "ResultProfile",
     "ResultStatus",
     "SegmentResult",
+    "check_full_profile",
+    "decimate_result",
     "load_result",
 ]
 
@@ -172,6 +174,7 @@ class ResultProfile:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> ResultProfile:
+        check_full_profile(data, "profile")
         return cls(float(data["sample_period_s"]), data["s_mm"], data["x_mm"], data["y_mm"])
 
 
@@ -442,3 +445,99 @@ def load_result(path: str | Path) -> ProgramResult:
         return ProgramResult.from_dict(data)
     except (KeyError, TypeError, ValueError) as err:
         raise ProfileError(f"not a result file ({err})", file=str(path)) from None
+
+
+#: A result's JSON keeps at most about this many samples of all its profiles together
+#: (:func:`decimate_result`) unless full profiles are asked for: 10 s of motion at 250 us.
+MAX_RESULT_SAMPLES = 40_000
+#: ... and at least the first, the last and the peaks of this many buckets per segment.
+MIN_SEGMENT_BUCKETS = 1
+#: The per-sample channels whose smallest and largest value in every bucket are kept.
+PEAK_CHANNELS = (("profile", "feed_mm_s"), ("predicted", "contour_mm"),
+                 ("predicted", "ex_mm"), ("predicted", "ey_mm"))
+
+
+def _peak_indices(channels: list[np.ndarray], n: int, buckets: int) -> np.ndarray:
+    """The samples a min/max decimation keeps: the first and the last, and in each of
+    ``buckets`` runs of consecutive samples, where each channel is smallest and largest.
+
+    Every channel's extremes over the whole profile are extremes of their bucket, so
+    they are kept exactly (a peak of feed or error is never lost, unlike keeping every
+    k-th sample)."""
+    edges = np.linspace(0, n, buckets + 1).astype(int)
+    keep = [np.array([0, n - 1])]
+    for a, b in zip(edges[:-1], edges[1:], strict=True):
+        if b <= a:
+            continue
+        for ch in channels:
+            seg = ch[a:b]
+            keep.append(np.array([a + int(np.argmin(seg)), a + int(np.argmax(seg))]))
+    return np.unique(np.concatenate(keep))
+
+
+def decimate_result(data: dict[str, Any], max_samples: int = MAX_RESULT_SAMPLES
+                    ) -> dict[str, Any]:
+    """``data`` (:meth:`ProgramResult.to_dict`) with its profiles decimated to about
+    ``max_samples`` samples in all, or ``data`` itself when it holds no more than that.
+
+    Each segment gets a share of ``max_samples`` in proportion to its samples; its
+    samples are cut into buckets of consecutive samples, and in every bucket the
+    samples where the feed and the predicted errors (``contour_mm``, ``ex_mm``,
+    ``ey_mm``) are smallest and largest are kept (:func:`_peak_indices`), with the
+    first and the last: every kept sample carries all its values exactly (``t_s``,
+    ``s_mm``, ``feed_mm_s``, ``x_mm``, ``y_mm`` and the errors), and every peak of
+    the full profile is among them. A decimated profile has ``sample_index`` (the kept
+    samples' numbers) and ``decimated`` (``n_samples``, ``kept``, ``factor``,
+    ``method``); the result has ``profiles`` saying the same for the whole. A
+    decimated profile is for reading and plotting: it cannot be run, simulated or
+    exported (those refuse it, naming the option for full profiles).
+    """
+    segments = data.get("segments", [])
+    sizes = [len(seg["profile"]["s_mm"]) for seg in segments]
+    total = int(sum(sizes))
+    if total <= max_samples or any("decimated" in seg["profile"] for seg in segments):
+        return data
+    out = dict(data)
+    new_segments = []
+    kept_total = 0
+    for seg, n in zip(segments, sizes, strict=True):
+        share = max_samples * n / total
+        # each bucket keeps up to two samples per channel
+        buckets = max(MIN_SEGMENT_BUCKETS, int(share // (2 * len(PEAK_CHANNELS))))
+        if n <= 2 * len(PEAK_CHANNELS) * buckets:
+            new_segments.append(seg)
+            kept_total += n
+            continue
+        channels = [np.asarray(seg[part][name], dtype=float) for part, name in PEAK_CHANNELS
+                    if len(seg.get(part, {}).get(name, ())) == n]
+        idx = _peak_indices(channels, n, buckets)
+        prof = dict(seg["profile"])
+        for key, values in seg["profile"].items():
+            if isinstance(values, list) and len(values) == n:
+                prof[key] = np.asarray(values, dtype=float)[idx].tolist()
+        prof["sample_index"] = idx.tolist()
+        prof["decimated"] = {"n_samples": n, "kept": int(idx.size),
+                             "factor": n / idx.size, "method": "min/max per bucket"}
+        pred = dict(seg.get("predicted", {}))
+        for key, values in seg.get("predicted", {}).items():
+            if isinstance(values, list) and len(values) == n:
+                pred[key] = np.asarray(values, dtype=float)[idx].tolist()
+        new_segments.append({**seg, "profile": prof, "predicted": pred})
+        kept_total += int(idx.size)
+    out["segments"] = new_segments
+    out["profiles"] = {"decimated": True, "n_samples": total, "kept": kept_total,
+                       "factor": total / max(kept_total, 1), "method": "min/max per bucket",
+                       "full_profiles": "contourfeed optimize --full-profiles, or "
+                       "full_profiles in the request"}
+    return out
+
+
+def check_full_profile(profile: dict[str, Any], where: str) -> None:
+    """Refuse a decimated profile (:func:`decimate_result`) where every sample is needed."""
+    if isinstance(profile, dict) and "decimated" in profile:
+        d = profile["decimated"]
+        raise ProfileError(
+            f"{where} is decimated (kept {d.get('kept')} of {d.get('n_samples')} samples, "
+            "for reading and plotting): it cannot be run, simulated or exported; write the "
+            "result with full profiles (contourfeed optimize --full-profiles, or "
+            "full_profiles in the request)", field=where)

@@ -40,6 +40,7 @@ __all__ = [
     "limit_report",
     "limit_warning",
     "warm_up_routes",
+    "answer_result",
     "export_result",
     "validate_trace",
     "train_model",
@@ -509,7 +510,20 @@ def _program_of(request: dict[str, Any], result: dict[str, Any]) -> Any:
     return program
 
 
-def export_result(request: dict[str, Any], result: dict[str, Any], fmt: str) -> str:
+def answer_result(request: dict[str, Any], result: dict[str, Any]) -> dict[str, Any]:
+    """An optimize result as the JSON answer gives it: its profiles decimated
+    (:func:`optimizer.result.decimate_result`, every feed and error peak kept) unless the
+    request asked for ``full_profiles``; the stored result, which the exports use, stays
+    whole."""
+    if request.get("full_profiles"):
+        return result
+    decimate_result = _require("optimizer.result", "decimate_result")
+    out: dict[str, Any] = decimate_result(result)
+    return out
+
+
+def export_result(request: dict[str, Any], result: dict[str, Any], fmt: str, *,
+                  feed_mode: str = "g94", motion_mode: str = "g1") -> str:
     """A finished optimize result as setpoints CSV or G-code (what a CNC runs).
 
     The same text as ``contourfeed optimize --format csv|gcode`` writes for the
@@ -527,6 +541,9 @@ def export_result(request: dict[str, Any], result: dict[str, Any], fmt: str) -> 
     fmt : {"csv", "gcode"}
         ``csv``: :func:`optimizer.export.export_csv` (with the cut height) at every
         sample of every cutting segment; ``gcode``: one program ending in ``M2``.
+    feed_mode, motion_mode : str
+        ``gcode``: ``g94``/``g93`` feeds and ``g1`` chords or ``g5.2`` NURBS blocks
+        (:func:`optimizer.export.export_gcode`'s ``inverse_time`` and ``motion_mode``).
     """
     export_csv = _require("optimizer.export", "export_csv")
     export_gcode = _require("optimizer.export", "export_gcode")
@@ -534,7 +551,8 @@ def export_result(request: dict[str, Any], result: dict[str, Any], fmt: str) -> 
     if fmt == "csv":
         text: str = export_csv(result, program)
     else:
-        text = export_gcode(result, program)
+        text = export_gcode(result, program, inverse_time=feed_mode == "g93",
+                            motion_mode=motion_mode)
     return text
 
 

@@ -353,6 +353,14 @@ class OptimizeRequest(_Body):
         default=None, gt=0, lt=180,
         description="With `join`: a turn sharper than this is a corner (a stop).",
     )
+    full_profiles: bool = Field(
+        default=False,
+        description="The JSON result with every 250 us sample of every profile. By default "
+        "a result of more than 40,000 samples in all is answered decimated (in every bucket "
+        "of samples the smallest and largest feed and errors kept, so no peak is lost; "
+        "`profiles` and each profile's `decimated` say by how much). Exports (csv, gcode) "
+        "always use the full profiles.",
+    )
 
 
 class _Open(BaseModel):

@@ -33,6 +33,11 @@ class FeedMode(str, Enum):  # noqa: UP042  (typer needs a str mixin)
     g94 = "g94"
 
 
+class MotionMode(str, Enum):  # noqa: UP042  (typer needs a str mixin)
+    g1 = "g1"
+    g5_2 = "g5.2"
+
+
 def _load_model(model_dir: Path | None) -> Any:
     """The model, refused (exit 2) when its sample period is not the command period."""
     from models.artifacts import MachineModel, check_model_period
@@ -131,6 +136,19 @@ def optimize(
                                "keeps the plan's timing) or g94 (mm/min, the piece's mean "
                                "feed).")
     ] = FeedMode.g94,
+    motion_mode: Annotated[
+        MotionMode, typer.Option("--motion-mode", help="G-code export: g1 (the path as "
+                                 "G1 chords within 1 um) or g5.2 (the planned path itself as "
+                                 "LinuxCNC G5.2 NURBS blocks, one polynomial piece each, with "
+                                 "the plan's mean feed per block; needs --feed-mode g94).")
+    ] = MotionMode.g1,
+    full_profiles: Annotated[
+        bool, typer.Option("--full-profiles/--decimated-profiles",
+                           help="RESULT.json with every 250 us sample of every profile; by "
+                           "default a result of more samples than the JSON keeps is "
+                           "decimated keeping every feed and error peak (the result says "
+                           "so; simulate and exports need the full profiles).")
+    ] = False,
 ) -> None:
     """Optimize the feedrate of PATH; print the totals as JSON.
 
@@ -140,11 +158,13 @@ def optimize(
     together stay within --tolerance (RESULT.json: path_deviation_mm,
     dynamic_error_mm, margin_mm).
 
-    RESULT.json is always written. A result that is not ok (infeasible, time_limit,
-    solver_failed: do not run it) exits 1 with its status and reason on stderr, and
-    the --export file is not written unless --export-anyway is given. Bad input
-    exits 2. With --plot the result is also run on the machine twin (--machine,
-    default the paper's machine) for the figure's actual contour error.
+    RESULT.json is always written; above 40,000 samples of profiles in all (10 s of
+    motion) they are decimated in it, every feed and error peak kept ("profiles" says
+    by how much), unless --full-profiles (what simulate needs). A result that is not
+    ok (infeasible, time_limit, solver_failed: do not run it) exits 1 with its status
+    and reason on stderr, and the --export file is not written unless --export-anyway
+    is given. Bad input exits 2. With --plot the result is also run on the machine twin
+    (--machine, default the paper's machine) for the figure's actual contour error.
     """
     from optimizer.errors import ProfileError
     from optimizer.export import export_csv, export_gcode, not_ok_reason
@@ -152,6 +172,10 @@ def optimize(
     from optimizer.limits import MachineLimits, check_tolerance_mm
     from optimizer.pipeline import optimize_program
 
+    if motion_mode is MotionMode.g5_2 and feed_mode is FeedMode.g93:
+        raise ProfileError("G5.2 NURBS blocks carry G94 feeds (mm/min): LinuxCNC has no "
+                           "inverse-time NURBS; use --feed-mode g94 with --motion-mode g5.2",
+                           field="--motion-mode")
     if (export_format is None) != (export is None):
         raise ProfileError("--format and --export go together", field="--export")
     if export_anyway and export is None:
@@ -196,14 +220,18 @@ def optimize(
     data["margin"] = ({"method": "split-conformal", "margin_mm": calibrated[0],
                        "coverage": calibrated[1]} if calibrated is not None
                       else {"method": "validation worst case", "coverage": None})
-    out.write_text(json.dumps(data, allow_nan=False))
+    from optimizer.result import decimate_result
+
+    written = data if full_profiles else decimate_result(data)
+    out.write_text(json.dumps(written, allow_nan=False))
     reason = not_ok_reason(data)
     export_note = ""
     if export_format is not None and export is not None:
         kind = "CSV" if export_format is ExportFormat.csv else "G-code"
         if reason is None or export_anyway:
             text = (export_csv(data, program) if export_format is ExportFormat.csv else
-                    export_gcode(data, program, inverse_time=feed_mode is FeedMode.g93))
+                    export_gcode(data, program, inverse_time=feed_mode is FeedMode.g93,
+                                 motion_mode=motion_mode.value))
             export.write_text(text)
             if reason is not None:
                 export_note = (f"; the {kind} export {export} was written anyway "
@@ -214,6 +242,8 @@ def optimize(
     summary = dict(data["totals"])
     summary["out"] = str(out)
     summary["margin"] = data["margin"]
+    if "profiles" in written:
+        summary["profiles"] = written["profiles"]
     if warnings:
         summary["warnings"] = warnings
     if export is not None:

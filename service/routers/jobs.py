@@ -166,6 +166,13 @@ def get_result(
     caller: CallerDep,
     format: Annotated[Literal["json", "csv", "gcode", "png"], Query()] = "json",
     item: Annotated[int | None, Query(ge=0, le=1_000_000)] = None,
+    feed_mode: Annotated[Literal["g94", "g93"], Query(
+        description="format=gcode: g94 (mm/min, each piece's mean feed) or g93 (inverse "
+        "time, each G1 piece's F is 1 / its minutes in the plan)")] = "g94",
+    motion_mode: Annotated[Literal["g1", "g5.2"], Query(
+        description="format=gcode: g1 (the path as G1 chords within 1 um) or g5.2 (the "
+        "planned path itself as LinuxCNC G5.2 NURBS blocks with the plan's mean feed per "
+        "block; needs feed_mode=g94)")] = "g1",
 ) -> Any:
     """Every item's result or error; ``format=csv|gcode|png`` exports one optimize item.
 
@@ -180,9 +187,17 @@ def get_result(
                             "results exist once it succeeded or failed")
     if format == "json":
         result = services.store.result(job_id) or {}
+        if record.kind == "optimize":  # profiles decimated unless the item asked for full ones
+            result["items"] = [
+                {**entry, "result": engine.answer_result(record.items[k], entry["result"])}
+                if entry.get("status") == "ok" and isinstance(entry.get("result"), dict)
+                else entry for k, entry in enumerate(result.get("items", []))]
         return JobResult.model_validate({"id": record.id, "state": record.state.value, **result})
     if record.kind != "optimize":
         raise HTTPException(status_code=409, detail=f"a {record.kind} job has no {format} export")
+    if format == "gcode" and motion_mode == "g5.2" and feed_mode == "g93":
+        raise HTTPException(status_code=422, detail="motion_mode=g5.2 carries G94 feeds "
+                            "(mm/min): LinuxCNC has no inverse-time NURBS; use feed_mode=g94")
     if item is None:
         if record.n_items != 1:
             raise HTTPException(status_code=409, detail=f"the job has {record.n_items} items: "
@@ -197,7 +212,8 @@ def get_result(
     if format == "png":
         return _plot(services, job_id, item, record.items[item], entry["result"])
     try:
-        text = engine.export_result(record.items[item], entry["result"], format)
+        text = engine.export_result(record.items[item], entry["result"], format,
+                                    feed_mode=feed_mode, motion_mode=motion_mode)
     except engine.ResultMismatch as err:
         raise HTTPException(status_code=409, detail=f"item {item}: {err}") from None
     media = "text/csv" if format == "csv" else "text/plain"

@@ -121,7 +121,7 @@ def optimize(body: OptimizeRequest, services: ServicesDep, response: Response,
             raise SolverFailed("the solver process died") from None
         if outcome.get("error_kind") == "time_limit":
             status_label = "time_limit"
-        result = outcome_or_raise(outcome)
+        result = engine.answer_result(item, outcome_or_raise(outcome))
         status_label = str(result.get("status", "ok"))
         values = count_values(result)
         if values > settings.max_answer_values:

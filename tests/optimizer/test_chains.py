@@ -170,3 +170,77 @@ def test_spindle_and_tool_words_stay_in_place_or_a_joined_run_is_refused(tmp_pat
     mid_run = text.replace("G1 X20 Y1\n", "G1 X20 Y1\nS8000\n")
     with pytest.raises(ToolpathError, match="S8000 between two blocks of a cutting run"):
         join_program(read_gcode(mid_run), 0.05)
+
+
+def _dense_distance_mm(a: np.ndarray, b: np.ndarray) -> float:
+    """Largest distance of the points ``a`` (N, 2) to the polyline through ``b`` (M, 2):
+    the segments next to each point's two nearest vertices (b dense: those hold the
+    nearest point)."""
+    from scipy.spatial import cKDTree
+
+    _, idx = cKDTree(b).query(a, k=2)
+    best = np.full(len(a), np.inf)
+    for col in range(2):
+        for shift in (-1, 0):
+            i = np.clip(idx[:, col] + shift, 0, len(b) - 2)
+            p, q = b[i], b[i + 1]
+            pq = q - p
+            t = np.clip(np.einsum("ij,ij->i", a - p, pq)
+                        / np.maximum(np.einsum("ij,ij->i", pq, pq), 1e-30), 0.0, 1.0)
+            best = np.minimum(best, np.hypot(*(a - (p + t[:, None] * pq)).T))
+    return float(best.max())
+
+
+def test_g52_export_of_a_joined_result_rereads_as_the_planned_path_and_feed(tmp_path):
+    """G5.2 NURBS blocks read back by the project's reader: the blocks together are the
+    planned path within 1 um both ways (dense samples of each against the other, point to
+    polyline), each block's F the plan's mean feed over it (3 decimals), the rapids and
+    plunges of the source kept; G93 with G5.2 is refused."""
+    from optimizer.export import export_gcode
+    from optimizer.formats import load_toolpath
+    from optimizer.pipeline import optimize_program
+
+    src = tmp_path / "rr.ngc"
+    src.write_text("G21 G90 G17\nG0 Z5\nG0 X-12 Y-10\nG1 Z-1 F300\nF3000\nG1 X12 Y-10\n"
+                   "G3 X20 Y-2 I0 J8\nG1 X20 Y2\nG3 X12 Y10 I-8 J0\nG1 X-12 Y10\nG0 Z5\nM2\n")
+    program = load_toolpath(src)
+    result = optimize_program(program, 0.1, join=True)
+    assert result.status.value == "ok" and len(result.segments) == 1
+    seg = result.segments[0]
+    curve, prof = seg.path.curve, seg.profile.timed
+    out = tmp_path / "out.ngc"
+    text = export_gcode(result, program, motion_mode="g5.2")
+    out.write_text(text)
+    assert "G64 P0.001" in text and "G5.2" in text
+    back = load_toolpath(out)
+    assert all(s.kind == "nurbs" for s in back.segments)
+    assert len(back.segments) > curve.n_control_points // 3  # cut at knots (and feed changes)
+    assert [(r.kind, r.end) for r in back.rapids] == [(r.kind, r.end) for r in program.rapids]
+    # dense samples (about 2 um apart) of the planned path and of the blocks read back
+    s = np.linspace(0.0, curve.length, int(curve.length / 0.002) + 1)
+    planned = np.asarray(curve(curve.arc_length.u_of_s(s)))[:, :2]
+    blocks = []
+    for b in back.segments:
+        c = b.curve
+        sb = np.linspace(0.0, c.length, max(2, int(c.length / 0.002) + 1))
+        blocks.append(np.asarray(c(c.arc_length.u_of_s(sb)))[:, :2])
+    reread = np.vstack(blocks)
+    assert _dense_distance_mm(planned, reread) <= 1e-3
+    assert _dense_distance_mm(reread, planned) <= 1e-3
+    # the plan's mean feed over each block: its length over the plan's time for it
+    lengths = np.array([b.curve.length for b in back.segments])
+    s_end = np.cumsum(lengths)
+    assert s_end[-1] == pytest.approx(curve.length, abs=1e-4)
+    keep = np.r_[True, np.diff(prof.s_mm) > 0]
+    t = np.interp(np.r_[0.0, s_end], prof.s_mm[keep], prof.t_s[keep])
+    t[-1] = prof.duration_s
+    feeds = np.array([b.feed_mm_min for b in back.segments])
+    np.testing.assert_allclose(feeds, lengths / np.diff(t) * 60.0, rtol=1e-4, atol=2e-3)
+    # feed changes inside a piece are split: no block's feed varies by much more than 10 %
+    v = np.r_[0.0, np.diff(prof.s_mm)] / prof.sample_period_s
+    s0 = np.r_[0.0, s_end[:-1]]
+    spread = [np.ptp(v[(prof.s_mm >= a) & (prof.s_mm <= b)]) / f * 60.0
+              for a, b, f in zip(s0, s_end, feeds, strict=True) if b - a > 0.6]
+    assert max(spread) < 0.3
+    with pytest.raises(ValueError, match="G93"):
+        export_gcode(result, program, motion_mode="g5.2", inverse_time=True)
