@@ -6,6 +6,8 @@ writes, into DIR:
 
 - ``ellipse_chords.ngc``: the ellipse 120 x 80 mm as G1 chords within 0.005 mm of it
   (219 chords), ``ellipse_fine.ngc``: as chords of at most 0.1 mm (3174 chords);
+- ``ellipse_10k.ngc``: the same ellipse as 10,010 chords of at most 0.0317 mm;
+- ``many_cuts.ngc``: 2000 separate 2 mm G1 cuts, a retract and a plunge between each two;
 - ``star_chords.ngc``: a 5-lobed star ``r = 40 + 12 cos 5 theta`` mm within 0.005 mm
   (371 chords);
 - ``slot.ngc``: a slot 60 x 20 mm (two lines, two G3 half circles, tangent joins);
@@ -122,6 +124,20 @@ def star_gcode() -> str:
                         f"{CHORD_TOLERANCE_MM} mm", v)
 
 
+def many_cuts_gcode(n: int = 2000, length_mm: float = 2.0, pitch_mm: float = 4.0) -> str:
+    """``n`` separate short ``G1`` cuts (``length_mm`` along X, rows of 50 every
+    ``pitch_mm``), each after a rapid, a plunge to Z-1 and before a retract to Z1: a
+    program of many rest-to-rest segments (engraving, drilling-like dashes)."""
+    lines = [f"(many_cuts: {n} separate G1 cuts of {length_mm:g} mm with retracts)",
+             "G21 G90 G17 G94", "G0 Z5"]
+    for k in range(n):
+        x, y = (k % 50) * pitch_mm, (k // 50) * pitch_mm
+        lines += [f"G0 X{x:.3f} Y{y:.3f}", "G1 Z-1 F300", f"G1 X{x + length_mm:.3f} F3000",
+                  "G0 Z1"]
+    lines += ["G0 Z5", "M2"]
+    return "\n".join(lines) + "\n"
+
+
 def slot_gcode(length_mm: float = 60.0, width_mm: float = 20.0) -> str:
     """A slot: bottom line, G3 half circle, top line, G3 half circle (tangent joins)."""
     r = width_mm / 2
@@ -181,6 +197,8 @@ def write_all(out_dir: Path, repost: list[str]) -> list[Path]:
     texts = {
         "ellipse_chords": ellipse_gcode(),
         "ellipse_fine": ellipse_gcode(max_chord_mm=0.1),
+        "ellipse_10k": ellipse_gcode(max_chord_mm=0.0317),
+        "many_cuts": many_cuts_gcode(),
         "star_chords": star_gcode(),
         "slot": slot_gcode(),
         "rounded_rectangle": rounded_rectangle_gcode(),

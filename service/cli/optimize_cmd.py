@@ -174,7 +174,7 @@ def optimize(
 
     if motion_mode is MotionMode.g5_2 and feed_mode is FeedMode.g93:
         raise ProfileError("G5.2 NURBS blocks carry G94 feeds (mm/min): LinuxCNC has no "
-                           "inverse-time NURBS; use --feed-mode g94 with --motion-mode g5.2",
+                           "inverse-time (G93) NURBS; use --feed-mode g94 with --motion-mode g5.2",
                            field="--motion-mode")
     if (export_format is None) != (export is None):
         raise ProfileError("--format and --export go together", field="--export")

@@ -197,7 +197,7 @@ def get_result(
         raise HTTPException(status_code=409, detail=f"a {record.kind} job has no {format} export")
     if format == "gcode" and motion_mode == "g5.2" and feed_mode == "g93":
         raise HTTPException(status_code=422, detail="motion_mode=g5.2 carries G94 feeds "
-                            "(mm/min): LinuxCNC has no inverse-time NURBS; use feed_mode=g94")
+                            "(mm/min): LinuxCNC has no inverse-time (G93) NURBS; use feed_mode=g94")
     if item is None:
         if record.n_items != 1:
             raise HTTPException(status_code=409, detail=f"the job has {record.n_items} items: "

@@ -225,3 +225,27 @@ def test_a_cutting_run_is_one_path_and_simulate_measures_the_program_as_written(
                   "--path-tolerance", "0.01"], "--path-tolerance goes with --join")
     _usage_error(["optimize", src, "--tolerance", "0.05", "--out", out,
                   "--path-tolerance", "0.05"], "path tolerance must be")
+
+
+def test_g52_export_from_the_cli_is_the_services_and_g93_with_it_is_refused(two_cuts, tmp_path):
+    """--motion-mode g5.2 writes the cuts as G5.2 NURBS blocks (re-read: as many cuts' worth
+    of NURBS segments, the source's Z moves kept); GET ...?format=gcode&motion_mode=g5.2
+    writes the same text; with --feed-mode g93 it is a usage error naming the option."""
+    from service import engine
+
+    out, export = tmp_path / "r.json", tmp_path / "r.ngc"
+    result = _run(["optimize", two_cuts, "--tolerance", "0.1", "--out", out,
+                   "--format", "gcode", "--export", export, "--motion-mode", "g5.2"])
+    assert result.exit_code == 0, result.output
+    text = export.read_text()
+    assert "G5.2" in text and "G5.3" in text and "G64 P0.001" in text
+    back = load_toolpath(export)
+    assert back.n_segments >= 2 and all(s.kind == "nurbs" for s in back.segments)
+    source = load_toolpath(two_cuts)
+    assert [(r.kind, r.end) for r in back.rapids] == [(r.kind, r.end) for r in source.rapids]
+    request = {"toolpath": {"format": "gcode", "text": TWO_CUTS, "name": two_cuts.name}}
+    assert engine.export_result(request, json.loads(out.read_text()), "gcode",
+                                motion_mode="g5.2") == text
+    _usage_error(["optimize", two_cuts, "--tolerance", "0.1", "--out", out, "--format",
+                  "gcode", "--export", export, "--motion-mode", "g5.2", "--feed-mode", "g93"],
+                 "--motion-mode", "G93")
