@@ -710,11 +710,11 @@ ALTERNATIVE_SHARE = 0.3
 
 
 def plan_joined(joined: JoinedProgram, index: int, tolerance_mm: float,
-                plan: Callable[[Nurbs, float], SegmentResult], *, chosen: bool = False
-                ) -> SegmentResult:
+                plan: Callable[..., SegmentResult], *, chosen: bool = False,
+                time_limit_s: float | None = None) -> SegmentResult:
     """Plan run ``index`` of ``joined`` within ``tolerance_mm`` minus its path deviation.
 
-    ``plan(curve, tolerance)`` is the planner of one segment
+    ``plan(curve, tolerance, time_limit_s)`` is the planner of one segment
     (:func:`optimizer.pipeline.optimize_segment` with the program's settings). Unless
     the path share was ``chosen`` by the user, a fitted run is planned again on other
     fits, and the fastest of the plans that are ``ok`` is kept, so that the share goes
@@ -723,15 +723,26 @@ def plan_joined(joined: JoinedProgram, index: int, tolerance_mm: float,
     the dynamic error), and every run with a plain fit at ``ALTERNATIVE_SHARE`` of the
     budget (smoother: more feed where the jerk limit binds). ``stages`` records the
     shares and cycle times tried.
+
+    ``time_limit_s`` is the run's wall-clock budget, s: every plan gets what is left of
+    it, and another fit is tried only while what is left is at least what the first
+    fit and plan took (an alternative is about as costly); one that is not is recorded
+    in ``stages`` as skipped. A first plan stopped by the limit is not planned again.
     """
     t0 = time.perf_counter()
+    deadline = None if time_limit_s is None else t0 + max(0.0, float(time_limit_s))
+
+    def left() -> float | None:
+        return None if deadline is None else max(0.0, deadline - time.perf_counter())
+
     fit = joined.fits[index]
     curve = joined.program.segments[index].curve
-    best = plan(curve, tolerance_mm - fit.deviation_mm)
+    best = plan(curve, tolerance_mm - fit.deviation_mm, left())
     best = dataclasses.replace(best, tolerance_mm=float(tolerance_mm),
                                path=planned_path(curve, fit))
     if chosen or fit.exact:
         return dataclasses.replace(best, solve_time_s=fit.fit_time_s + time.perf_counter() - t0)
+    first_cost = fit.fit_time_s + time.perf_counter() - t0
     run = list(joined.source.segments[fit.first_segment:fit.stop_segment])
     target = tolerance_mm - best.margin_mm
     chords = all(seg.kind == "line" for seg in run)
@@ -740,14 +751,23 @@ def plan_joined(joined: JoinedProgram, index: int, tolerance_mm: float,
         others.append((fit.delta_mm, True))
     if ALTERNATIVE_SHARE * target > fit.delta_mm * 1.2:
         others.append((ALTERNATIVE_SHARE * target, False))
-    tried = [(fit.delta_mm, fit.minimax, best.cycle_time_s, best.status.value)]
+    tried: list[dict[str, object]] = [
+        {"path_tolerance_mm": fit.delta_mm, "minimax": fit.minimax,
+         "cycle_time_s": best.cycle_time_s, "status": best.status.value}]
     for delta, minimax in others:
+        remaining = left()
+        if best.status is ResultStatus.TIME_LIMIT or (remaining is not None
+                                                      and remaining < first_cost):
+            tried.append({"path_tolerance_mm": delta, "minimax": minimax,
+                          "cycle_time_s": None, "status": "skipped: time limit"})
+            continue
         curve2, dev2, corners2 = join_run(run, delta, corner_deg=joined.corner_deg,
                                           minimax=minimax)
         if dev2 > delta * (1 + 1e-9):
             continue
-        other = plan(curve2, tolerance_mm - dev2)
-        tried.append((delta, minimax, other.cycle_time_s, other.status.value))
+        other = plan(curve2, tolerance_mm - dev2, left())
+        tried.append({"path_tolerance_mm": delta, "minimax": minimax,
+                      "cycle_time_s": other.cycle_time_s, "status": other.status.value})
         if other.status is ResultStatus.OK and (best.status is not ResultStatus.OK
                                                 or other.cycle_time_s < best.cycle_time_s):
             fit2 = dataclasses.replace(fit, deviation_mm=dev2, delta_mm=delta,
@@ -755,9 +775,7 @@ def plan_joined(joined: JoinedProgram, index: int, tolerance_mm: float,
                                        n_control_points=curve2.n_control_points)
             best = dataclasses.replace(other, tolerance_mm=float(tolerance_mm),
                                        path=planned_path(curve2, fit2))
-    stages = dict(best.stages, paths_tried=[
-        {"path_tolerance_mm": d, "minimax": m, "cycle_time_s": t, "status": s}
-        for d, m, t, s in tried])
+    stages = dict(best.stages, paths_tried=tried)
     # the run's whole work: its fits and every plan tried
     return dataclasses.replace(best, stages=stages,
                                solve_time_s=fit.fit_time_s + time.perf_counter() - t0)

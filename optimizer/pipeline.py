@@ -1738,7 +1738,7 @@ def optimize_program(
             from optimizer.chains import plan_joined
 
             result = plan_joined(joined, i, tolerance_mm, plan,
-                                 chosen=path_tolerance_mm is not None)
+                                 chosen=path_tolerance_mm is not None, time_limit_s=budget)
         results.append(result)
         if progress is not None:
             progress(1.0 - length_left / max(float(lengths.sum()), 1e-12))

@@ -244,3 +244,31 @@ def test_g52_export_of_a_joined_result_rereads_as_the_planned_path_and_feed(tmp_
     assert max(spread) < 0.3
     with pytest.raises(ValueError, match="G93"):
         export_gcode(result, program, motion_mode="g5.2", inverse_time=True)
+
+
+def test_the_fits_and_the_alternative_plans_count_against_the_time_limit():
+    """A 200-chord ellipse at 0.05 mm, planned without a limit (three fits tried), then with
+    half of that time: the whole call (fits, first plan, alternatives) stays within the limit
+    plus a planner's overrun, and what was not tried says so. (Every plan used to get the
+    whole budget: about three times the limit.)"""
+    import time
+
+    from optimizer.pipeline import load_default_model, optimize_program
+
+    th = np.linspace(0.0, 2 * math.pi, 201)
+    program = read_gcode(_chords_gcode(np.column_stack([60 * np.cos(th), 40 * np.sin(th)])),
+                         "ellipse.ngc")
+    model = load_default_model()
+    t0 = time.perf_counter()
+    free = optimize_program(program, 0.05, model=model, join=True)
+    full_s = time.perf_counter() - t0
+    assert len(free.segments[0].stages["paths_tried"]) == 3
+    limit = 0.5 * full_s
+    t0 = time.perf_counter()
+    limited = optimize_program(program, 0.05, model=model, join=True, time_limit_s=limit)
+    took = time.perf_counter() - t0
+    assert took <= limit * 1.15 + 0.3, (took, limit)
+    assert limited.segments[0].solve_time_s <= took
+    tried = limited.segments[0].stages.get("paths_tried", [])
+    assert any(t["status"] == "skipped: time limit" for t in tried) or limited.status.value \
+        == "time_limit", tried
