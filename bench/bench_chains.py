@@ -15,6 +15,10 @@ Tables (one Markdown row per program and tolerance):
   block by block from rest, the twin against the program as written.
 - ``linuxcnc``: the shared multi-segment LinuxCNC programs as they are
   (g5_butterfly-xy, g6_homer_v1, g6_unipa_v1), block by block against joined.
+- ``sizes``: the ellipse as 10,010 chords and 2000 separate 2 mm cuts at 0.05 mm:
+  RESULT.json with full profiles against decimated (the default above 40,000
+  samples), whether the decimated JSON keeps the largest feed and error exactly,
+  and the G-code export as G1 pieces against G5.2 blocks (lines, kB).
 
 Every twin figure is the distance from the twin's measured position to the
 program as written (chords, arcs, blocks), near the reference point.
@@ -100,9 +104,42 @@ def blocks_table(programs: list[tuple[str, Program]], tols: list[float], model) 
                   f"{cpu_b:.2f} / {cpu_j:.2f} |", flush=True)
 
 
+def sizes_table(folder: Path, tol: float, model) -> None:
+    from optimizer.export import export_gcode
+    from optimizer.result import decimate_result
+
+    print("| program | cutting segments | runs | tol mm | status | cycle s | solve CPU s | "
+          "samples | kept | JSON full MB | JSON decimated MB | peaks kept | "
+          "G-code G1 lines / kB | G-code G5.2 lines / kB |")
+    print("|---" * 14 + "|")
+    for name in ("ellipse_10k", "many_cuts"):
+        program = load_toolpath(folder / f"{name}.ngc")
+        res, cpu, size = _plan(program, tol, model, join=True)
+        full = res.to_dict()
+        dec = decimate_result(full)
+        info = dec.get("profiles", {"n_samples": sum(len(s["profile"]["s_mm"])
+                                                     for s in full["segments"]),
+                                    "kept": None})
+
+        def peaks(d):
+            return (max(max(s["profile"]["feed_mm_s"]) for s in d["segments"]),
+                    max(max(abs(x) for x in s["predicted"]["contour_mm"])
+                        for s in d["segments"]))
+
+        g1 = export_gcode(full, program)
+        g5 = export_gcode(full, program, motion_mode="g5.2")
+        print(f"| {name} | {program.n_segments} | {len(res.segments)} | {tol:g} | "
+              f"{res.status.value} | {res.cycle_time_s:.3f} | {cpu:.2f} | "
+              f"{info['n_samples']} | {info['kept']} | {size / 1e6:.2f} | "
+              f"{len(json.dumps(dec, allow_nan=False)) / 1e6:.2f} | "
+              f"{'yes' if peaks(dec) == peaks(full) else 'NO'} | "
+              f"{len(g1.splitlines())} / {len(g1) / 1e3:.0f} | "
+              f"{len(g5.splitlines())} / {len(g5) / 1e3:.0f} |", flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--tables", nargs="*", default=["chains", "arcs", "linuxcnc"])
+    ap.add_argument("--tables", nargs="*", default=["chains", "arcs", "linuxcnc", "sizes"])
     ap.add_argument("--tolerances", nargs="*", type=float, default=[0.02, 0.05, 0.1])
     ap.add_argument("--programs", type=Path, default=None,
                     help="folder of bench/chain_programs.py's output (default: a fresh one)")
@@ -117,6 +154,8 @@ def main() -> None:
     if "arcs" in args.tables:
         blocks_table([(n, load_toolpath(folder / f"{n}.ngc"))
                       for n in ("slot", "rounded_rectangle")], [0.05], model)
+    if "sizes" in args.tables:
+        sizes_table(folder, 0.05, model)
     if "linuxcnc" in args.tables:
         blocks_table([(n, load_toolpath(cp.LINUXCNC / f"{n}.ngc"))
                       for n in ("g5_butterfly-xy", "g6_homer_v1", "g6_unipa_v1")],

@@ -38,8 +38,9 @@ each starting where the last ended) becomes one path:
    ``tolerance - deviation`` for the dynamic error and the model margin.
 
 A run of one segment is kept exact (nothing to join). Unless the user sets the
-share, :func:`plan_joined` plans a fitted run on up to three fits (the default
-share, the minimax fit at it, a plain fit at ``ALTERNATIVE_SHARE`` of the budget)
+share, :func:`plan_joined` plans a fitted run on up to four fits (the default
+share; for chord chains the minimax fit at it and at ``MINIMAX_WIDER`` times it;
+plain fits at ``ALTERNATIVE_SHARES`` of the budget)
 and keeps the fastest plan that is ``ok``. The budget is split as
 ``deviation + predicted dynamic contour error + model margin <= tolerance``: by
 the triangle inequality the machine's distance to the program as written is at
@@ -703,10 +704,15 @@ def twin_error_to_program(curve: Nurbs, profile: TimedProfile, segments: list[Se
     return programmed_distance_mm(actual, np.asarray(sp.u, dtype=float), segments, reach)
 
 
-#: When the user sets no path tolerance, a fitted run is also planned with this share
-#: of ``tolerance - margin`` (a smoother path where the jerk limit, not the contour
-#: error, binds), and the faster ``ok`` plan is kept.
-ALTERNATIVE_SHARE = 0.3
+#: When the user sets no path tolerance, a fitted run is also planned with these shares
+#: of ``tolerance - margin`` (smoother paths where the jerk limit, not the contour
+#: error, binds: at a line-to-arc join the feed the jerk limit allows grows with the
+#: transition's length, about the sixth root of its deviation), a chord chain with the
+#: first of them only, and the fastest ``ok`` plan is kept.
+ALTERNATIVE_SHARES = (0.3, 0.45)
+#: ... and a chord chain also with the minimax fit at this multiple of its default share
+#: (a little further from the chords than the default, with less curvature ripple).
+MINIMAX_WIDER = 1.25
 
 
 def plan_joined(joined: JoinedProgram, index: int, tolerance_mm: float,
@@ -720,9 +726,10 @@ def plan_joined(joined: JoinedProgram, index: int, tolerance_mm: float,
     fits, and the fastest of the plans that are ``ok`` is kept, so that the share goes
     where it buys the most feed: a chord chain fitted by plain least squares is also
     tried with the minimax fit at the same share (closer to the chords: more room for
-    the dynamic error), and every run with a plain fit at ``ALTERNATIVE_SHARE`` of the
-    budget (smoother: more feed where the jerk limit binds). ``stages`` records the
-    shares and cycle times tried.
+    the dynamic error) and at ``MINIMAX_WIDER`` times it, and every run with plain fits
+    at ``ALTERNATIVE_SHARES`` of the budget (smoother: more feed where the jerk limit
+    binds; a chord chain at the first of them). ``stages`` records the shares and cycle
+    times tried.
 
     ``time_limit_s`` is the run's wall-clock budget, s: every plan gets what is left of
     it, and another fit is tried only while what is left is at least what the first
@@ -747,10 +754,14 @@ def plan_joined(joined: JoinedProgram, index: int, tolerance_mm: float,
     target = tolerance_mm - best.margin_mm
     chords = all(seg.kind == "line" for seg in run)
     others = []
-    if chords and not fit.minimax:
-        others.append((fit.delta_mm, True))
-    if ALTERNATIVE_SHARE * target > fit.delta_mm * 1.2:
-        others.append((ALTERNATIVE_SHARE * target, False))
+    if chords:
+        if not fit.minimax:
+            others.append((fit.delta_mm, True))
+        if MINIMAX_WIDER * fit.delta_mm < target:
+            others.append((MINIMAX_WIDER * fit.delta_mm, True))
+    for share in ALTERNATIVE_SHARES[:1] if chords else ALTERNATIVE_SHARES:
+        if share * target > max([fit.delta_mm] + [d for d, _ in others]) * 1.2:
+            others.append((share * target, False))
     tried: list[dict[str, object]] = [
         {"path_tolerance_mm": fit.delta_mm, "minimax": fit.minimax,
          "cycle_time_s": best.cycle_time_s, "status": best.status.value}]

@@ -262,7 +262,7 @@ def test_the_fits_and_the_alternative_plans_count_against_the_time_limit():
     t0 = time.perf_counter()
     free = optimize_program(program, 0.05, model=model, join=True)
     full_s = time.perf_counter() - t0
-    assert len(free.segments[0].stages["paths_tried"]) == 3
+    assert len(free.segments[0].stages["paths_tried"]) >= 3
     limit = 0.5 * full_s
     t0 = time.perf_counter()
     limited = optimize_program(program, 0.05, model=model, join=True, time_limit_s=limit)
