@@ -413,3 +413,44 @@ def test_app_survives_several_lifespans(settings: Settings) -> None:
                                             "control_points": [[0, 0], [1, k + 1]]}]}}]})
             assert wait_done(client, job.json()["id"])["state"] == "succeeded"
             assert client.get("/health").json()["worker"] is True
+
+
+def test_optimize_job_exports_g52_blocks_and_answers_decimated_or_full_profiles(
+        client: TestClient, monkeypatch) -> None:
+    """An optimize job's G-code with ``motion_mode=g5.2`` is G5.2 blocks (G93 with it: 422);
+    its JSON answer is decimated when the result holds more samples than the answer keeps
+    (``profiles`` says so), whole with ``full_profiles``; the exports use the whole result."""
+    from optimizer import result as result_module
+
+    text = "G21 G90 G17\nG0 Z5\nG0 X0 Y0\nG1 Z-1 F300\nF3000\nG1 X20 Y0\nG3 X20 Y10 I0 J5\n" \
+        "G1 X0 Y10\nG0 Z5\nM2\n"
+    item = {"toolpath": {"format": "gcode", "text": text, "name": "u.ngc"}, "tolerance_mm": 0.1}
+    jobs = {}
+    for full in (False, True):
+        job = client.post("/v1/jobs", json={"kind": "optimize",
+                                            "items": [{**item, "full_profiles": full}]}).json()
+        assert wait_done(client, job["id"])["state"] == "succeeded"
+        jobs[full] = job["id"]
+    g5 = client.get(f"/v1/jobs/{jobs[False]}/result",
+                    params={"format": "gcode", "motion_mode": "g5.2"})
+    assert g5.status_code == 200 and "G5.2" in g5.text and "G5.3" in g5.text
+    bad = client.get(f"/v1/jobs/{jobs[False]}/result",
+                     params={"format": "gcode", "motion_mode": "g5.2", "feed_mode": "g93"})
+    assert bad.status_code == 422 and "G93" in bad.text
+    g93 = client.get(f"/v1/jobs/{jobs[False]}/result",
+                     params={"format": "gcode", "feed_mode": "g93"})
+    assert g93.status_code == 200 and "G93" in g93.text
+    whole = client.get(f"/v1/jobs/{jobs[True]}/result").json()["items"][0]["result"]
+    n = len(whole["segments"][0]["profile"]["s_mm"])
+    default = result_module.decimate_result.__defaults__
+    monkeypatch.setattr(result_module.decimate_result, "__defaults__", (n // 4,))
+    try:
+        small = client.get(f"/v1/jobs/{jobs[False]}/result").json()["items"][0]["result"]
+        again = client.get(f"/v1/jobs/{jobs[True]}/result").json()["items"][0]["result"]
+    finally:
+        monkeypatch.setattr(result_module.decimate_result, "__defaults__", default)
+    assert small["profiles"]["decimated"] and small["profiles"]["n_samples"] == n
+    assert len(small["segments"][0]["profile"]["s_mm"]) < n / 2
+    assert "profiles" not in again and len(again["segments"][0]["profile"]["s_mm"]) == n
+    csv = client.get(f"/v1/jobs/{jobs[False]}/result", params={"format": "csv"})
+    assert csv.status_code == 200 and len(csv.text.splitlines()) == n + 1
