@@ -15,6 +15,11 @@ Tables (one Markdown row per program and tolerance):
   block by block from rest, the twin against the program as written.
 - ``linuxcnc``: the shared multi-segment LinuxCNC programs as they are
   (g5_butterfly-xy, g6_homer_v1, g6_unipa_v1), block by block against joined.
+- ``time_limit`` (not in the default run): the 219-chord ellipse at 0.05 mm without
+  and with time limits of 1, 2, 4 s: wall and CPU time of the call, what each fit became.
+- ``transitions`` (not in the default run): the slot and the rounded rectangle at a
+  tolerance of 5 mm with path shares 0.0137 .. 1 mm: the cycle time the jerk limit leaves
+  at the transitions' allowed deviation.
 - ``sizes``: the ellipse as 10,010 chords and 2000 separate 2 mm cuts at 0.05 mm:
   RESULT.json with full profiles against decimated (the default above 40,000
   samples), whether the decimated JSON keeps the largest feed and error exactly,
@@ -137,6 +142,45 @@ def sizes_table(folder: Path, tol: float, model) -> None:
               f"{len(g5.splitlines())} / {len(g5) / 1e3:.0f} |", flush=True)
 
 
+def time_limit_table(folder: Path, tol: float, model, limits_s: list[float]) -> None:
+    """The 219-chord ellipse without and with time limits: wall time of the whole call
+    (fits, first plan, alternatives), status, and what each fit tried became."""
+    program = load_toolpath(folder / "ellipse_chords.ngc")
+    print("| program | tol mm | time limit s | wall s | CPU s | status | cycle s | fits tried |")
+    print("|---" * 8 + "|")
+    for limit in [None, *limits_s]:
+        t0, c0 = time.perf_counter(), time.process_time()
+        res = optimize_program(program, tol, MachineLimits(), model, join=True,
+                               time_limit_s=limit)
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+        tried = "; ".join(
+            f"{t['path_tolerance_mm'] * 1e3:.2f} um{' minimax' if t['minimax'] else ''}: "
+            f"{t['status']}" for t in res.segments[0].stages["paths_tried"])
+        print(f"| ellipse_chords | {tol:g} | {'-' if limit is None else f'{limit:g}'} | "
+              f"{wall:.2f} | {cpu:.2f} | {res.status.value} | {res.cycle_time_s:.3f} | "
+              f"{tried} |", flush=True)
+
+
+def transitions_table(folder: Path, model, shares_mm: list[float]) -> None:
+    """Lines and tangent arcs at a tolerance of 5 mm (the contour error does not bind) with
+    the path share set: how the cycle time follows the transitions' allowed deviation."""
+    print("| program | block by block s | path share mm | joined s | shorter | path dev um | "
+          "jerk-limited optimum s | peak feed mm/s |")
+    print("|---" * 8 + "|")
+    for name in ("slot", "rounded_rectangle"):
+        program = load_toolpath(folder / f"{name}.ngc")
+        blk = optimize_program(program, 0.05, MachineLimits(), model)
+        for d in shares_mm:
+            res = optimize_program(program, 5.0, MachineLimits(), model, join=True,
+                                   path_tolerance_mm=d)
+            seg = res.segments[0]
+            print(f"| {name} | {blk.cycle_time_s:.3f} | {d:g} | {res.cycle_time_s:.4f} | "
+                  f"{1 - res.cycle_time_s / blk.cycle_time_s:.1%} | "
+                  f"{seg.path_deviation_mm * 1e3:.2f} | "
+                  f"{res.jerk_limited_cycle_time_s:.4f} | "
+                  f"{max(seg.profile.feed_mm_s):.0f} |", flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--tables", nargs="*", default=["chains", "arcs", "linuxcnc", "sizes"])
@@ -156,6 +200,10 @@ def main() -> None:
                       for n in ("slot", "rounded_rectangle")], [0.05], model)
     if "sizes" in args.tables:
         sizes_table(folder, 0.05, model)
+    if "time_limit" in args.tables:
+        time_limit_table(folder, 0.05, model, [1.0, 2.0, 4.0])
+    if "transitions" in args.tables:
+        transitions_table(folder, model, [0.0137, 0.05, 0.2, 1.0])
     if "linuxcnc" in args.tables:
         blocks_table([(n, load_toolpath(cp.LINUXCNC / f"{n}.ngc"))
                       for n in ("g5_butterfly-xy", "g6_homer_v1", "g6_unipa_v1")],

@@ -18,6 +18,12 @@
   the profile: the path within ``chord_tolerance_mm`` plus the coordinate
   rounding (``decimals``), the feed per piece, the accelerations up to the
   CNC's own planner. Use the setpoints CSV for the exact profile.
+- **G-code as NURBS blocks** (:func:`nurbs_blocks`, ``export_gcode(...,
+  motion_mode="g5.2")``): the planned path itself, one LinuxCNC ``G5.2``/``G5.3``
+  block per rational Bézier piece (the curve cut at its knots, and where the
+  plan's feed changes by more than ``FEED_STEP``; :func:`bezier_pieces` by
+  Boehm's knot insertion, exact), each with the plan's mean feed over it as its
+  ``F``. The path is then exact up to the coordinate rounding, the feed per block.
 - **Whole results** (:func:`export_csv`, :func:`export_gcode`): what the
   command line (``contourfeed optimize --format csv|gcode``) and the service
   (``GET /v1/jobs/{id}/result?format=csv|gcode``) write. Given the program,
