@@ -227,3 +227,34 @@ def _one_line(tmp_path):
     path = tmp_path / "one.ngc"
     path.write_text("G21\nG0 X0 Y0\nG1 X10 Y0 F600\nM2\n")
     return path
+
+
+def test_g52_blocks_of_arcs_and_lines_block_by_block_are_the_program(tmp_path):
+    """Planned block by block (no join), a G2 arc (rational quadratic) and lines written as
+    G5.2 blocks read back on the program's own curves: every block's control points on
+    its block (dense samples within 1 um of the arc's circle and of the lines), the arc's
+    blocks rational (weights other than 1)."""
+    from optimizer.pipeline import optimize_program
+
+    src = tmp_path / "arc.ngc"
+    src.write_text("G21 G90 G17\nG0 Z5\nG0 X0 Y0\nG1 Z-1 F300\nG1 X10 Y0 F3000\n"
+                   "G2 X30 Y0 I10 J0\nG1 X40 Y0\nG0 Z5\nM2\n")
+    program = load_toolpath(src)
+    result = optimize_program(program, 0.1)
+    assert len(result.segments) == 3
+    out = tmp_path / "out.ngc"
+    text = export_gcode(result, program, motion_mode="g5.2")
+    out.write_text(text)
+    back = load_toolpath(out)
+    assert all(s.kind == "nurbs" for s in back.segments)
+    weights = [w for line in text.splitlines() if line.startswith(("G5.2", "X"))
+               for w in [float(line.split(" P")[1].split()[0])]]
+    assert any(abs(w - 1.0) > 1e-3 for w in weights)
+    for seg in back.segments:
+        c = seg.curve
+        p = np.asarray(c(np.linspace(*c.domain, 200)))[:, :2]
+        on_line = np.abs(p[:, 1])
+        on_arc = np.abs(np.hypot(p[:, 0] - 20.0, p[:, 1]) - 10.0)
+        assert np.minimum(on_line, on_arc).max() <= 1e-3
+        assert p[:, 1].min() >= -1e-3  # G2 from X10 to X30 about X20: the upper half
+    assert back.segments[-1].end_mm[0] == pytest.approx(40.0, abs=1e-5)
