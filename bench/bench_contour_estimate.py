@@ -111,7 +111,7 @@ def twin_errors(curves: list[Nurbs]) -> tuple[np.ndarray, np.ndarray]:
     est_all, exact_all = [], []
     for c in curves:
         try:
-            prof = jerk_limited_profile(c, MachineLimits(), use_nlp=False).profile
+            prof = jerk_limited_profile(c, MachineLimits()).profile
         except JerkLimitFailed as err:  # a sub-grid hook: its last try still moves the twin
             prof = err.profile
         chk = verify_on_twin(c, prof)

@@ -143,7 +143,7 @@ def calibration_traces(progress: bool = True):
         for factor in CALIBRATION_OVERRIDES:
             limits = MachineLimits().scaled(factor)
             for k, seg in enumerate(program.segments):
-                profile = jerk_limited_segment(seg.curve, limits, use_nlp=False)
+                profile = jerk_limited_segment(seg.curve, limits)
                 check = verify_on_twin(seg.curve, profile, params, seed=day)
                 yield f"{name} segment {k} override {factor:g} day {day}", check.trace
                 day += 1

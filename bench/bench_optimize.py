@@ -11,7 +11,7 @@ Columns, per path and tolerance:
 
 - ``kin``: toppra under axis velocity/acceleration limits (unbounded jerk);
 - ``jerk``: the jerk-limited kinematic profile (``stages.jerk_limited_method``:
-  the NLP without the model, or the first pass without the contour check);
+  the first pass without the contour check, retimed);
 - ``override``: the jerk-limited profile (``jerk_limited_segment``: interior
   corners planned as stops, as the optimizer does) with all limits scaled by
   one factor (a feed override), bisection on the factor until the twin's actual max
@@ -31,7 +31,7 @@ Every twin figure is the worst of ``--days`` days of the twin (seeds 0..N-1, def
 the days within the tolerance, ``m/tol`` is the margin over the tolerance.
 
 Run: .venv/bin/python bench/bench_optimize.py [--model DIR] [--files a.ngc ...]
-     [--tolerances 0.02 0.05 0.1] [--nlp] [--no-override] [--no-scaling] [--only-scaling]
+     [--tolerances 0.02 0.05 0.1] [--no-override] [--no-scaling] [--only-scaling]
      [--scaling-repeats 5] [--days 10]
 
 Without ``--files``, every program in the shared folder (the README's table: most of the
@@ -88,13 +88,13 @@ def twin_max(curves, profiles, days: int = DAYS) -> float:
     return max(twin_days(curves, profiles, days))
 
 
-def feed_override(curves, limits: MachineLimits, tol: float, use_nlp: bool, steps: int = 12,
+def feed_override(curves, limits: MachineLimits, tol: float, steps: int = 12,
                   days: int = DAYS):
     """Largest one-factor override whose jerk-limited profiles hold ``tol`` on the twin
     (on every one of ``days`` days)."""
     def run(f: float):
         lim = limits.scaled(f)
-        profs = [jerk_limited_segment(c, lim, use_nlp=use_nlp) for c in curves]
+        profs = [jerk_limited_segment(c, lim) for c in curves]
         return twin_max(curves, profs, days), profs
 
     err, profs = run(1.0)
@@ -133,8 +133,6 @@ def main() -> None:
     ap.add_argument("--model", type=Path, default=None)
     ap.add_argument("--files", nargs="*", default=DEFAULT_FILES)
     ap.add_argument("--tolerances", nargs="*", type=float, default=[0.02, 0.05, 0.1])
-    ap.add_argument("--no-nlp", action="store_true", help="(the default)")
-    ap.add_argument("--nlp", action="store_true", help="also run optimizer.nlp")
     ap.add_argument("--arx", action="store_true",
                     help="stand-in model: linear ARX fitted on a 120k-sample identification run")
     ap.add_argument("--no-butterfly", action="store_true")
@@ -147,7 +145,6 @@ def main() -> None:
                     help="days (seeds) of the twin: every twin figure is the worst of them, "
                     "'holds' counts the days within the tolerance")
     args = ap.parse_args()
-    use_nlp = args.nlp and not args.no_nlp
     if args.arx:
         model = arx_stand_in()
     elif args.model is None:
@@ -179,13 +176,13 @@ def main() -> None:
         kin = sum(kinematic_baseline(c, limits).cycle_time_s for c in curves)
         for tol in args.tolerances:
             t0 = time.perf_counter()
-            res = optimize_program(program, tol, limits, model, use_nlp=use_nlp)
+            res = optimize_program(program, tol, limits, model)
             solve = time.perf_counter() - t0
             per_day = twin_days(curves, [s.profile.timed for s in res.segments], args.days)
             twin = max(per_day)
             holding = sum(e <= tol for e in per_day)
             f, t_ovr, _ = ((math.nan, math.nan, math.nan) if args.no_override
-                           else feed_override(curves, limits, tol, use_nlp, days=args.days))
+                           else feed_override(curves, limits, tol, days=args.days))
             jl = res.jerk_limited_cycle_time_s
             print(f"{name[:28]:28s} {tol:5.2f} {kin:7.3f} {jl:7.3f} {t_ovr:7.3f} {f:5.3f} "
                   f"{res.cycle_time_s:7.3f} {res.max_contour_error_mm:8.5f} {twin:8.5f} "
@@ -211,7 +208,7 @@ def main() -> None:
             for turns in turns_list:
                 t0 = time.perf_counter()
                 results[turns] = optimize_program(Program((Segment(curves[turns]),)), tol,
-                                                  limits, model, use_nlp=use_nlp)
+                                                  limits, model)
                 solves[turns].append(time.perf_counter() - t0)
         best = {turns: min(v) for turns, v in solves.items()}
         median = {turns: statistics.median(v) for turns, v in solves.items()}

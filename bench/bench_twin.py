@@ -175,7 +175,7 @@ def days(n_days: int) -> None:
 
     model = get_model()
     curve = scaled_program(load_toolpath(LINUXCNC / "g5_leto-xy.ngc")).segments[0].curve
-    profile = jerk_limited_segment(curve, MachineLimits().scaled(0.5), use_nlp=False)
+    profile = jerk_limited_segment(curve, MachineLimits().scaled(0.5))
     fixed = MachineParams.from_json({"payload_max_kg": 0.0, "friction_day_variation": 0.0,
                                      "viscous_day_variation": 0.0})
     print(f"g5_leto-xy scaled to 1000 mm, jerk-limited at override 0.5 "

@@ -20,7 +20,8 @@ rule, via :func:`optimizer.profile.profile_from_feed_table`) and sampled at
 the command period. Acceleration jumps at grid points, so the axis jerk of
 this profile is unbounded: toppra has no jerk limits (toppra issue #133).
 It is a lower bound on the cycle time, not a profile for the machine; the
-jerk-limited optimum comes from the NLP (:mod:`optimizer.nlp`).
+jerk-limited profiles come from the first pass (:mod:`optimizer.pipeline`) and the
+OCP (:mod:`optimizer.ocp`).
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
-"""The contour-error block of the window NLP: NARX recurrences and the elastic bound.
+"""The contour-error block of a window NLP: NARX recurrences and the elastic bound.
 
-Inside one window (:mod:`optimizer.nlp_window`) the block adds, per axis ``a``:
+Inside one window of a receding-horizon feedrate NLP the block adds, per axis ``a``:
 
 * the NARX delay-line state ``X_b`` (``Du + Dy`` values: past demands in mm/s
   and past errors in mm) as decision variables at the start of blocks
@@ -21,12 +21,9 @@ Inside one window (:mod:`optimizer.nlp_window`) the block adds, per axis ``a``:
   the tolerance; ``gamma > 0`` at the solution means the bound is not
   achievable there, and ``bound + gamma`` is the smallest the window reached.
 
-The continuation argument of :mod:`optimizer.nlp` covers the axis limits
-exactly; for the contour bound it is approximate: the reference's predicted
-errors were computed from its own history, and after a window the NARX state
-differs from the reference's at the pin (it matches only in the last three
-demands). The pipeline re-predicts the whole output profile with the free-run
-model and keeps its first pass when the bound is exceeded.
+The pipeline re-predicts the whole output profile with the free-run model and
+keeps its own profile when the bound is exceeded (the symbolic estimate
+:func:`contour_estimate_sx` is also the stage constraint of :mod:`optimizer.ocp`).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Optimize a whole program: toppra baseline -> first pass -> retime -> NLP polish, per segment.
+"""Optimize a whole program: toppra baseline -> first pass -> retime [-> OCP], per segment.
 
 For each cutting segment, rest to rest:
 
@@ -33,17 +33,15 @@ For each cutting segment, rest to rest:
    is played faster by a smooth time warp wherever its limits and its
    predicted error leave room, checked again like every try. The
    jerk-limited profile (the limit-only pass) gets the same.
-4. **NLP polish** (:func:`optimizer.nlp.solve_feedrate`, when that module is
-   available): warm-started from the first pass, with the toppra controllable
-   set as terminal condition and the contour constraint. Its answer is
+4. **OCP** (planner ``"nlp"``, :func:`optimizer.ocp.plan_ocp`): the receding-horizon
+   optimal control problem warm-started from the retimed profile. Its answer is
    accepted only if it passes the same checks (axis limits by finite
    differences, predicted contour error) and is faster.
 
-The jerk-limited baseline is the NLP without the model; without the NLP it is
-the first pass without the contour check (an upper bound on the jerk-limited
-optimum), and ``stages["jerk_limited_method"]`` says which. When the
-jerk-limited profile already holds the tolerance it is the answer (nothing
-is faster).
+The jerk-limited baseline is the first pass without the contour check (an upper
+bound on the jerk-limited optimum; ``stages["jerk_limited_method"]`` is
+``"first_pass"``). When the jerk-limited profile already holds the tolerance it
+is the answer (nothing is faster).
 
 Details:
 
@@ -71,9 +69,6 @@ Details:
 - A path feature finer than the planning grid that no feed >= 1 mm/s can pass
   within the limits ends ``solver_failed`` with the place in the message; the
   profile is never silently out of limits.
-- The NLP is opt-in for now (``USE_NLP_DEFAULT``, ``use_nlp=True``). Without a
-  time limit each NLP call gets a real-time budget (:func:`nlp_budget_s`);
-  when it runs out the first pass stands.
 """
 
 from __future__ import annotations
@@ -128,7 +123,6 @@ __all__ = [
     "model_margin_mm",
     "PLANNERS",
     "PLANNER_DEFAULT",
-    "nlp_budget_s",
     "optimize_program",
     "optimize_segment",
     "predict_program",
@@ -138,10 +132,6 @@ __all__ = [
 ]
 
 logger = logging.getLogger(__name__)
-
-#: Whether the pipeline calls the windowed polish of :mod:`optimizer.nlp` unless told
-#: otherwise: off, it is slower than real time (the planner ``"nlp"`` is the OCP).
-USE_NLP_DEFAULT = False
 
 #: Planners of a cutting segment: ``"heuristic"`` (first pass + retime) or ``"nlp"`` (the
 #: receding-horizon OCP of :mod:`optimizer.ocp`, warm-started from the heuristic, which
@@ -889,17 +879,14 @@ def jerk_limited_profile(
     limits: MachineLimits,
     baseline: KinematicBaseline | None = None,
     *,
-    use_nlp: bool = USE_NLP_DEFAULT,
     time_limit_s: float | None = None,
 ) -> JerkLimited:
     """The jerk-limited kinematic profile (no contour constraint).
 
-    The NLP without the model when :mod:`optimizer.nlp` is available and
-    ``use_nlp`` (method ``"nlp"``), accepted if it passes :func:`check_limits`
-    and beats the first pass; otherwise the fastest limit-only first pass over
-    :data:`JERK_WINDOW_FRACTIONS` (method ``"first_pass"``, an upper bound on the
-    jerk-limited optimum). ``time_limit_s`` bounds the widths after the first
-    that holds (their refinement stops, later widths are skipped) and the NLP.
+    The fastest limit-only first pass over :data:`JERK_WINDOW_FRACTIONS`, retimed
+    (method ``"first_pass"``: an upper bound on the jerk-limited optimum).
+    ``time_limit_s`` bounds the widths after the first that holds (their refinement
+    stops, later widths are skipped).
     """
     if baseline is None:
         baseline = kinematic_baseline(curve, limits)
@@ -936,73 +923,8 @@ def jerk_limited_profile(
     checked += retimed.samples_checked
     passes = [(f, retimed.profile if p is best else p, c) for f, p, c in passes]
     best = retimed.profile
-    nlp = _nlp_module() if use_nlp else None
-    if nlp is not None:
-        budget = (nlp_budget_s(best) if deadline is None
-                  else max(0.0, deadline - time.perf_counter()))
-        sol = _solve_nlp(nlp, curve, limits, best, baseline, None, None, 0.0, budget)
-        if sol is not None and check_limits(curve, sol, limits).ok \
-                and sol.duration_s < best.duration_s:
-            return JerkLimited(sol, "nlp", cap, fraction, tuple(passes), tuple(iterations),
-                               checked, retimed)
     return JerkLimited(best, "first_pass", cap, fraction, tuple(passes), tuple(iterations),
                        checked, retimed)
-
-
-# ---------------------------------------------------------------------------
-# the NLP
-# ---------------------------------------------------------------------------
-
-
-#: Without a time limit, each NLP call gets this multiple of the first pass's motion time ...
-NLP_BUDGET_PER_MOTION_S = 1.0
-#: ... but at least this many seconds.
-NLP_MIN_BUDGET_S = 5.0
-
-
-def nlp_budget_s(profile: TimedProfile) -> float:
-    """Wall-clock budget of one NLP call when the caller set no time limit, s.
-
-    The NLP only polishes a profile the first pass has already made safe, so
-    it gets a real-time budget (``NLP_BUDGET_PER_MOTION_S`` times the motion
-    time, at least ``NLP_MIN_BUDGET_S``); when it runs out, the first pass stands.
-    """
-    return max(NLP_MIN_BUDGET_S, NLP_BUDGET_PER_MOTION_S * profile.duration_s)
-
-
-def _nlp_module() -> Any:
-    try:
-        return importlib.import_module("optimizer.nlp")
-    except ImportError:
-        logger.info("optimizer.nlp not available: first-pass profiles are final")
-        return None
-
-
-def _solve_nlp(
-    nlp: Any,
-    curve: Any,
-    limits: MachineLimits,
-    warm_start: TimedProfile,
-    baseline: KinematicBaseline,
-    model: Any,
-    tolerance_mm: float | None,
-    margin_mm: float,
-    time_limit_s: float | None,
-) -> TimedProfile | None:
-    try:
-        sol = nlp.solve_feedrate(
-            curve, limits, warm_start=warm_start, controllable=baseline, model=model,
-            tolerance_mm=tolerance_mm, margin_mm=margin_mm, time_limit_s=time_limit_s,
-        )
-    except (BaselineFailed, ProfileError, RuntimeError, ValueError, ImportError) as err:
-        logger.warning("NLP failed: %s", err)
-        return None
-    status = getattr(getattr(sol, "status", None), "value", getattr(sol, "status", None))
-    prof = getattr(sol, "profile", None)
-    if not isinstance(prof, TimedProfile) or str(status) not in {"ok", "time_limit"}:
-        logger.info("NLP status %s: keeping the first pass", status)
-        return None
-    return prof
 
 
 # ---------------------------------------------------------------------------
@@ -1219,10 +1141,10 @@ def _retime_stage(retimed: Retimed) -> dict[str, Any]:
 
 def _optimize_span(
     curve: Any, tolerance_mm: float, limits: MachineLimits, model: Any, margin: float,
-    deadline: float | None, use_nlp: bool, planner: str = PLANNER_DEFAULT,
+    deadline: float | None, planner: str = PLANNER_DEFAULT,
     solver: str = "ipopt",
 ) -> _SpanOutcome:
-    out = _heuristic_span(curve, tolerance_mm, limits, model, margin, deadline, use_nlp)
+    out = _heuristic_span(curve, tolerance_mm, limits, model, margin, deadline)
     if planner != "nlp":
         out.stages["planner"] = {"planner": "heuristic", "reason": "asked for"}
         return out
@@ -1282,7 +1204,7 @@ def _ocp_span(curve: Any, target: float, limits: MachineLimits, model: Any,
 
 def _heuristic_span(
     curve: Any, tolerance_mm: float, limits: MachineLimits, model: Any, margin: float,
-    deadline: float | None, use_nlp: bool,
+    deadline: float | None,
 ) -> _SpanOutcome:
     target = tolerance_mm - margin
     stages: dict[str, Any] = {}
@@ -1291,7 +1213,7 @@ def _heuristic_span(
     stages["grid_points"] = int(base.s_grid_mm.size)
     remaining = None if deadline is None else max(0.0, deadline - time.perf_counter())
     try:
-        jl = jerk_limited_profile(curve, limits, base, use_nlp=use_nlp, time_limit_s=remaining)
+        jl = jerk_limited_profile(curve, limits, base, time_limit_s=remaining)
     except JerkLimitFailed as err:
         # Never a silent violation: the profile is returned only with this status.
         assert err.profile is not None
@@ -1459,19 +1381,6 @@ def _heuristic_span(
     stages["samples_checked"] += retimed.samples_checked
     stages.setdefault("retime", {})["contour"] = _retime_stage(retimed)
     profile = retimed.profile
-    nlp = _nlp_module() if use_nlp else None
-    stages["nlp"] = "unavailable" if nlp is None else "rejected"
-    if nlp is not None:
-        remaining = (nlp_budget_s(profile) if deadline is None
-                     else max(0.0, deadline - time.perf_counter()))
-        sol = _solve_nlp(nlp, curve, limits, profile, base, model, tolerance_mm, margin,
-                         remaining)
-        if sol is not None and sol.duration_s < profile.duration_s:
-            stages["samples_checked"] += sol.s_mm.size
-        if sol is not None and sol.duration_s < profile.duration_s \
-                and _holds(check_profile(curve, sol, limits, model), target):
-            profile = sol
-            stages["nlp"] = "accepted"
     return _SpanOutcome(profile, status, message, None, base.cycle_time_s,
                         jl_profile.duration_s, stages,
                         retimed.original if profile is retimed.profile else None)
@@ -1499,9 +1408,7 @@ def _join(pieces: list[tuple[float, TimedProfile]], dwell_samples: int) -> Timed
     return TimedProfile(T, np.concatenate(parts))
 
 
-def jerk_limited_segment(
-    curve: Any, limits: MachineLimits, *, use_nlp: bool = USE_NLP_DEFAULT
-) -> TimedProfile:
+def jerk_limited_segment(curve: Any, limits: MachineLimits) -> TimedProfile:
     """The jerk-limited kinematic profile of a whole segment, interior corners as stops.
 
     What :func:`optimize_segment` reports as the jerk-limited baseline: each
@@ -1513,7 +1420,7 @@ def jerk_limited_segment(
     JerkLimitFailed
         A piece has no profile within the limits.
     """
-    pieces = [(s0, jerk_limited_profile(span, limits, use_nlp=use_nlp).profile)
+    pieces = [(s0, jerk_limited_profile(span, limits).profile)
               for s0, span in _pieces(curve, corner_arc_lengths(curve))]
     T = pieces[0][1].sample_period_s
     return _join(pieces, int(round(CORNER_DWELL_S / T)))
@@ -1529,7 +1436,6 @@ def optimize_segment(
     time_limit_s: float | None = None,
     index: int = 0,
     source_line: int | None = None,
-    use_nlp: bool = USE_NLP_DEFAULT,
     planner: str = PLANNER_DEFAULT,
     solver: str = "ipopt",
 ) -> SegmentResult:
@@ -1571,7 +1477,7 @@ def optimize_segment(
     target = tolerance_mm - margin
     corners = corner_arc_lengths(curve)
     outcomes = [(s0, _optimize_span(span, tolerance_mm, limits, model, margin, deadline,
-                                    use_nlp, planner, solver))
+                                    planner, solver))
                 for s0, span in _pieces(curve, corners)]
     T = outcomes[0][1].profile.sample_period_s
     dwell = int(round(CORNER_DWELL_S / T))
@@ -1654,7 +1560,6 @@ def optimize_program(
     time_limit_s: float | None = None,
     *,
     margin_mm: float | None = None,
-    use_nlp: bool = USE_NLP_DEFAULT,
     programmed_feed: bool = False,
     join: bool = False,
     path_tolerance_mm: float | None = None,
@@ -1730,7 +1635,7 @@ def optimize_program(
                  line: int | None = seg.source_line) -> SegmentResult:
             return optimize_segment(curve, tol, seg_limits, model, margin_mm=margin_mm,
                                     time_limit_s=budget, index=i, source_line=line,
-                                    use_nlp=use_nlp, planner=planner, solver=solver)
+                                    planner=planner, solver=solver)
 
         if fit is None:
             result = plan(seg.curve, tolerance_mm)

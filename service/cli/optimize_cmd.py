@@ -66,10 +66,6 @@ def optimize(
     time_limit: Annotated[
         float | None, typer.Option("--time-limit", help="Wall-clock budget, s.")
     ] = None,
-    nlp: Annotated[
-        bool, typer.Option("--nlp/--no-nlp", help="Also run the NLP (jerk-limited optimum "
-                           "and polish); off by default while optimizer.nlp is in progress.")
-    ] = False,
     planner: Annotated[
         str, typer.Option("--planner", help="heuristic (first pass + retime) or nlp (the "
                           "receding-horizon OCP from the heuristic's profile, kept where "
@@ -184,7 +180,7 @@ def optimize(
         raise ProfileError("--path-tolerance goes with --join", field="--path-tolerance")
     with _progress_bar(progress, float(sum(s.curve.length for s in program.segments))) as bar:
         result = optimize_program(program, tolerance, limits, mdl, time_limit,
-                                  use_nlp=nlp, programmed_feed=programmed_feed, join=join,
+                                  programmed_feed=programmed_feed, join=join,
                                   path_tolerance_mm=path_tolerance, corner_deg=corner_deg,
                                   progress=bar, planner=planner, solver=solver)
     data = result.to_dict()

@@ -1,25 +1,14 @@
-"""The contour block of the window NLP: the symbolic estimate equals the numpy one,
-the NARX roll equals the free run, and the contour-constrained NLP holds its bound
-(checked by the free-run model on the output profile) within the axis limits, or
-says INFEASIBLE with the smallest achievable error."""
+"""The contour block of a window NLP: the symbolic estimate equals the numpy one, and
+the NARX roll equals the free run (the OCP's contour bound is tested in test_nlp_ocp)."""
 
 from __future__ import annotations
 
 import casadi as ca
 import numpy as np
-import pytest
 
 from models.narx import NarxRegressor
-from optimizer.baseline import kinematic_baseline
-from optimizer.contour import contour_error_estimate, predict_errors
-from optimizer.examples import circle, line_nurbs
-from optimizer.limits import MachineLimits
-from optimizer.nlp import NlpOptions, NlpStatus, limit_ratios, solve_feedrate
+from optimizer.contour import contour_error_estimate
 from optimizer.nlp_contour import contour_estimate_sx, contour_spec_for
-from optimizer.pipeline import first_pass
-
-LIMIT_RTOL = 1e-6
-OPTIONS = NlpOptions(horizon_samples=512, commit_samples=256)
 
 
 class _Model:
@@ -79,42 +68,3 @@ def test_block_roll_equals_free_run():
         out.append(float(y))
         x = np.asarray(x).ravel()
     np.testing.assert_allclose(out, ref, rtol=0, atol=1e-9)
-
-
-def test_contour_nlp_holds_the_bound_and_the_limits():
-    model = _Model(lag_regressor(), lag_regressor())
-    curve = circle(5.0)
-    limits = MachineLimits()
-    base = kinematic_baseline(curve, limits)
-    tol = 0.004
-    # the limit-only first pass breaks the bound (0.0149 mm predicted), the
-    # contour-checked first pass holds it (measured 0.0040 mm, 0.438 s)
-    assert predict_errors(curve, first_pass(curve, limits, base).profile,
-                          model).max_contour_error_mm > tol
-    fp = first_pass(curve, limits, base, model=model, target_mm=tol).profile
-    sol = solve_feedrate(curve, limits, warm_start=fp, controllable=base, model=model,
-                         tolerance_mm=tol, options=OPTIONS)
-    assert sol.status is NlpStatus.OK, sol.message
-    assert max(limit_ratios(curve, sol.profile, limits).values()) <= 1.0 + LIMIT_RTOL
-    pred = predict_errors(curve, sol.profile, model)  # the free run, as the pipeline checks
-    assert pred.max_contour_error_mm <= tol * (1 + 1e-6)
-    assert sol.max_contour_error_mm == pytest.approx(pred.max_contour_error_mm)
-    # faster than the reference it started from (measured 0.375 s vs 0.454 s)
-    assert sol.cycle_time_s < fp.duration_s
-
-
-def test_unreachable_tolerance_is_infeasible_with_the_achievable_error():
-    # a constant 0.05 mm X error is all normal on a 10 mm line along Y: 0.05 mm
-    # whatever the speed, so 0.01 mm cannot be held
-    model = _Model(lag_regressor(bias_mm=0.05), lag_regressor())
-    curve = line_nurbs((0.0, 0.0), (0.0, 10.0))
-    limits = MachineLimits()
-    base = kinematic_baseline(curve, limits)
-    fp = first_pass(curve, limits, base).profile
-    sol = solve_feedrate(curve, limits, warm_start=fp, controllable=base, model=model,
-                         tolerance_mm=0.01, options=OPTIONS)
-    assert sol.status is NlpStatus.INFEASIBLE
-    assert sol.profile is not None
-    assert max(limit_ratios(curve, sol.profile, limits).values()) <= 1.0 + LIMIT_RTOL
-    assert sol.min_achievable_contour_error_mm == pytest.approx(0.05, rel=1e-3)
-    assert "not achievable" in sol.message

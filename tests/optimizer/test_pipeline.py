@@ -105,7 +105,7 @@ def assert_within_limits(curve, profile, limits: MachineLimits, rtol: float = 1e
 @pytest.mark.parametrize("tol", [0.1, 0.02, 0.005])
 def test_segment_within_limits_and_tolerance(model, tol):
     c = random_nurbs(6, seed=7, area_mm=(300.0, 600.0))
-    res = optimize_segment(c, tol, LIMITS, model, margin_mm=0.001, use_nlp=False)
+    res = optimize_segment(c, tol, LIMITS, model, margin_mm=0.001)
     assert res.status is ResultStatus.OK
     prof = res.profile.timed
     assert prof.s_mm[0] == 0.0 and prof.s_mm[-1] == pytest.approx(c.length, abs=1e-9)
@@ -135,7 +135,7 @@ def test_samples_checked_counts_every_check(model, tol, monkeypatch):
     monkeypatch.setattr(pipeline, "check_profile", counting)
     monkeypatch.setattr(retime, "check_profile", counting)
     c = random_nurbs(6, seed=7, area_mm=(300.0, 600.0))
-    res = optimize_segment(c, tol, LIMITS, model, margin_mm=0.0, use_nlp=False)
+    res = optimize_segment(c, tol, LIMITS, model, margin_mm=0.0)
     assert ("slow_motion_probe_mm" in res.stages) == (tol < 1e-3)
     assert res.stages["samples_checked"] == sum(counted)
     assert len(res.stages["limit_pass_iterations"]) == 3
@@ -157,7 +157,7 @@ def test_tolerance_below_the_margin_reports_what_slow_motion_achieves(model):
     error reported is that of the slowest probe, not the jerk-limited profile's (a user
     read 9 um there, and then got 0.8 um at a 5 um tolerance)."""
     c = random_nurbs(6, seed=7, area_mm=(300.0, 600.0))
-    res = optimize_segment(c, 0.001, LIMITS, model, margin_mm=0.002, use_nlp=False)
+    res = optimize_segment(c, 0.001, LIMITS, model, margin_mm=0.002)
     assert res.status is ResultStatus.INFEASIBLE
     assert "not larger than the model margin" in res.message
     probe = res.stages["slow_motion_probe_mm"]
@@ -169,7 +169,7 @@ def test_tolerance_below_the_margin_reports_what_slow_motion_achieves(model):
 
 def test_tolerance_below_what_slow_motion_holds_is_infeasible(model):
     c = random_nurbs(6, seed=7, area_mm=(300.0, 600.0))
-    res = optimize_segment(c, 1e-6, LIMITS, model, margin_mm=0.0, use_nlp=False)
+    res = optimize_segment(c, 1e-6, LIMITS, model, margin_mm=0.0)
     assert res.status is ResultStatus.INFEASIBLE
     assert res.min_achievable_contour_error_mm > 1e-6
     assert "predicts at best" in res.message
@@ -185,7 +185,7 @@ def test_a_pass_that_holds_early_does_not_ask_the_slow_motion_probe(model):
     """The probe (three slowed copies of the profile, 4x..20x its samples) is for
     tolerances the pass is slow to hold; one that binds and holds at once goes without."""
     c = random_nurbs(6, seed=7, area_mm=(300.0, 600.0))
-    easy = optimize_segment(c, 0.1, LIMITS, model, margin_mm=0.001, use_nlp=False)
+    easy = optimize_segment(c, 0.1, LIMITS, model, margin_mm=0.001)
     assert easy.status is ResultStatus.OK
     assert easy.stages["jerk_limited_predicted_max_mm"] > 0.1 - 0.001  # the tolerance binds
     assert "slow_motion_probe_mm" not in easy.stages
@@ -220,7 +220,7 @@ def test_program_result_round_trip_and_predict_program(model, tmp_path):
     program = Program((Segment(line, kind="line", source_line=3),
                        Segment(arc, kind="arc", source_line=4)), source="two.ngc")
     lim = MachineLimits(feed_max_mm_s=1500.0)
-    res = optimize_program(program, 0.05, lim, model, margin_mm=0.002, use_nlp=False)
+    res = optimize_program(program, 0.05, lim, model, margin_mm=0.002)
     assert len(res.segments) == 2 and res.status is ResultStatus.OK
     assert res.cycle_time_s == pytest.approx(sum(s.cycle_time_s for s in res.segments))
     for seg, prog_seg in zip(res.segments, program.segments, strict=True):
@@ -298,7 +298,7 @@ def test_interior_corner_is_a_stop_and_limits_hold(model):
     curve = load_toolpath(str(LINUXCNC_FILES / "g5_trident-xy.ngc")).segments[0].curve
     corners = corner_arc_lengths(curve)
     assert corners.size == 1
-    res = optimize_segment(curve, 0.05, LIMITS, model, margin_mm=0.001, use_nlp=False)
+    res = optimize_segment(curve, 0.05, LIMITS, model, margin_mm=0.001)
     assert res.status is ResultStatus.OK
     prof = res.profile.timed
     assert_within_limits(curve, prof, LIMITS)
@@ -309,7 +309,7 @@ def test_interior_corner_is_a_stop_and_limits_hold(model):
     # the jerk-limited baseline of the whole segment stops at the corner too
     from optimizer.pipeline import jerk_limited_segment
 
-    jl = jerk_limited_segment(curve, LIMITS, use_nlp=False)
+    jl = jerk_limited_segment(curve, LIMITS)
     assert jl.duration_s == pytest.approx(res.baseline.jerk_limited_cycle_time_s, abs=1e-9)
     assert_within_limits(curve, jl, LIMITS)
     assert (np.abs(jl.s_mm - corners[0]) < 1e-9).sum() >= 80
@@ -326,7 +326,7 @@ def test_a_feature_finer_than_the_grid_is_reported_not_hidden(model, monkeypatch
     monkeypatch.setattr(pipeline, "CORNER_END_MM", 0.05)
     curve = load_toolpath(
         str(LINUXCNC_FILES / "g5_curva_delfino_v1_g5.ngc")).segments[0].curve
-    res = optimize_segment(curve, 0.05, LIMITS, model, margin_mm=0.001, use_nlp=False)
+    res = optimize_segment(curve, 0.05, LIMITS, model, margin_mm=0.001)
     assert res.status is ResultStatus.SOLVER_FAILED
     assert "do not run it" in res.message
     json.dumps(res.to_dict(), allow_nan=False)
@@ -354,14 +354,12 @@ def test_margin_covers_the_worst_validation_error():
 
 def test_time_limit_gives_status_time_limit_and_a_profile_within_the_limits(model):
     c = random_nurbs(6, seed=7, area_mm=(300.0, 600.0))
-    res = optimize_segment(c, 0.02, LIMITS, model, margin_mm=0.001, time_limit_s=1e-6,
-                           use_nlp=False)
+    res = optimize_segment(c, 0.02, LIMITS, model, margin_mm=0.001, time_limit_s=1e-6)
     assert res.status is ResultStatus.TIME_LIMIT
     assert "time limit" in res.message
     assert_within_limits(c, res.profile.timed, LIMITS)
     # with room to finish, the same request is solved
-    ok = optimize_segment(c, 0.02, LIMITS, model, margin_mm=0.001, time_limit_s=600.0,
-                          use_nlp=False)
+    ok = optimize_segment(c, 0.02, LIMITS, model, margin_mm=0.001, time_limit_s=600.0)
     assert ok.status is ResultStatus.OK
 
 
@@ -458,7 +456,7 @@ def test_a_knot_corner_is_kept_exact_when_the_turn_samples_see_it_early():
               [0, 0, 0, 0, 1, 1, 1, 2, 2, 2, 2])
     corners = corner_arc_lengths(c)
     np.testing.assert_allclose(corners, [5.0], atol=1e-9)
-    prof = jerk_limited_segment(c, LIMITS, use_nlp=False)
+    prof = jerk_limited_segment(c, LIMITS)
     assert_within_limits(c, prof, LIMITS)
 
 
@@ -473,7 +471,7 @@ def test_a_segment_no_local_slow_down_holds_gets_a_uniform_override():
 
     curve = load_toolpath(str(LINUXCNC_FILES / "g6_homer_v1.ngc")).segments[8].curve
     model = glitch_model()
-    res = optimize_segment(curve, 0.02, LIMITS, model, use_nlp=False)
+    res = optimize_segment(curve, 0.02, LIMITS, model)
     assert res.status is ResultStatus.OK
     factor = res.stages["uniform_override"]
     assert max(PROBE_FACTORS) < factor < 1.0  # bisected above the fastest probe factor
@@ -496,7 +494,7 @@ def test_a_cusp_just_before_the_end_is_a_corner(model):
     corners = corner_arc_lengths(curve)
     assert corners.size == 1
     assert CORNER_END_MM < curve.length - corners[0] < 0.05
-    res = optimize_segment(curve, 0.05, LIMITS, model, margin_mm=0.001, use_nlp=False)
+    res = optimize_segment(curve, 0.05, LIMITS, model, margin_mm=0.001)
     assert res.status is ResultStatus.OK, res.message
     assert res.stages["corners_mm"] == pytest.approx(corners.tolist())
     assert_within_limits(curve, res.profile.timed, LIMITS)
@@ -522,7 +520,7 @@ def test_a_pass_that_creeps_to_its_hold_is_run_again_with_harder_cuts(monkeypatc
 
     monkeypatch.setattr(pipeline, "speed_up", unchanged)
     curve = load_toolpath(str(LINUXCNC_FILES / "g6_ruota_dentata_v1.ngc")).segments[0].curve
-    res = optimize_segment(curve, 0.02, LIMITS, glitch_model(), use_nlp=False)
+    res = optimize_segment(curve, 0.02, LIMITS, glitch_model())
     assert res.status is ResultStatus.OK
     creep = res.stages["creep_restart"]
     assert creep["contour_repairs"] >= CREEP_ITERATIONS
@@ -545,7 +543,7 @@ def test_corners_next_to_each_other_or_to_an_end_are_all_stops(model, points, co
 
     curve = polyline_nurbs(points)
     assert corner_arc_lengths(curve) == pytest.approx(corners, abs=1e-9)
-    res = optimize_segment(curve, 0.05, LIMITS, model, margin_mm=0.001, use_nlp=False)
+    res = optimize_segment(curve, 0.05, LIMITS, model, margin_mm=0.001)
     assert res.status is ResultStatus.OK, res.message
     assert res.cycle_time_s < 0.4  # 50 mm rest to rest plus short pieces (a crawl: > 1 s)
     assert_within_limits(curve, res.profile.timed, LIMITS)
@@ -562,7 +560,7 @@ def test_a_fallback_cut_short_is_a_time_limit_not_infeasible(monkeypatch):
 
     monkeypatch.setattr(pipeline, "_slowed_that_holds", lambda *a, **k: None)
     curve = load_toolpath(str(LINUXCNC_FILES / "g6_homer_v1.ngc")).segments[8].curve
-    res = optimize_segment(curve, 0.02, LIMITS, glitch_model(), use_nlp=False)
+    res = optimize_segment(curve, 0.02, LIMITS, glitch_model())
     assert res.status is ResultStatus.TIME_LIMIT
     assert res.min_achievable_contour_error_mm <= 0.02 - res.margin_mm
     assert "reachable by slowing the whole segment" in res.message
@@ -597,9 +595,8 @@ def test_programmed_feed_caps_each_segment_at_its_f_word(model):
     without runs at the machine's limits; off (the default) the F word is ignored."""
     line = line_nurbs((100.0, 100.0), (160.0, 130.0))
     program = Program((Segment(line, feed_mm_min=600.0), Segment(line)))
-    capped = optimize_program(program, 0.05, LIMITS, model, programmed_feed=True,
-                              use_nlp=False)
-    free = optimize_program(program, 0.05, LIMITS, model, use_nlp=False)
+    capped = optimize_program(program, 0.05, LIMITS, model, programmed_feed=True)
+    free = optimize_program(program, 0.05, LIMITS, model)
     first, second = capped.segments
     assert first.limits.feed_max_mm_s == 10.0 and second.limits.feed_max_mm_s is None
     assert first.profile.timed.feed_mm_s.max() <= 10.0 * (1 + 1e-9)
@@ -614,7 +611,7 @@ def test_a_feed_limit_below_the_cap_floor_is_held(model):
     limit below it: at 0.02 mm/s g5_nurbs-xy ended solver_failed ("exceeds a limit 1x")."""
     line = line_nurbs((100.0, 100.0), (100.5, 100.2))
     limits = MachineLimits(feed_max_mm_s=0.05)
-    res = optimize_segment(line, 0.05, limits, model, margin_mm=0.001, use_nlp=False)
+    res = optimize_segment(line, 0.05, limits, model, margin_mm=0.001)
     assert res.status is ResultStatus.OK, res.message
     assert res.profile.timed.feed_mm_s.max() <= 0.05 * (1 + 1e-9)
     assert res.cycle_time_s >= line.length / 0.05
@@ -628,7 +625,7 @@ def test_a_retimed_piece_that_carries_error_across_a_corner_goes_back():
     from optimizer.formats import load_toolpath
 
     curve = load_toolpath(str(LINUXCNC_FILES / "g6_curva_farfalla_v1.ngc")).segments[0].curve
-    res = optimize_segment(curve, 0.02, LIMITS, glitch_model(), use_nlp=False)
+    res = optimize_segment(curve, 0.02, LIMITS, glitch_model())
     assert res.status is ResultStatus.OK, res.message
     assert res.stages["unretimed_pieces"] == [2]
     assert res.predicted.max_contour_error_mm <= 0.02 - res.margin_mm
