@@ -71,6 +71,7 @@ from optimizer.errors import ToolpathError
 from optimizer.nurbs import Nurbs
 from optimizer.profile import TimedProfile
 from optimizer.program import Program, RapidMove, Segment
+from optimizer.reports import PathTried
 from optimizer.result import PlannedPath, ResultStatus, SegmentResult
 
 __all__ = [
@@ -755,9 +756,8 @@ def plan_joined(joined: JoinedProgram, index: int, tolerance_mm: float,
                                        n_control_points=curve2.n_control_points)
             best = dataclasses.replace(other, tolerance_mm=float(tolerance_mm),
                                        path=planned_path(curve2, fit2))
-    stages = dict(best.stages, paths_tried=[
-        {"path_tolerance_mm": d, "minimax": m, "cycle_time_s": t, "status": s}
-        for d, m, t, s in tried])
+    stages = dataclasses.replace(best.stages, paths_tried=tuple(
+        PathTried(d, m, t, s) for d, m, t, s in tried))
     # the run's whole work: its fits and every plan tried
     return dataclasses.replace(best, stages=stages,
                                solve_time_s=fit.fit_time_s + time.perf_counter() - t0)

@@ -40,6 +40,7 @@ from optimizer.contour import PredictedErrors
 from optimizer.errors import ProfileError
 from optimizer.limits import MachineLimits
 from optimizer.profile import TimedProfile, axis_setpoints
+from optimizer.reports import SegmentReport
 
 __all__ = [
     "BaselineTimes",
@@ -263,8 +264,9 @@ class SegmentResult:
     min_achievable_contour_error_mm : float or None
         For ``INFEASIBLE``: the smallest max |contour error| the model predicts
         for any profile tried (the slowest screened one included).
-    stages : dict
-        Solver statistics (iterations of the first pass, NLP status, ...).
+    stages : optimizer.reports.SegmentReport
+        What planned the segment and the work done (first-pass iterations, retimes,
+        the planner of each piece, ...); JSON: :meth:`SegmentReport.to_dict`.
     path : PlannedPath or None
         The planned path when it is not the program's segment ``index`` (a joined
         cutting run); the profile then runs along ``path.curve``, and the budget is
@@ -284,7 +286,7 @@ class SegmentResult:
     source_line: int | None = None
     message: str = ""
     min_achievable_contour_error_mm: float | None = None
-    stages: dict[str, Any] = field(default_factory=dict)
+    stages: SegmentReport = field(default_factory=SegmentReport)
     path: PlannedPath | None = None
 
     @property
@@ -314,7 +316,7 @@ class SegmentResult:
             "predicted": self.predicted.to_dict(),
             "profile": self.profile.to_dict(),
             "limits": self.limits.to_dict(),
-            "stages": self.stages,
+            "stages": self.stages.to_dict(),
             "path_deviation_mm": self.path_deviation_mm,
             "dynamic_error_mm": self.dynamic_error_mm,
             "path": None if self.path is None else self.path.to_dict(),
@@ -337,7 +339,7 @@ class SegmentResult:
             source_line=data.get("source_line"),
             message=str(data.get("message", "")),
             min_achievable_contour_error_mm=None if mace is None else float(mace),
-            stages=dict(data.get("stages", {})),
+            stages=SegmentReport.from_dict(data.get("stages") or {}),
             path=None if data.get("path") is None else PlannedPath.from_dict(data["path"]),
         )
 

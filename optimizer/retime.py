@@ -15,15 +15,15 @@ with a model, of the slack of the predicted contour error (taken as
 proportional to the feed); the warped ``s(t)`` is resampled at the command
 period by a cubic spline through the samples. A varying ``r`` adds terms in
 ``dr/dt`` and ``d2r/dt2`` (the jerk gets ``v r^2 d2r/dt2``), so the envelope
-is smoothed over :data:`WARP_SPAN_S` on each side, and the whole profile is
+is smoothed over ``PlannerSettings.warp_span_s`` on each side, and the whole profile is
 checked again: where it breaks a limit or the tolerance the warp is cut back
-around that place (:data:`WARP_CUT`) and tried again. Only a profile that passed
+around that place (``warp_cut``) and tried again. Only a profile that passed
 every check is returned.
 
 The sampled jerk of the first pass's profiles depends on where the samples fall
 (the moving average turns each acceleration step of its feed table into a
 one-sample spike): shifting a profile by a fraction of a sample changed its
-sampled jerk by up to 2.6 % of the limit. Places within :data:`WARP_TIGHT` of a
+sampled jerk by a few percent of the limit. Places within ``warp_tight`` of a
 limit (or of the target) are therefore left unwarped, and each stretch between
 them saves a whole number of samples (:func:`_whole_samples`): there the warped
 profile is the input's samples, shifted.
@@ -42,33 +42,11 @@ from scipy.ndimage import maximum_filter1d, minimum_filter1d
 from optimizer.contour import ErrorModel
 from optimizer.evaluation import check_profile
 from optimizer.limits import MachineLimits
+from optimizer.path import Path
 from optimizer.profile import TimedProfile
+from optimizer.settings import DEFAULT_SETTINGS, PlannerSettings
 
 __all__ = ["Retimed", "speed_up", "warped"]
-
-#: Half-width of the envelope of the room and of its smoothing, s (60 samples at 250 us):
-#: wide enough that the warp's own derivatives stay small against the limits.
-WARP_SPAN_S = 0.015
-#: Share of the room the first try takes (1.0 broke more and ended slower).
-WARP_SHARE = 0.9
-#: Fraction of the warp taken back around a place that broke a limit or the tolerance.
-WARP_CUT = 0.5
-#: Tries per round (a round ends with the first that passes), and rounds (each starts
-#: from the last round's profile and its room).
-WARP_TRIES = 8
-WARP_ROUNDS = 4
-#: Samples within this fraction of a limit (or of the contour target) are not warped.
-WARP_TIGHT = 0.97
-#: Rounds stop when one shortens the profile by less than this fraction.
-WARP_MIN_GAIN = 2e-3
-#: How long after the feed changes the contour error still answers to it, s.
-ERROR_MEMORY_S = 0.03
-#: Largest speed-up considered per round (the room is infinite at rest).
-ROOM_MAX = 4.0
-#: Where a try breaks the tolerance, the warp is cut back over this many times
-#: ERROR_MEMORY_S before the place too.
-CUT_MEMORY = 4
-
 
 @dataclass(frozen=True)
 class Retimed:
@@ -161,34 +139,42 @@ def warped(profile: TimedProfile, speed_up_by: np.ndarray) -> TimedProfile:
     return TimedProfile(T, out)
 
 
-def _room(check: Any, target_mm: float | None, memory: int) -> tuple[np.ndarray, np.ndarray]:
-    """The speed-up each sample leaves, and where the profile is within WARP_TIGHT of a bound."""
-    q = np.minimum(np.nan_to_num(check.room, nan=1.0, posinf=ROOM_MAX), ROOM_MAX)
-    tight = check.ratio >= WARP_TIGHT
+def _room(check: Any, target_mm: float | None, memory: int,
+          settings: PlannerSettings) -> tuple[np.ndarray, np.ndarray]:
+    """The speed-up each sample leaves (at most ``room_max``), and where the profile is
+    within ``warp_tight`` of a bound."""
+    room_max = settings.room_max
+    q = np.minimum(np.nan_to_num(check.room, nan=1.0, posinf=room_max), room_max)
+    tight = check.ratio >= settings.warp_tight
     if target_mm is not None:
-        # the error at k answers to the feed up to ERROR_MEMORY_S before it
+        # the error at k answers to the feed up to error_memory_s before it
         e = maximum_filter1d(np.abs(check.contour_mm), size=memory + 1, origin=-(memory // 2))
         e = maximum_filter1d(e, size=2 * memory + 1, mode="nearest")
         q = np.minimum(q, target_mm / np.maximum(e, 1e-12))
-        tight = tight | (e >= WARP_TIGHT * target_mm)
+        tight = tight | (e >= settings.warp_tight * target_mm)
     return q, maximum_filter1d(tight.astype(np.int8), size=9) > 0
 
 
-def _one_round(curve: Any, profile: TimedProfile, limits: MachineLimits,
+def _one_round(curve: Path, profile: TimedProfile, limits: MachineLimits,
                model: ErrorModel | None, target_mm: float | None,
-               deadline: float | None) -> tuple[TimedProfile | None, int, int]:
+               deadline: float | None,
+               settings: PlannerSettings) -> tuple[TimedProfile | None, int, int]:
+    """One round of warps of ``profile``: up to ``warp_tries`` tries, each checked, the
+    warp cut back around what broke; the first that passes (``None``: none), and the
+    checks and samples checked."""
     T = profile.sample_period_s
-    half = max(1, int(round(WARP_SPAN_S / T)))
-    memory = max(1, int(round(ERROR_MEMORY_S / T)))
+    half = max(1, int(round(settings.warp_span_s / T)))
+    memory = max(1, int(round(settings.error_memory_s / T)))
     check = check_profile(curve, profile, limits, model, room=True)
     checks, samples = 1, profile.s_mm.size
-    q, tight = _room(check, target_mm, memory)
+    q, tight = _room(check, target_mm, memory, settings)
     # no warp where tight, rising smoothly away from it
     taper = _smooth(minimum_filter1d((~tight).astype(float), size=2 * half + 1), half)
     taper[tight] = 0.0
     excess = np.maximum(_lower_envelope(q, half) - 1.0, 0.0) * taper
-    share = np.full(q.size, WARP_SHARE)
-    for _ in range(WARP_TRIES):
+    share = np.full(q.size, settings.warp_share)
+    cut_memory = settings.cut_memory
+    for _ in range(settings.warp_tries):
         if deadline is not None and time.perf_counter() > deadline:
             break
         r = 1.0 + excess * share
@@ -208,7 +194,7 @@ def _one_round(curve: Any, profile: TimedProfile, limits: MachineLimits,
         if not (bad.any() or bad_error.any()):
             return trial, checks, samples
         # back to the input's samples (by arc length), cut the warp around them (and,
-        # for an error, over the feed it answers to: up to CUT_MEMORY before)
+        # for an error, over the feed it answers to: up to cut_memory before)
         n = profile.s_mm.size
         mask = np.zeros(n)
         mask[np.clip(np.searchsorted(profile.s_mm, trial.s_mm[bad | bad_error]), 0, n - 1)] = 1.0
@@ -217,29 +203,31 @@ def _one_round(curve: Any, profile: TimedProfile, limits: MachineLimits,
             k = np.clip(np.searchsorted(profile.s_mm, trial.s_mm[bad_error]), 0, n - 1)
             back = np.zeros(n)
             back[k] = 1.0
-            bump = np.maximum(bump, maximum_filter1d(back, size=CUT_MEMORY * memory + 1,
-                                                     origin=-((CUT_MEMORY * memory) // 2)))
+            bump = np.maximum(bump, maximum_filter1d(back, size=cut_memory * memory + 1,
+                                                     origin=-((cut_memory * memory) // 2)))
         for _ in range(3):
             bump = _box(bump, 2 * half)
-        share = share * (1.0 - WARP_CUT * np.clip(bump / bump.max(), 0.0, 1.0))
+        share = share * (1.0 - settings.warp_cut * np.clip(bump / bump.max(), 0.0, 1.0))
     return None, checks, samples
 
 
 def speed_up(
-    curve: Any,
+    curve: Path,
     profile: TimedProfile,
     limits: MachineLimits,
     *,
     model: ErrorModel | None = None,
     target_mm: float | None = None,
     deadline: float | None = None,
+    settings: PlannerSettings = DEFAULT_SETTINGS,
 ) -> Retimed:
-    """The shortest profile of up to :data:`WARP_ROUNDS` warps of ``profile`` that keeps
+    """The shortest profile of up to ``settings.warp_rounds`` warps of ``profile`` that keeps
     every axis limit (and, with ``model`` and ``target_mm``, the predicted |contour
     error| within ``target_mm``); ``profile`` itself if none does.
 
     ``profile`` should pass those checks itself (the warp only speeds up where they
-    leave room). ``deadline`` (a ``time.perf_counter()`` value) ends the rounds.
+    leave room). ``deadline`` (a ``time.perf_counter()`` value) ends the rounds; they
+    also end when one shortens the profile by less than ``settings.warp_min_gain``.
     """
     if target_mm is None:
         model = None
@@ -247,10 +235,11 @@ def speed_up(
         target_mm = None
     best = profile
     checks = samples = rounds = 0
-    for _ in range(WARP_ROUNDS):
+    for _ in range(settings.warp_rounds):
         if best.s_mm.size < 4 or (deadline is not None and time.perf_counter() > deadline):
             break
-        trial, n_checks, n_samples = _one_round(curve, best, limits, model, target_mm, deadline)
+        trial, n_checks, n_samples = _one_round(curve, best, limits, model, target_mm, deadline,
+                                                settings)
         checks += n_checks
         samples += n_samples
         if trial is None or trial.duration_s >= best.duration_s:
@@ -258,6 +247,6 @@ def speed_up(
         gain = 1.0 - trial.duration_s / best.duration_s
         best = trial
         rounds += 1
-        if gain < WARP_MIN_GAIN:
+        if gain < settings.warp_min_gain:
             break
     return Retimed(best, checks, samples, rounds, profile)

@@ -88,7 +88,7 @@ def test_runs_split_at_retracts_and_a_turn_sharper_than_the_corner_angle_is_a_st
                                 for k in (5, 10)], atol=1e-9)
     assert joined.fits[1].corners_mm == ()
     # the planner stops at them: they are C0 knots of the planned curve
-    from optimizer.pipeline import corner_arc_lengths
+    from optimizer.corners import corner_arc_lengths
 
     assert corner_arc_lengths(joined.program.segments[0].curve).size == 2
     assert len(joined.program.rapids) == len(program.rapids)

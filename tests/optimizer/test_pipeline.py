@@ -25,7 +25,6 @@ from optimizer.evaluation import check_profile
 from optimizer.examples import arc_nurbs, line_nurbs, random_nurbs
 from optimizer.limits import MachineLimits
 from optimizer.pipeline import (
-    PROBE_ITERATIONS,
     first_pass,
     jerk_limited_profile,
     optimize_program,
@@ -38,6 +37,9 @@ from optimizer.pipeline import (
 from optimizer.profile import axis_setpoints
 from optimizer.program import Program, Segment
 from optimizer.result import ProgramResult, ResultStatus
+from optimizer.settings import DEFAULT_SETTINGS, PlannerSettings
+
+PROBE_ITERATIONS = DEFAULT_SETTINGS.probe_iterations
 
 LINUXCNC_FILES = Path(__file__).resolve().parents[1] / "data" / "linuxcnc"
 
@@ -292,8 +294,8 @@ def test_cli_optimize_writes_result_and_export(model, tmp_path):
 
 def test_interior_corner_is_a_stop_and_limits_hold(model):
     """g5_trident-xy.ngc has a cusp inside its NURBS: planned as two pieces with a stop."""
+    from optimizer.corners import corner_arc_lengths
     from optimizer.formats import load_toolpath
-    from optimizer.pipeline import corner_arc_lengths
 
     curve = load_toolpath(str(LINUXCNC_FILES / "g5_trident-xy.ngc")).segments[0].curve
     corners = corner_arc_lengths(curve)
@@ -320,10 +322,10 @@ def test_a_feature_finer_than_the_grid_is_reported_not_hidden(model, monkeypatch
     resolve. Planned as a corner it is fine (next test); taken as part of the end (as corners
     within 0.05 mm of the ends once were) no feed passes it within the limits, and the
     result says so instead of hiding it."""
-    import optimizer.pipeline as pipeline
+    import optimizer.corners as corners
     from optimizer.formats import load_toolpath
 
-    monkeypatch.setattr(pipeline, "CORNER_END_MM", 0.05)
+    monkeypatch.setattr(corners, "CORNER_END_MM", 0.05)
     curve = load_toolpath(
         str(LINUXCNC_FILES / "g5_curva_delfino_v1_g5.ngc")).segments[0].curve
     res = optimize_segment(curve, 0.05, LIMITS, model, margin_mm=0.001)
@@ -396,23 +398,20 @@ def test_sloped_cap_is_the_largest_cap_below_with_the_slope():
 
 
 @pytest.mark.parametrize("seed", [1, 4])
-def test_limit_only_pass_refines_towards_the_limits(seed, monkeypatch):
+def test_limit_only_pass_refines_towards_the_limits(seed):
     """The jerk-limited profile: its refinement raises the cap where every limit has slack
     (seed 4, width 1.0: 2.849 -> 2.220 s), and the sloped cap and the refinement together
     beat the pass with a plain cap and no refinement at every width."""
-    import optimizer.pipeline as pipeline
-
     c = random_nurbs(8, seed=seed, area_mm=(100.0, 1100.0))
     base = kinematic_baseline(c, LIMITS)
-    for fraction in pipeline.JERK_WINDOW_FRACTIONS:
+    for fraction in DEFAULT_SETTINGS.jerk_window_fractions:
         refined = first_pass(c, LIMITS, base, window_fraction=fraction)
         plain = first_pass(c, LIMITS, base, window_fraction=fraction, refine_iterations=0)
         assert refined.profile is not None and plain.profile is not None
         assert refined.profile.duration_s < plain.profile.duration_s
         assert_within_limits(c, refined.profile, LIMITS)
-        with monkeypatch.context() as m:
-            m.setattr(pipeline, "CAP_SLOPE_FRACTION", 0.0)
-            before = first_pass(c, LIMITS, base, window_fraction=fraction, refine_iterations=0)
+        before = first_pass(c, LIMITS, base, window_fraction=fraction, refine_iterations=0,
+                            settings=PlannerSettings(cap_slope_fraction=0.0))
         assert before.profile is not None
         assert refined.profile.duration_s < before.profile.duration_s
 
@@ -449,8 +448,9 @@ def test_a_near_cusp_passes_under_a_low_override():
 def test_a_knot_corner_is_kept_exact_when_the_turn_samples_see_it_early():
     """Speed still rising into a corner at a triple knot: the least-speed search over the
     turn samples lands 0.1 mm early; the knot's own arc length must win (found in review)."""
+    from optimizer.corners import corner_arc_lengths
     from optimizer.nurbs import Nurbs
-    from optimizer.pipeline import corner_arc_lengths, jerk_limited_segment
+    from optimizer.pipeline import jerk_limited_segment
 
     c = Nurbs([[0, 0], [1, 0], [1.1, 0], [5, 0], [5, 10], [5, 11], [5, 12]], 3, None,
               [0, 0, 0, 0, 1, 1, 1, 2, 2, 2, 2])
@@ -467,7 +467,7 @@ def test_a_segment_no_local_slow_down_holds_gets_a_uniform_override():
     fallback bisects the factor). It used to end ``infeasible`` with a message saying the model
     predicts at best 1.5 um, below the target."""
     from optimizer.formats import load_toolpath
-    from optimizer.pipeline import PROBE_FACTORS
+    PROBE_FACTORS = DEFAULT_SETTINGS.probe_factors  # noqa: N806
 
     curve = load_toolpath(str(LINUXCNC_FILES / "g6_homer_v1.ngc")).segments[8].curve
     model = glitch_model()
@@ -487,8 +487,8 @@ def test_a_cusp_just_before_the_end_is_a_corner(model):
     its end. That cusp used to be dropped as "at the end" (corners within 0.05 mm were), so
     no feed >= the 1 mm/s floor passed it within the limits: solver_failed. Now it is a stop
     and the 0.021 mm after it a piece of its own."""
+    from optimizer.corners import CORNER_END_MM, corner_arc_lengths
     from optimizer.formats import load_toolpath
-    from optimizer.pipeline import CORNER_END_MM, corner_arc_lengths
 
     curve = load_toolpath(str(LINUXCNC_FILES / "g5_curva_delfino_v1_g5.ngc")).segments[0].curve
     corners = corner_arc_lengths(curve)
@@ -512,7 +512,7 @@ def test_a_pass_that_creeps_to_its_hold_is_run_again_with_harder_cuts(monkeypatc
     the retime."""
     import optimizer.pipeline as pipeline
     from optimizer.formats import load_toolpath
-    from optimizer.pipeline import CREEP_ITERATIONS
+    CREEP_ITERATIONS = DEFAULT_SETTINGS.creep_iterations  # noqa: N806
     from optimizer.retime import Retimed
 
     def unchanged(curve, profile, limits, **kwargs):
@@ -538,8 +538,8 @@ def test_corners_next_to_each_other_or_to_an_end_are_all_stops(model, points, co
     """Corners close to an end or to each other are stops too: dropping those within 0.05 mm
     of an end and merging those within 0.5 mm of each other made each of these end
     solver_failed or crawl at the feed floor."""
+    from optimizer.corners import corner_arc_lengths
     from optimizer.examples import polyline_nurbs
-    from optimizer.pipeline import corner_arc_lengths
 
     curve = polyline_nurbs(points)
     assert corner_arc_lengths(curve) == pytest.approx(corners, abs=1e-9)

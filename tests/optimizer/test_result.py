@@ -11,6 +11,7 @@ from optimizer.contour import PredictedErrors
 from optimizer.examples import circle
 from optimizer.limits import MachineLimits
 from optimizer.profile import load_profile, profile_from_feed_table
+from optimizer.reports import PieceReport, SegmentReport
 from optimizer.result import (
     BaselineTimes,
     ProgramResult,
@@ -32,7 +33,7 @@ def _segment(index: int, status: ResultStatus, feed: float) -> SegmentResult:
         tolerance_mm=0.05, margin_mm=0.004, baseline=BaselineTimes(0.1, None if index else 0.2),
         predicted=pred, profile=ResultProfile.from_profile(c, prof), limits=MachineLimits(),
         source_line=3 + index, message="m", min_achievable_contour_error_mm=None,
-        stages={"first_pass_iterations": 2},
+        stages=SegmentReport(piece=PieceReport(first_pass_iterations=2)),
     )
 
 

@@ -230,12 +230,13 @@ def test_plot_optimization_of_a_solver_failed_segment(tmp_path, monkeypatch):
     0.05 mm of an end once were): solver_failed, and its baselines cannot be planned
     either; the figure is still drawn (without them, the limit panel tall enough for the
     violation)."""
+    import optimizer.corners as corners
     import optimizer.pipeline as pipeline
     from optimizer.formats import load_toolpath
     from optimizer.limits import MachineLimits
     from service.plots import plot_optimization
 
-    monkeypatch.setattr(pipeline, "CORNER_END_MM", 0.05)
+    monkeypatch.setattr(corners, "CORNER_END_MM", 0.05)
     program = load_toolpath(TOOLPATHS / "g5_curva_delfino_v1_g5.ngc")
     result = pipeline.optimize_program(program, 0.05, MachineLimits())
     assert result.status.value == "solver_failed"
