@@ -290,7 +290,7 @@ def actual_errors(
             f"x_mm/y_mm have {actual.shape[0]} samples, the profile has {sp.position_mm.shape[0]}"
         )
     e = sp.position_mm - actual
-    # The reference's own branch: where the path crosses itself (the butterfly) a
+    # The reference's own branch: where the path crosses itself a
     # point 0.3 mm off one branch can be nearer the other, and the distance to the
     # whole curve would hide its error there. The foot of a point that lags by |e|
     # lies within about |e| of arc length of the reference.

@@ -11,19 +11,12 @@ curve twice, the second time up to the third derivative), and compiled loops
 take the finite differences with the limit ratios, and the contour estimate
 (about 310 against 740 ns per sample).
 
-Rechecking only the changed parts of a profile does not
-pay. The feed-cap changes of a first-pass iteration are spread over half the
-path or more, and every change delays the rest of the profile by a fraction
-of a sample; the sampled jerk depends on where the samples fall (the moving
-average turns each acceleration step of the feed table into a one-sample
-spike), so values carried over from the last profile were off by up to 2.6 %
-of the limit at the worst sample on the butterfly (limits must then be checked
-everywhere anyway), and the predicted errors carried over need a fresh check of
-the profile returned. Carrying errors over between changed stretches gave the
-same solve time (6.05 s against 5.87 s, butterfly 0.02 mm); rechecking 0.05 s
-windows only when their feed changed (50..70 % of them per iteration) saved
-about 10 % and lengthened the refinement. Halving the cost of every check did
-more.
+Every check covers the whole profile: the feed-cap changes of a first-pass
+iteration are spread over half the path or more, and every change delays the rest
+of the profile by a fraction of a sample; the sampled jerk depends on where the
+samples fall (the moving average turns each acceleration step of the feed table
+into a one-sample spike), so values carried over from the last profile would be off
+by a few percent of the limit, and the limits must be checked everywhere anyway.
 """
 
 from __future__ import annotations
@@ -34,6 +27,7 @@ from typing import Any
 import numba
 import numpy as np
 
+from optimizer.constraints import ContourBound
 from optimizer.contour import (
     ErrorModel,
     PredictedErrors,
@@ -171,6 +165,10 @@ class Check:
         if self.contour_mm is None or not self.contour_mm.size:
             return 0.0
         return float(np.abs(self.contour_mm).max())
+
+    def holds(self, bound: ContourBound, limit_rtol: float) -> bool:
+        """Within every axis limit (to ``limit_rtol``) and the contour ``bound``."""
+        return self.worst <= 1.0 + limit_rtol and bound.holds(self.max_contour_error_mm)
 
     def predicted(self) -> PredictedErrors:
         """The predicted errors as :func:`optimizer.contour.predict_errors` returns them."""

@@ -13,7 +13,7 @@ For each cutting segment, rest to rest:
    finite differences, and the fast NARX free run predicts the contour error.
    Where a limit is exceeded, or the predicted ``|contour| > tolerance -
    margin``, the feed cap is lowered locally (over the arc-length window the
-   error builds up in, around one place every ``FLAG_SPACING_MM`` of each
+   error builds up in, around one place every ``flag_spacing_mm`` of each
    flagged run) and the pass repeats. Contour error is not monotonic
    in speed (friction glitches at axis reversals), so the pass never assumes
    that slower is safer: it only accepts a profile the model has checked, and
@@ -23,9 +23,9 @@ For each cutting segment, rest to rest:
    window of influence has slack, puts it back (and leaves it) wherever a raise
    broke a limit or the tolerance, repairs below the cap that held where that
    changes nothing, and keeps the fastest profile that holds
-   (``REFINE_ITERATIONS``): lowering alone overshoots by its step, and the
+   (``refine_iterations``): lowering alone overshoots by its step, and the
    refinement takes that back. Each try is timed under :func:`sloped_cap` of the cap, so that
-   a lowered stretch is braked into and left at half the axis acceleration.
+   a lowered stretch is braked into and left at a fraction of the axis acceleration.
 3. **Retime** (:func:`optimizer.retime.speed_up`): the moving average has one
    width for the whole path, set by the largest acceleration swing, so every
    smaller transition (the ramps from and to rest above all) is slower than
@@ -53,22 +53,25 @@ Details:
   per sample): linear in the number of samples.
 - A tolerance below what the model predicts even for slow motion (a uniform
   feed override of the jerk-limited profile, :func:`slow_motion_probe`, asked
-  by a pass that has not held after ``PROBE_ITERATIONS`` tries and has not come
-  within ``PROBE_HOPELESS`` times the target either) ends the pass early (the
+  by a pass that has not held after ``probe_iterations`` tries and has not come
+  within ``probe_hopeless`` times the target either) ends the pass early (the
   other filter widths' passes take its verdict), ``infeasible`` with the
   smallest predicted error seen (``min_achievable_contour_error_mm``).
 - A segment where every pass stalls (lowering the cap around a predicted
   glitch does not remove it) but the jerk-limited profile slowed as a whole
   holds gets that uniform feed override, bisected on the model
   (:func:`_slowed_that_holds`, ``stages["uniform_override"]``), status ``ok``.
-- The margin is :func:`model_margin_mm`: ``MARGIN_SIGMAS`` RMS validation
-  errors from the model card; the result reports it.
+- The margin is :func:`models.margin.model_margin_mm` (the card's calibrated margin,
+  or ``MARGIN_SIGMAS`` RMS validation errors); the result reports it.
 - Interior corners (tangent discontinuities, :func:`corner_arc_lengths`)
   cannot be passed at a non-zero feed under finite jerk: the segment is
   planned as rest-to-rest pieces joined by a short dwell.
 - A path feature finer than the planning grid that no feed >= 1 mm/s can pass
   within the limits ends ``solver_failed`` with the place in the message; the
   profile is never silently out of limits.
+- Every tuning constant is a field of :class:`optimizer.settings.PlannerSettings`
+  (``settings=``, default :data:`optimizer.settings.DEFAULT_SETTINGS`); the report of
+  each segment is an :class:`optimizer.reports.SegmentReport` (``SegmentResult.stages``).
 """
 
 from __future__ import annotations
@@ -93,6 +96,7 @@ from optimizer.baseline import (
     fast_time_optimal,
     kinematic_baseline,
 )
+from optimizer.constraints import ContourBound
 from optimizer.contour import ErrorModel, PredictedErrors, predict_errors
 from optimizer.corners import corner_arc_lengths
 from optimizer.errors import ProfileError
@@ -203,10 +207,10 @@ def check_limits(curve: Path, profile: TimedProfile, limits: MachineLimits,
                       rtol=settings.limit_rtol)
 
 
-def _holds(check: Check, target_mm: float,
+def _holds(check: Check, bound: ContourBound,
            settings: PlannerSettings = DEFAULT_SETTINGS) -> bool:
-    """Within every axis limit and the predicted contour target."""
-    return check.worst <= 1.0 + settings.limit_rtol and check.max_contour_error_mm <= target_mm
+    """Within every axis limit and the contour bound."""
+    return check.holds(bound, settings.limit_rtol)
 
 
 
@@ -935,7 +939,7 @@ class _Work:
 
 
 def _slowed_that_holds(
-    curve: Path, profile: TimedProfile, limits: MachineLimits, model: Any, target_mm: float,
+    curve: Path, profile: TimedProfile, limits: MachineLimits, model: Any, bound: ContourBound,
     work: _Work, *, known: dict[str, float] | None = None,
     deadline: float | None = None, settings: PlannerSettings = DEFAULT_SETTINGS,
 ) -> tuple[float, TimedProfile] | None:
@@ -955,13 +959,14 @@ def _slowed_that_holds(
     the target are not tried again; each check adds its samples to ``work``.
     """
     known = {} if known is None else known
+    target_mm = bound.target_mm
 
     def holds(f: float) -> TimedProfile | None:
         if known.get(f"{f:g}", 0.0) > target_mm:
             return None
         slowed = time_scaled(profile, f)
         work.samples += slowed.s_mm.size
-        return slowed if _holds(check_profile(curve, slowed, limits, model), target_mm,
+        return slowed if _holds(check_profile(curve, slowed, limits, model), bound,
                                 settings) else None
 
     fails = 1.0
@@ -993,20 +998,19 @@ def _retime_report(retimed: Retimed) -> RetimeReport:
 
 
 def _optimize_span(
-    curve: Path, tolerance_mm: float, limits: MachineLimits, model: Any, margin: float,
+    curve: Path, bound: ContourBound, limits: MachineLimits, model: Any,
     deadline: float | None, planner: str = PLANNER_DEFAULT,
     solver: str = "ipopt", settings: PlannerSettings = DEFAULT_SETTINGS,
 ) -> _SpanOutcome:
     """One rest-to-rest piece: the heuristic (:func:`_heuristic_span`), then with
     planner ``"nlp"`` the OCP from its profile (:func:`_ocp_span`)."""
-    out = _heuristic_span(curve, tolerance_mm, limits, model, margin, deadline, settings)
+    out = _heuristic_span(curve, bound, limits, model, deadline, settings)
     if planner != "nlp":
         return _with_planner(out, PlannerReport(PlannerCode.ASKED_FOR, "asked for"))
     if out.status is not ResultStatus.OK:
         return _with_planner(out, PlannerReport(
             PlannerCode.NO_WARM_START, f"no warm start: the heuristic ended {out.status}"))
-    return _ocp_span(curve, tolerance_mm - margin, limits, model, out, deadline, solver,
-                     settings)
+    return _ocp_span(curve, bound, limits, model, out, deadline, solver, settings)
 
 
 def _with_planner(out: _SpanOutcome, report: PlannerReport, **changes: Any) -> _SpanOutcome:
@@ -1015,7 +1019,7 @@ def _with_planner(out: _SpanOutcome, report: PlannerReport, **changes: Any) -> _
                                **changes)
 
 
-def _ocp_span(curve: Path, target: float, limits: MachineLimits, model: Any,
+def _ocp_span(curve: Path, bound: ContourBound, limits: MachineLimits, model: Any,
               out: _SpanOutcome, deadline: float | None, solver: str,
               settings: PlannerSettings = DEFAULT_SETTINGS) -> _SpanOutcome:
     """The heuristic's outcome, or the OCP's profile where it is shorter and holds.
@@ -1033,7 +1037,7 @@ def _ocp_span(curve: Path, target: float, limits: MachineLimits, model: Any,
             PlannerCode.NO_CASADI_EXPORT,
             "the NLP needs NARX networks with a CasADi export (model.x/y have no module_)",
             heuristic_cycle_time_s=heuristic_s))
-    res = plan_ocp(curve, limits, model, target, out.profile,
+    res = plan_ocp(curve, limits, model, bound.target_mm, out.profile,
                    options=OcpOptions(solver=solver), deadline=deadline)
     ran = PlannerReport(PlannerCode.NLP, None, heuristic_s, solver=res.solver,
                         iterations=res.iterations, converged=res.converged,
@@ -1048,7 +1052,7 @@ def _ocp_span(curve: Path, target: float, limits: MachineLimits, model: Any,
     out = dataclasses.replace(out, report=dataclasses.replace(
         out.report, samples_checked=(out.report.samples_checked or 0) + res.profile.s_mm.size))
     ran = dataclasses.replace(ran, nlp_cycle_time_s=res.profile.duration_s)
-    if not _holds(check, target, settings):
+    if not _holds(check, bound, settings):
         return _with_planner(out, dataclasses.replace(ran, code=PlannerCode.CHECK_FAILED, reason=(
             f"the NLP's profile fails the check (limit ratio {check.worst:.4f}, "
             f"predicted {check.max_contour_error_mm:.4g} mm)")))
@@ -1059,16 +1063,16 @@ def _ocp_span(curve: Path, target: float, limits: MachineLimits, model: Any,
 
 
 def _heuristic_span(
-    curve: Path, tolerance_mm: float, limits: MachineLimits, model: Any, margin: float,
+    curve: Path, bound: ContourBound, limits: MachineLimits, model: Any,
     deadline: float | None, settings: PlannerSettings = DEFAULT_SETTINGS,
 ) -> _SpanOutcome:
     """The heuristic planner of one rest-to-rest piece.
 
     The kinematic baseline, the jerk-limited profile (:func:`jerk_limited_profile`),
-    and, unless that already holds ``tolerance_mm - margin`` (or the margin leaves
-    nothing, or the deadline passed), the contour passes (:func:`_contour_span`).
+    and, unless that already holds ``bound`` (or the margin leaves nothing, or the
+    deadline passed), the contour passes (:func:`_contour_span`).
     """
-    target = tolerance_mm - margin
+    target = bound.target_mm
     base = kinematic_baseline(curve, limits)
     rep = PieceReport(toppra_solve_time_s=base.solve_time_s,
                       grid_points=int(base.s_grid_mm.size))
@@ -1105,20 +1109,20 @@ def _heuristic_span(
             jl.samples_checked + jl_profile.s_mm.size
             + sum(scaled_samples(jl_profile, float(f)) for f in probe)))
         return _SpanOutcome(jl_profile, ResultStatus.INFEASIBLE,
-                            f"tolerance {tolerance_mm} mm is not larger than the model margin "
-                            f"{margin:.4g} mm", min_achievable, base.cycle_time_s,
+                            f"tolerance {bound.tolerance_mm} mm is not larger than the model "
+                            f"margin {bound.margin_mm:.4g} mm", min_achievable, base.cycle_time_s,
                             jl_profile.duration_s, rep)
     jl_pred = check_profile(curve, jl_profile, limits, model)
     rep = dataclasses.replace(rep, samples_checked=jl.samples_checked + jl_profile.s_mm.size,
                               jerk_limited_predicted_max_mm=jl_pred.max_contour_error_mm)
-    if _holds(jl_pred, target, settings):
+    if _holds(jl_pred, bound, settings):
         # The jerk-limited optimum already holds the tolerance: nothing is faster.
         return _SpanOutcome(jl_profile, ResultStatus.OK, "", None, base.cycle_time_s,
                             jl_profile.duration_s,
                             dataclasses.replace(rep, contour_constraint="inactive"),
                             None if jl.method != "first_pass" or jl.retimed is None
                             else jl.retimed.original)
-    return _contour_span(curve, limits, model, target, base, jl, jl_pred, rep, deadline,
+    return _contour_span(curve, limits, model, bound, base, jl, jl_pred, rep, deadline,
                          settings)
 
 
@@ -1216,7 +1220,7 @@ def _contour_runs(curve: Path, limits: MachineLimits, model: Any, target: float,
     return runs, creep
 
 
-def _contour_span(curve: Path, limits: MachineLimits, model: Any, target: float,
+def _contour_span(curve: Path, limits: MachineLimits, model: Any, bound: ContourBound,
                   base: KinematicBaseline, jl: JerkLimited, jl_pred: Check, rep: PieceReport,
                   deadline: float | None, settings: PlannerSettings) -> _SpanOutcome:
     """The contour passes of a piece whose jerk-limited profile breaks the target, and
@@ -1224,6 +1228,7 @@ def _contour_span(curve: Path, limits: MachineLimits, model: Any, target: float,
     else a uniform override that holds (:func:`_slowed_that_holds`); else the closest
     profile, ``INFEASIBLE`` or ``TIME_LIMIT``."""
     assert rep.samples_checked is not None
+    target = bound.target_mm
     work = _Work(rep.samples_checked)
     jl_profile = jl.profile
     prober = _Prober(curve, model, target, jl_profile, jl_pred, jl.window_fraction, work,
@@ -1265,7 +1270,7 @@ def _contour_span(curve: Path, limits: MachineLimits, model: Any, target: float,
         starts = [jl_profile, *(s for s, p in prober.probed if s is not jl_profile
                                 and p and min(p.values()) <= target)]
         for start in starts:
-            slowed = _slowed_that_holds(curve, start, limits, model, target, work,
+            slowed = _slowed_that_holds(curve, start, limits, model, bound, work,
                                         known=known.get(id(start)), deadline=deadline,
                                         settings=settings)
             if slowed is None:
@@ -1433,10 +1438,11 @@ def optimize_segment(
     deadline = None if time_limit_s is None else t0 + time_limit_s
     model = load_default_model() if model is None else model
     margin = model_margin_mm(model) if margin_mm is None else float(margin_mm)
-    target = tolerance_mm - margin
+    bound = ContourBound(tolerance_mm, margin)
+    target = bound.target_mm
     corners = corner_arc_lengths(curve)
-    outcomes = [(s0, _optimize_span(span, tolerance_mm, limits, model, margin, deadline,
-                                    planner, solver, settings))
+    outcomes = [(s0, _optimize_span(span, bound, limits, model, deadline, planner, solver,
+                                    settings))
                 for s0, span in _pieces(curve, corners)]
     T = outcomes[0][1].profile.sample_period_s
     dwell = int(round(settings.corner_dwell_s / T))
@@ -1543,7 +1549,8 @@ def optimize_program(
 
         margin = model_margin_mm(model) if margin_mm is None else float(margin_mm)
         joined = chains.join_program(
-            program, tolerance_mm - margin, path_tolerance_mm=path_tolerance_mm,
+            program, ContourBound(tolerance_mm, margin).target_mm,
+            path_tolerance_mm=path_tolerance_mm,
             corner_deg=chains.CORNER_DEG if corner_deg is None else corner_deg)
         program, fits = joined.program, joined.fits
     segments = tuple(program.segments)

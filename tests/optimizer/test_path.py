@@ -14,7 +14,7 @@ from optimizer.examples import arc_nurbs
 from optimizer.path import Path, SubPath
 
 PLANNING = ["pipeline", "retime", "evaluation", "baseline", "contour", "profile", "result",
-            "limits", "corners", "path", "reports", "settings"]
+            "limits", "corners", "path", "reports", "settings", "constraints"]
 MAX_LINES = 120
 
 

@@ -277,7 +277,7 @@ def test_cli_optimize_writes_result_and_export(model, tmp_path):
     src = str(LINUXCNC_FILES / "g5_leto-xy.ngc")
     r = CliRunner().invoke(app, ["optimize", src, "--tolerance", "0.05", "--model",
                                  str(model_dir), "--out", str(out), "--format", "gcode",
-                                 "--export", str(gcode), "--no-nlp"])
+                                 "--export", str(gcode)])
     assert r.exit_code == 0, r.output
     summary = json.loads(r.stdout)
     assert summary["status"] == "ok" and summary["n_segments"] == 1

@@ -106,3 +106,12 @@ def test_settings_are_checked_and_frozen():
         PlannerSettings(probe_factors=())
     with pytest.raises(dataclasses.FrozenInstanceError):
         DEFAULT_SETTINGS.raise_max = 2.0  # type: ignore[misc]
+
+
+def test_the_contour_bound_is_tolerance_minus_margin():
+    from optimizer.constraints import ContourBound
+
+    bound = ContourBound(0.05, 0.004)
+    assert bound.target_mm == 0.05 - 0.004
+    assert bound.holds(0.046) and not bound.holds(0.0461)
+    assert ContourBound(0.003, 0.004).target_mm < 0  # nothing can hold
