@@ -55,7 +55,8 @@ def feed_override(request: dict[str, Any], result: dict[str, Any],
     """
     from optimizer.evaluation import check_profile
     from optimizer.limits import MachineLimits
-    from optimizer.pipeline import LIMIT_RTOL, jerk_limited_segment, time_scaled
+    from optimizer.pipeline import jerk_limited_segment, time_scaled
+    from optimizer.settings import DEFAULT_SETTINGS
     from service import engine
 
     program = engine.load_program(request["toolpath"])
@@ -87,7 +88,8 @@ def feed_override(request: dict[str, Any], result: dict[str, Any],
         for curve, profile, seg_limits, target_mm in plans:
             slowed = profile if factor == 1.0 else time_scaled(profile, factor)
             check = check_profile(curve, slowed, seg_limits, model)
-            if check.worst > 1.0 + LIMIT_RTOL or check.max_contour_error_mm > target_mm:
+            if check.worst > 1.0 + DEFAULT_SETTINGS.limit_rtol \
+                    or check.max_contour_error_mm > target_mm:
                 return None
             worst = max(worst, check.max_contour_error_mm)
         return worst
