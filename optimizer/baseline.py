@@ -42,6 +42,7 @@ from toppra.constraint.linear_constraint import LinearConstraint
 from models.constants import COMMAND_PERIOD_S
 from optimizer.errors import ProfileError
 from optimizer.limits import MachineLimits
+from optimizer.path import Path
 from optimizer.profile import TimedProfile, profile_from_feed_table
 
 __all__ = [
@@ -124,7 +125,7 @@ def baseline_grid(length_mm: float, step_mm: float = DEFAULT_GRID_STEP_MM) -> np
 class _NurbsArcLengthPath(toppra.interpolator.AbstractGeometricPath):  # type: ignore[misc]
     """A NURBS as a toppra path in normalized arc length ``sigma`` in [0, 1]."""
 
-    def __init__(self, curve: Any) -> None:
+    def __init__(self, curve: Path) -> None:
         self._curve = curve
         self._length = float(curve.length)
 
@@ -181,7 +182,7 @@ TOPPRA_TIME_SCALES = (1.0, 0.3, 0.1, 0.03)
 
 
 def kinematic_baseline(
-    curve: Any,
+    curve: Path,
     limits: MachineLimits = MachineLimits(),  # noqa: B008  (frozen, immutable default)
     *,
     s_grid_mm: np.ndarray | None = None,
@@ -193,7 +194,7 @@ def kinematic_baseline(
 
     Parameters
     ----------
-    curve : optimizer.nurbs.Nurbs
+    curve : optimizer.path.Path
         2-D cutting segment.
     limits : MachineLimits
         Axis velocity and acceleration limits (jerk limits are ignored: toppra
@@ -307,7 +308,7 @@ class PathDerivatives:
     d2: np.ndarray  # (M, 2), 1/mm
 
     @classmethod
-    def of(cls, curve: Any, s_grid_mm: np.ndarray) -> PathDerivatives:
+    def of(cls, curve: Path, s_grid_mm: np.ndarray) -> PathDerivatives:
         u = curve.arc_length.u_of_s(np.asarray(s_grid_mm, dtype=float))
         g = curve.geometry(u)
         t = np.asarray(g.tangent, dtype=float)[:, :2]

@@ -63,6 +63,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from optimizer.path import Path
 from optimizer.profile import Setpoints, TimedProfile, axis_setpoints
 
 __all__ = [
@@ -129,12 +130,12 @@ def contour_error_estimate(
     return eps
 
 
-def estimate_along(curve: Any, u: np.ndarray, e_mm: np.ndarray) -> np.ndarray:
+def estimate_along(curve: Path, u: np.ndarray, e_mm: np.ndarray) -> np.ndarray:
     """:func:`contour_error_estimate` with the geometry of ``curve`` at parameters ``u``.
 
     Parameters
     ----------
-    curve : optimizer.nurbs.Nurbs
+    curve : optimizer.path.Path
         2-D reference curve.
     u : ndarray, shape (N,)
         Curve parameters of the reference points.
@@ -225,7 +226,7 @@ def predict_axis_errors(model: ErrorModel, velocity_mm_s: np.ndarray) -> np.ndar
     return np.column_stack([ex, ey])
 
 
-def predict_errors(curve: Any, profile: TimedProfile, model: ErrorModel) -> PredictedErrors:
+def predict_errors(curve: Path, profile: TimedProfile, model: ErrorModel) -> PredictedErrors:
     """Predicted following errors and contour error of ``profile`` on ``curve``.
 
     The axis setpoints of the profile give the velocity demands (backward
@@ -236,7 +237,7 @@ def predict_errors(curve: Any, profile: TimedProfile, model: ErrorModel) -> Pred
 
     Parameters
     ----------
-    curve : optimizer.nurbs.Nurbs
+    curve : optimizer.path.Path
     profile : TimedProfile
         ``s(t)`` along ``curve``.
     model : models.narx.MachineModel
@@ -258,14 +259,14 @@ BRANCH_LAG_S = 0.05
 
 
 def actual_errors(
-    curve: Any, profile: TimedProfile, x_mm: np.ndarray, y_mm: np.ndarray, *,
+    curve: Path, profile: TimedProfile, x_mm: np.ndarray, y_mm: np.ndarray, *,
     setpoints: Setpoints | None = None,
 ) -> ActualErrors:
     """Exact errors of a recorded (or simulated) run of ``profile``.
 
     Parameters
     ----------
-    curve : optimizer.nurbs.Nurbs
+    curve : optimizer.path.Path
     profile : TimedProfile
         The commanded profile (gives the reference points).
     x_mm, y_mm : ndarray, shape (N,)

@@ -22,7 +22,6 @@ by a few percent of the limit, and the limits must be checked everywhere anyway.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
 
 import numba
 import numpy as np
@@ -35,6 +34,7 @@ from optimizer.contour import (
     predict_axis_errors,
 )
 from optimizer.limits import MachineLimits
+from optimizer.path import Path
 from optimizer.profile import TimedProfile
 
 __all__ = ["Check", "check_profile", "limit_ratios"]
@@ -178,7 +178,7 @@ class Check:
 
 
 def check_profile(
-    curve: Any, profile: TimedProfile, limits: MachineLimits | None,
+    curve: Path, profile: TimedProfile, limits: MachineLimits | None,
     model: ErrorModel | None = None, *, room: bool = False,
 ) -> Check:
     """Axis-limit ratios and (with ``model``) predicted errors of every sample of ``profile``.
@@ -189,7 +189,7 @@ def check_profile(
 
     Parameters
     ----------
-    curve : optimizer.nurbs.Nurbs
+    curve : optimizer.path.Path
         A planar curve.
     profile : TimedProfile
         ``s(t)`` within ``[0, curve.length]``.

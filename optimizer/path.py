@@ -103,7 +103,8 @@ class _ShiftedArcLength:
         return np.asarray(self._table.u_of_s(np.asarray(s_mm, dtype=float) + self._s0))
 
     def s_of_u(self, u: ArrayLike) -> np.ndarray:
-        return np.asarray(self._table.s_of_u(u)) - self._s0
+        s: np.ndarray = np.asarray(self._table.s_of_u(u)) - self._s0
+        return s
 
 
 class SubPath:

@@ -235,7 +235,8 @@ def sloped_cap(grid_mm: np.ndarray, cap_mm_s: np.ndarray, accel_mm_s2: float) ->
     # The differences round by ulp(2 a s): off by ~1e-7 of the cap at the default limits
     # (a cap below sqrt(ulp(2 a s)) would round to 0: 0.02 mm/s at 1e6 mm and 1e6 mm/s^2).
     # Left unclipped: the iterations' path is sensitive to perturbations of that size.
-    return np.sqrt(np.fmin(ahead, behind))
+    out: np.ndarray = np.sqrt(np.fmin(ahead, behind))
+    return out
 
 
 def smooth_profile(profile: TimedProfile, window_samples: int) -> TimedProfile:
@@ -754,8 +755,10 @@ def _flags(lc: Check, prof: TimedProfile, model: ErrorModel | None, target_mm: f
                                   settings.contour_repair_min, settings.contour_repair_max),
                           feed[k] * (lag_s + settings.error_memory_s) + 2.0,
                           feed[k] * lag_s + 1.0))
-    cols = [np.concatenate([p[i] for p in parts]) if parts else np.zeros(0) for i in range(5)]
-    return _Flags(limits_ok, contour_ok, *cols, contour_abs_mm=ac, flagged=bool(parts))
+    s_at, feed_at, factor, back, ahead = (
+        np.concatenate([p[i] for p in parts]) if parts else np.zeros(0) for i in range(5))
+    return _Flags(limits_ok, contour_ok, s_at, feed_at, factor, back, ahead,
+                  contour_abs_mm=ac, flagged=bool(parts))
 
 
 def _accept(st: _PassState, prof: TimedProfile, lc: Check, it: int,

@@ -23,6 +23,7 @@ import numpy as np
 from models.constants import COMMAND_PERIOD_S
 from models.errors import not_utf8_message
 from optimizer.errors import ProfileError
+from optimizer.path import Path as CurvePath
 
 __all__ = [
     "ProfileFile",
@@ -395,12 +396,12 @@ class Setpoints:
         }
 
 
-def axis_setpoints(curve: Any, profile: TimedProfile) -> Setpoints:
+def axis_setpoints(curve: CurvePath, profile: TimedProfile) -> Setpoints:
     """Sample the per-axis setpoints of ``profile`` along ``curve``.
 
     Parameters
     ----------
-    curve : optimizer.nurbs.Nurbs
+    curve : optimizer.path.Path
         The cutting segment; its arc-length table maps ``s`` to ``u``.
     profile : TimedProfile
         ``s(t)`` along ``curve``; must stay within ``[0, curve.length]``.
