@@ -1259,7 +1259,7 @@ def _contour_span(curve: Path, limits: MachineLimits, model: Any, bound: Contour
                             jl_profile.duration_s, report, unretimed)
 
     if fp.profile is not None:
-        retimed = speed_up(curve, fp.profile, limits, model=model, target_mm=target,
+        retimed = speed_up(curve, fp.profile, limits, model=model, bound=bound,
                            deadline=deadline, settings=settings)
         work.samples += retimed.samples_checked
         return done(retimed.profile, ResultStatus.OK, "", unretimed=retimed.original,

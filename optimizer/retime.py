@@ -39,6 +39,7 @@ import numpy as np
 from scipy.interpolate import CubicSpline
 from scipy.ndimage import maximum_filter1d, minimum_filter1d
 
+from optimizer.constraints import ContourBound
 from optimizer.contour import ErrorModel
 from optimizer.evaluation import check_profile
 from optimizer.limits import MachineLimits
@@ -217,22 +218,21 @@ def speed_up(
     limits: MachineLimits,
     *,
     model: ErrorModel | None = None,
-    target_mm: float | None = None,
+    bound: ContourBound | None = None,
     deadline: float | None = None,
     settings: PlannerSettings = DEFAULT_SETTINGS,
 ) -> Retimed:
     """The shortest profile of up to ``settings.warp_rounds`` warps of ``profile`` that keeps
-    every axis limit (and, with ``model`` and ``target_mm``, the predicted |contour
-    error| within ``target_mm``); ``profile`` itself if none does.
+    every axis limit (and, with ``model`` and ``bound``, the predicted |contour
+    error| within ``bound.target_mm``); ``profile`` itself if none does.
 
     ``profile`` should pass those checks itself (the warp only speeds up where they
     leave room). ``deadline`` (a ``time.perf_counter()`` value) ends the rounds; they
     also end when one shortens the profile by less than ``settings.warp_min_gain``.
     """
+    target_mm = None if bound is None or model is None else bound.target_mm
     if target_mm is None:
         model = None
-    elif model is None:
-        target_mm = None
     best = profile
     checks = samples = rounds = 0
     for _ in range(settings.warp_rounds):

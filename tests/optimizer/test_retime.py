@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from optimizer.baseline import kinematic_baseline
+from optimizer.constraints import ContourBound
 from optimizer.evaluation import check_profile
 from optimizer.examples import random_nurbs
 from optimizer.limits import MachineLimits
@@ -52,7 +53,7 @@ def test_speed_up_keeps_the_predicted_contour_error_within_the_target(curve, jer
     model = load_default_model()
     before = check_profile(curve, jerk_limited, LIMITS, model).max_contour_error_mm
     # a target the profile just holds: slack only where its error is lower
-    out = speed_up(curve, jerk_limited, LIMITS, model=model, target_mm=before)
+    out = speed_up(curve, jerk_limited, LIMITS, model=model, bound=ContourBound(before))
     after = check_profile(curve, out.profile, LIMITS, model)
     assert after.max_contour_error_mm <= before
     assert after.worst <= 1.0 + 1e-9
@@ -68,7 +69,7 @@ def test_a_profile_without_room_comes_back_unchanged(curve, jerk_limited):
     # limit, then asked again
     room = check_profile(curve, once, LIMITS, room=True).room
     assert room is not None and np.nanmin(room) == pytest.approx(1.0, abs=0.01)
-    again = speed_up(curve, once, LIMITS, model=load_default_model(), target_mm=1e-9)
+    again = speed_up(curve, once, LIMITS, model=load_default_model(), bound=ContourBound(1e-9))
     # a target nothing holds: no try can pass, the input stands
     assert again.profile is once and again.rounds == 0
 
