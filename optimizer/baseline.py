@@ -44,6 +44,7 @@ from optimizer.errors import ProfileError
 from optimizer.limits import MachineLimits
 from optimizer.path import Path
 from optimizer.profile import TimedProfile, profile_from_feed_table
+from optimizer.settings import DEFAULT_SETTINGS, PlannerSettings
 
 __all__ = [
     "BaselineFailed",
@@ -55,11 +56,6 @@ __all__ = [
 ]
 
 logger = logging.getLogger(__name__)
-
-#: Default largest spacing of the toppra grid, mm.
-DEFAULT_GRID_STEP_MM = 0.5
-#: Default smallest number of grid intervals per segment.
-MIN_GRID_INTERVALS = 200
 
 
 class BaselineFailed(RuntimeError):
@@ -113,11 +109,12 @@ class KinematicBaseline:
         return cap
 
 
-def baseline_grid(length_mm: float, step_mm: float = DEFAULT_GRID_STEP_MM) -> np.ndarray:
-    """Uniform arc-length grid of a segment: ``max(MIN_GRID_INTERVALS, L / step)`` intervals."""
+def baseline_grid(length_mm: float, step_mm: float = DEFAULT_SETTINGS.grid_step_mm,
+                  min_intervals: int = DEFAULT_SETTINGS.min_grid_intervals) -> np.ndarray:
+    """Uniform arc-length grid of a segment: ``max(min_intervals, L / step)`` intervals."""
     if not length_mm > 0:
         raise ProfileError(f"segment length must be > 0, got {length_mm!r}", field="length_mm")
-    n = max(MIN_GRID_INTERVALS, int(math.ceil(length_mm / step_mm)))
+    n = max(min_intervals, int(math.ceil(length_mm / step_mm)))
     return np.linspace(0.0, length_mm, n + 1)
 
 
@@ -174,21 +171,16 @@ class _PathVelocityCap(LinearConstraint):  # type: ignore[misc]
         return None, None, None, None, None, None, xbound
 
 
-#: Time units toppra is tried with, as multiples of ``L / (sqrt(2) v_max)``. The first
-#: makes the path speed O(1); toppra's feasibility tests have absolute tolerances, and
-#: under low limits (a 6 % override of the defaults) a gear-shaped path with near-cusps
-#: came out "not controllable" at 1 and 3 but solved at 0.3 and 0.1.
-TOPPRA_TIME_SCALES = (1.0, 0.3, 0.1, 0.03)
-
 
 def kinematic_baseline(
     curve: Path,
     limits: MachineLimits = MachineLimits(),  # noqa: B008  (frozen, immutable default)
     *,
     s_grid_mm: np.ndarray | None = None,
-    grid_step_mm: float = DEFAULT_GRID_STEP_MM,
+    grid_step_mm: float | None = None,
     feed_cap_mm_s: np.ndarray | None = None,
     sample_period_s: float = COMMAND_PERIOD_S,
+    settings: PlannerSettings = DEFAULT_SETTINGS,
 ) -> KinematicBaseline:
     """Rest-to-rest time-optimal profile under axis velocity/acceleration limits.
 
@@ -201,8 +193,9 @@ def kinematic_baseline(
         cannot impose them) and the optional tangential ``feed_max_mm_s``.
     s_grid_mm : ndarray, shape (M,), optional
         Arc-length grid from 0 to ``curve.length``; default :func:`baseline_grid`.
-    grid_step_mm : float
-        Grid spacing when ``s_grid_mm`` is not given, mm.
+    grid_step_mm : float, optional
+        Grid spacing when ``s_grid_mm`` is not given, mm; default
+        ``settings.grid_step_mm`` (with at least ``settings.min_grid_intervals``).
     feed_cap_mm_s : ndarray, shape (M,), optional
         Extra per-grid-point upper bound on the path feed, mm/s, > 0 (the
         optimizer's first pass lowers it where the predicted contour error is
@@ -217,7 +210,9 @@ def kinematic_baseline(
     """
     t0 = time.perf_counter()
     L = float(curve.length)
-    grid = baseline_grid(L, grid_step_mm) if s_grid_mm is None else np.asarray(s_grid_mm, float)
+    step = settings.grid_step_mm if grid_step_mm is None else grid_step_mm
+    grid = (baseline_grid(L, step, settings.min_grid_intervals) if s_grid_mm is None
+            else np.asarray(s_grid_mm, float))
     if grid.ndim != 1 or grid.size < 2 or abs(grid[0]) > 1e-9 or abs(grid[-1] - L) > 1e-6 * L:
         raise ProfileError(f"s_grid_mm must run from 0 to the segment length {L:.6g} mm",
                            field="s_grid_mm")
@@ -246,7 +241,7 @@ def kinematic_baseline(
     # sqrt(2) * v_max bounds the feed anyway (both axes at their limit).
     cap = np.minimum(cap, v_ref)
 
-    for time_scale in TOPPRA_TIME_SCALES:
+    for time_scale in settings.toppra_time_scales:
         # Time unit T0 (s): sigma = s / L, sigma_dot = s_dot * T0 / L, so one unit of
         # sigma_dot is `speed_unit` mm/s.
         T0 = time_scale * L / v_ref

@@ -869,7 +869,7 @@ def jerk_limited_profile(
     stops, later widths are skipped).
     """
     if baseline is None:
-        baseline = kinematic_baseline(curve, limits)
+        baseline = kinematic_baseline(curve, limits, settings=settings)
     passes: list[tuple[float, TimedProfile, np.ndarray]] = []
     failed: FirstPass | None = None
     iterations = []
@@ -1076,7 +1076,7 @@ def _heuristic_span(
     deadline passed), the contour passes (:func:`_contour_span`).
     """
     target = bound.target_mm
-    base = kinematic_baseline(curve, limits)
+    base = kinematic_baseline(curve, limits, settings=settings)
     rep = PieceReport(toppra_solve_time_s=base.solve_time_s,
                       grid_points=int(base.s_grid_mm.size))
     remaining = None if deadline is None else max(0.0, deadline - time.perf_counter())

@@ -1,7 +1,8 @@
 """The planner's tuning constants, in one frozen dataclass.
 
-Every number the heuristic planner (:mod:`optimizer.pipeline`, :mod:`optimizer.retime`)
-chooses rather than derives lives in :class:`PlannerSettings`; each field's docstring
+Every number the heuristic planner (:mod:`optimizer.pipeline`, :mod:`optimizer.retime`,
+the grid of :mod:`optimizer.baseline`) chooses rather than derives lives in
+:class:`PlannerSettings`; each field's docstring
 says what it bounds and why it has that value. Physics (limits, the sample period, the
 model) is not here: it comes with the machine (:class:`optimizer.limits.MachineLimits`)
 and the model card. Every planning function takes ``settings`` (default
@@ -18,11 +19,23 @@ __all__ = ["DEFAULT_SETTINGS", "PlannerSettings"]
 
 @dataclass(frozen=True)
 class PlannerSettings:
-    """Tuning constants of the first pass, the retime and the segment logic.
+    """Tuning constants of the baseline grid, the first pass, the retime and the segment
+    logic.
 
     Units are in the names (``_mm``, ``_s``, ``_mm_s``); unitless fields are factors or
     counts.
     """
+
+    # -- the kinematic baseline (optimizer.baseline) ----------------------------------
+    grid_step_mm: float = 0.5
+    """Largest spacing of the toppra grid (and of the first pass's feed cap), mm."""
+    min_grid_intervals: int = 200
+    """Smallest number of grid intervals per segment (short segments get a finer grid)."""
+    toppra_time_scales: tuple[float, ...] = (1.0, 0.3, 0.1, 0.03)
+    """Time units toppra is tried with, as multiples of ``L / (sqrt(2) v_max)``: the first
+    makes the path speed O(1); toppra's feasibility tests have absolute tolerances, and
+    under low limits (a 6 % override of the defaults) a path with near-cusps can come out
+    "not controllable" at one scale and solve at a smaller one."""
 
     # -- limit check and repair ---------------------------------------------------
     limit_rtol: float = 1e-9
@@ -143,9 +156,10 @@ class PlannerSettings:
             value = getattr(self, name)
             if not 0.0 < value <= 1.0:
                 raise ValueError(f"PlannerSettings.{name} must be in (0, 1], got {value!r}")
-        if not self.jerk_window_fractions or not self.probe_factors:
-            raise ValueError("PlannerSettings: jerk_window_fractions and probe_factors "
-                             "must not be empty")
+        if not self.jerk_window_fractions or not self.probe_factors \
+                or not self.toppra_time_scales:
+            raise ValueError("PlannerSettings: jerk_window_fractions, probe_factors and "
+                             "toppra_time_scales must not be empty")
 
 
 #: The settings every planning function uses unless given others.
