@@ -4,7 +4,8 @@ not change a digit).
 For each ``file:tolerance:planner[:join]`` row (files from tests/data/linuxcnc): the
 program's cycle time, max predicted contour error and jerk-limited cycle time with
 ``repr`` (all digits), then per segment its status, cycle time, error and message, and
-its ``stages`` JSON with sorted keys; timings (solve times, CPU seconds) are masked, the
+the sha256 of its profile's ``s_mm`` samples (every sample, bit for bit), and its
+``stages`` JSON with sorted keys; timings (solve times, CPU seconds) are masked, the
 CPU time of the row is printed on the ``==`` line (drop it before diffing).
 
     .venv/bin/python bench/bench_same_numbers.py g5_trident-xy.ngc:0.02:heuristic \\
@@ -16,11 +17,14 @@ CPU time of the row is printed on the ``==`` line (drop it before diffing).
 
 from __future__ import annotations
 
+import hashlib
 import json
 import sys
 import time
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from optimizer.formats import load_toolpath
 from optimizer.limits import MachineLimits
@@ -54,8 +58,9 @@ def main() -> None:
               f"jl {res.jerk_limited_cycle_time_s!r}")
         for seg in res.segments:
             data = seg.to_dict()
+            digest = hashlib.sha256(np.ascontiguousarray(seg.profile.s_mm).tobytes()).hexdigest()
             print(f" seg {seg.index} {seg.status.value} {seg.cycle_time_s!r} "
-                  f"{seg.predicted.max_contour_error_mm!r} {seg.message!r}")
+                  f"{seg.predicted.max_contour_error_mm!r} {seg.message!r} s_mm {digest[:16]}")
             print("  stages", json.dumps(masked(data["stages"]), sort_keys=True))
             print("  keys", sorted(data))
 
