@@ -8,7 +8,7 @@ a curvature jump that the per-sample jerk limit answers with a crawl. Here every
 each starting where the last ended) becomes one path:
 
 1. **Corners.** A turn sharper than ``corner_deg`` between two blocks (or a
-   tangent discontinuity inside a NURBS block, :func:`optimizer.pipeline.
+   tangent discontinuity inside a NURBS block, :func:`optimizer.corners.
    corner_arc_lengths`) is a real corner: the path is split there and the
    planner stops at it, as before.
 2. **Fit.** Each piece between corners is replaced by a cubic B-spline with
@@ -438,7 +438,7 @@ def _as_nurbs(pieces: list[BSpline]) -> Nurbs:
 
 
 def _corners_within(seg: Segment) -> np.ndarray:
-    from optimizer.pipeline import corner_arc_lengths
+    from optimizer.corners import corner_arc_lengths
 
     if seg.kind != "nurbs":
         return np.zeros(0)
