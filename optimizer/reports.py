@@ -185,12 +185,13 @@ class CreepReport:
 
 @dataclass(frozen=True)
 class PathTried:
-    """One fit of a joined cutting run that was planned: its path tolerance, mm,
-    whether the fit was minimax, the plan's cycle time, s, and status."""
+    """One fit of a joined cutting run that was tried: its path tolerance, mm, whether
+    the fit was minimax, the plan's cycle time, s (``None``: not planned, ``status``
+    says why), and status."""
 
     path_tolerance_mm: float
     minimax: bool
-    cycle_time_s: float
+    cycle_time_s: float | None
     status: str
 
     def to_dict(self) -> dict[str, Any]:
