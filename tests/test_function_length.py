@@ -18,13 +18,8 @@ MAX_LINES = 120
 #: of the file. An entry must go as soon as its function is short enough (the test
 #: fails on a stale entry), and nothing may be added: the list only shrinks.
 KNOWN_LONG: dict[str, str] = {
-    "optimizer/nlp.py::solve_feedrate": "NLP",
     "optimizer/ocp.py::plan_ocp": "NLP",
     "optimizer/ocp.py::WindowSolver.__init__": "NLP",
-    "optimizer/nlp_window.py::WindowNlp.__init__": "NLP",
-    "optimizer/pipeline.py::first_pass": "planning",
-    "optimizer/pipeline.py::_heuristic_span": "planning",
-    "optimizer/pipeline.py::optimize_segment": "planning",
     "optimizer/export.py::export_gcode": "planning",
 }
 

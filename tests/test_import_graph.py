@@ -20,10 +20,7 @@ PACKAGES = ("optimizer", "models", "service")
 #: Cycles that exist today in modules other work is rewriting, with the owner of the
 #: files. An entry must go as soon as its cycle is gone (the test fails on a stale
 #: entry), and nothing may be added: the list only shrinks.
-KNOWN_CYCLES: dict[frozenset[str], str] = {
-    frozenset({"optimizer.chains", "optimizer.pipeline"}):
-        "planning (pipeline.py, chains.py)",
-}
+KNOWN_CYCLES: dict[frozenset[str], str] = {}
 
 
 def _graph(*packages: str) -> grimp.ImportGraph:

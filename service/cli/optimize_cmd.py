@@ -60,9 +60,6 @@ ExportFormatOpt = Annotated[
     ExportFormat | None, typer.Option("--format", help="Also export as csv or gcode.")]
 ExportOpt = Annotated[Path | None, typer.Option("--export", help="File for the --format export.")]
 TimeLimitOpt = Annotated[float | None, typer.Option("--time-limit", help="Wall-clock budget, s.")]
-NlpOpt = Annotated[
-    bool, typer.Option("--nlp/--no-nlp", help="Also run the NLP (jerk-limited optimum "
-                       "and polish); off by default while optimizer.nlp is in progress.")]
 PlannerOpt = Annotated[
     str, typer.Option("--planner", help="heuristic (first pass + retime) or nlp (the "
                       "receding-horizon OCP from the heuristic's profile, kept where "
@@ -214,7 +211,6 @@ def optimize(
     export_format: ExportFormatOpt = None,
     export: ExportOpt = None,
     time_limit: TimeLimitOpt = None,
-    nlp: NlpOpt = False,
     planner: PlannerOpt = "heuristic",
     solver: SolverOpt = "ipopt",
     plot: PlotOpt = None,
@@ -270,7 +266,7 @@ def optimize(
             warnings.append(mismatch)
     with _progress_bar(progress, float(sum(s.curve.length for s in program.segments))) as bar:
         result = optimize_program(program, tolerance, limits, mdl, time_limit,
-                                  use_nlp=nlp, programmed_feed=programmed_feed, join=join,
+                                  programmed_feed=programmed_feed, join=join,
                                   path_tolerance_mm=path_tolerance, corner_deg=corner_deg,
                                   progress=bar, planner=planner, solver=solver)
     data = result.to_dict()
