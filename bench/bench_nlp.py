@@ -12,6 +12,11 @@ converged, and the twin's actual max contour error of the NLP planner's answer.
     .venv/bin/python bench/bench_nlp.py --scaled --tolerances 0.02 0.05 0.1   # 1000 mm table
     .venv/bin/python bench/bench_nlp.py --butterfly 1 2 4 --tolerances 0.05   # scaling
     .venv/bin/python bench/bench_nlp.py --files ... --solver fatrop
+    .venv/bin/python bench/bench_nlp.py --arcs --tolerances 0.05   # slot, rounded rectangle
+
+``--arcs``: the lines-and-arcs programs of ``bench/chain_programs.py`` (a slot, a rounded
+rectangle) joined into one path per cutting run, with the heuristic block by block from
+rest as a further column ("vs blocks": 1 - joined / block by block).
 
 The last line is the geometric mean of NLP / heuristic over the rows.
 """
@@ -76,9 +81,14 @@ def main() -> None:
                     help="butterfly paths with these numbers of turns (no programs)")
     ap.add_argument("--solver", default="ipopt", choices=("ipopt", "fatrop"))
     ap.add_argument("--no-twin", action="store_true")
+    ap.add_argument("--arcs", action="store_true",
+                    help="the slot and the rounded rectangle, joined (no other paths)")
     args = ap.parse_args()
     model = load_default_model()
     limits = MachineLimits()
+    if args.arcs:
+        _arcs(args.tolerances, limits, model, args.solver)
+        return
     cases: list[tuple[str, Program]] = []
     if args.butterfly:
         for turns in args.butterfly:
@@ -121,6 +131,43 @@ def main() -> None:
     if ratios:
         print(f"geometric mean nlp/heuristic: {math.exp(np.mean(np.log(ratios))):.4f} "
               f"over {len(ratios)} rows; longest {max(ratios):.4f}")
+
+
+def _arcs(tols: list[float], limits: MachineLimits, model: object, solver: str) -> None:
+    """Slot and rounded rectangle: block by block (heuristic) against joined (heuristic,
+    nlp); cycle times, the NLP's share, who planned the runs, CPU, twin to the program."""
+    import sys
+    import tempfile
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import chain_programs as cp
+
+    from optimizer.chains import source_segments_of, twin_error_to_program
+
+    folder = Path(tempfile.mkdtemp(prefix="arcs_"))
+    cp.write_all(folder, [])
+    print(f"solver {solver}; CPU times (time.process_time), shared machine")
+    print("| program | tol mm | block by block s | joined heuristic s | joined nlp s | "
+          "nlp/heuristic | nlp vs blocks | planned | nlp CPU s | iterations | twin mm | "
+          "reason |")
+    print("|---" * 12 + "|")
+    for name in ("slot", "rounded_rectangle"):
+        prog = load_toolpath(folder / f"{name}.ngc")
+        for tol in tols:
+            blk = optimize_program(prog, tol, limits, model, planner="heuristic")
+            heur = optimize_program(prog, tol, limits, model, planner="heuristic", join=True)
+            nlp = optimize_program(prog, tol, limits, model, planner="nlp", join=True,
+                                   solver=solver)
+            who, why, cpu, iters, _, _ = _planners(nlp)
+            twin = 0.0
+            for seg, (a, b) in zip(nlp.segments, source_segments_of(nlp, prog), strict=True):
+                curve = seg.path.curve if seg.path is not None else prog.segments[a].curve
+                twin = max(twin, float(twin_error_to_program(
+                    curve, seg.profile.timed, list(prog.segments[a:b])).max()))
+            print(f"| {name} | {tol:g} | {blk.cycle_time_s:.4f} | {heur.cycle_time_s:.4f} | "
+                  f"{nlp.cycle_time_s:.4f} | {nlp.cycle_time_s / heur.cycle_time_s:.4f} | "
+                  f"{1 - nlp.cycle_time_s / blk.cycle_time_s:.1%} | {who} | {cpu:.2f} | "
+                  f"{iters} | {twin:.5f} | {why} |", flush=True)
 
 
 if __name__ == "__main__":

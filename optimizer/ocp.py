@@ -109,6 +109,12 @@ Y_SCALE = 0.1
 SLACK_WEIGHT = 1e4
 #: The last window starts where the warm start has this fraction of a horizon left.
 END_FRACTION = 0.9
+#: Distance (mm) from the path end within which an ordinary window's node counts as
+#: arrived: that window is solved again as the last one.
+END_REACH_MM = 1e-3
+#: Last windows (arriving at rest at the path end) that may be solved as ordinary windows
+#: when no stop fits: each commits its first stages and the stop is planned again.
+MAX_END_FALLBACKS = 3
 #: Half-width of the (scaled) bounds that hold the last window's final stages at rest.
 PIN = 1e-9
 #: Trust-region exponent of the final solve of a window (regions 2**NARROW as wide).
@@ -774,6 +780,7 @@ def plan_ocp(
     done = False
     shifted = 0
     n_shifted = 0
+    end_fallbacks = 0  # last windows solved as ordinary ones
     split: dict[str, float] = {}  # solver CPU time by part, summed over the solves
     while not done:
         if deadline is not None and time.perf_counter() > deadline:
@@ -817,13 +824,19 @@ def plan_ocp(
         fixed: tuple[int, np.ndarray, np.ndarray] | None = None
         cold = False
         warm_prev = prev
+        # an ordinary window's accepted solution that arrives at the end (then solved again
+        # as the last window), and the stage of its arrival
+        promoted: tuple[Any, Any] | None = None
+        n_reach: int | None = None
         while True:
             widen = NARROW if narrow else recentres
             if fixed is not None:
                 widen, c, v = fixed
             trust = _trust(c, v, s0, T, L, widen)
-            if end_mode:
+            if end_mode and promoted is None:
                 # the last window may stop anywhere up to the end: the regions reach it
+                # (not when it starts from an ordinary window's arrival: regions around
+                # that solution keep the geometry pieces short)
                 trust = (trust[0], np.where(np.arange(N + 1) > 0, L, trust[1]), trust[2])
             geo = stage_geometry(curve, trust[0][:-1] - trust[2][:-1], trust[1][1:],
                                  ws.Q, s_lo, knots)
@@ -851,7 +864,7 @@ def plan_ocp(
             if end_mode:
                 sol, n_end, it, st, b = _end_bisection(ws, w0, p, lbx, ubx, s_lo, L,
                                                        scale[0], feed, s0, stage_t, lam,
-                                                       split)
+                                                       split, n_reach)
                 bis += b
                 iters += it
                 ok = sol is not None
@@ -861,6 +874,9 @@ def plan_ocp(
                                 ubg=ws.ubg, **kw)
                 iters += int(st.get("iter_count", 0))
                 ok = _solved(ws, st) or _feasible(ws, sol, lbx, ubx)
+            logger.debug("window at %.3f mm: end %s, ok %s, %s, %d it, recentres %d, "
+                         "narrow %s, cold %s", s0, end_mode, ok, st.get("return_status"),
+                         int(st.get("iter_count", 0)), recentres, narrow, cold)
             if not ok and last_good is not None:
                 # a re-solve (wider or narrower regions, tighter bounds) that fails: the
                 # last solution that succeeded stands, checked like any other
@@ -872,6 +888,25 @@ def plan_ocp(
                 ok = True
             elif ok:
                 last_good = (sol, st, widen, c.copy(), v.copy())
+            if not ok and end_mode and promoted is not None and promoted[0] is not None:
+                # the stop from the ordinary window's arrival fails: that window stands
+                sol, st = promoted
+                promoted = (None, st)
+                end_mode = False
+                narrow = True
+                ok = True
+            if not ok and end_mode and end_fallbacks < MAX_END_FALLBACKS:
+                # no stop at the end fits the horizon from here (or the solver does not
+                # find one): an ordinary window, whose terminal set (no faster than the
+                # warm start at s_N, decelerating at least as hard) keeps its braking
+                # tail followable; the stop is planned again from its committed state
+                end_mode = False
+                end_fallbacks += 1
+                vterm, aterm = feed.terminal(s_lo + np.linspace(0.0, span, ws.N_TERM))
+                recentres, narrow, fixed, last_good, w0 = 0, False, None, None, None
+                tighten = np.ones(7)
+                bound_factor = 1.0
+                continue
             if not ok and not cold and prev is not None and recentres < 99:
                 # once per window: a fresh start that follows the warm start from the
                 # committed state (no shifted plan, no multipliers)
@@ -933,7 +968,21 @@ def plan_ocp(
             over_lim = worst.max() > 1.0 + 1e-9
             over_eps = eps.size > 0 and eps.max() > target_mm * (1 + 1e-9)
             if not (over_lim or over_eps):
-                break
+                reach = np.flatnonzero(s_nodes >= L - END_REACH_MM)
+                if end_mode or promoted is not None or recentres >= 99 or not reach.size:
+                    break
+                # the ordinary window arrives at rest at the end: it becomes the last
+                # window, warm-started from this solution (its stages from the arrival on
+                # are those the bisection holds at rest)
+                promoted = (sol, st)
+                n_reach = int(max(reach[0], 1))
+                end_mode = True
+                aterm = np.zeros_like(aterm)
+                recentres, narrow, fixed, last_good = 0, False, None, None
+                c = s_nodes
+                v = np.array([w[ws.z_slice(k).start + 1] for k in range(N + 1)]) * scale[1]
+                w0 = w
+                continue
             if logger.isEnabledFor(logging.DEBUG):
                 kk, cc = np.unravel_index(int(np.argmax(r)), r.shape)
                 logger.debug("window at %.3f mm: sample %d (s %.4f mm) column %d ratio %.5f; "
@@ -1166,9 +1215,12 @@ def _warm(ws: WindowSolver, prev: tuple[np.ndarray, float, np.ndarray] | None,
 def _end_bisection(ws: WindowSolver, w0: np.ndarray, p: np.ndarray, lbx: np.ndarray,
                    ubx: np.ndarray, s_lo: float, L: float, s_scale: float, feed: _Feed,
                    s0: float, stage_t: float, lam: tuple[Any, Any] | None,
-                   split: dict[str, float]
+                   split: dict[str, float], n_first: int | None = None
                    ) -> tuple[dict[str, Any] | None, int | None, int, dict[str, Any], int]:
     """Least number of stages ``n`` that reaches rest at ``L``: stages ``n..N`` held there.
+
+    The first try is ``n_first`` (the stage where the warm start ``w0`` arrives at the
+    end), else the warm start's remaining time; then ``N``.
 
     Returns ``(solution, n, iterations, stats, solves)``; ``solution`` is ``None`` when
     not even ``N`` stages reach the end.
@@ -1197,6 +1249,8 @@ def _end_bisection(ws: WindowSolver, w0: np.ndarray, p: np.ndarray, lbx: np.ndar
 
     # upper guess: the warm start's time left, then every stage
     n_hi = min(N, max(2, int(math.ceil(feed.time_left(s0) / stage_t)) + 1))
+    if n_first is not None:
+        n_hi = min(N, n_first)
     iters = 0
     solves = 0
     best: tuple[dict[str, Any], int, dict[str, Any]] | None = None
