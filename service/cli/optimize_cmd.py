@@ -33,6 +33,11 @@ class FeedMode(str, Enum):  # noqa: UP042  (typer needs a str mixin)
     g94 = "g94"
 
 
+class MotionMode(str, Enum):  # noqa: UP042  (typer needs a str mixin)
+    g1 = "g1"
+    g5_2 = "g5.2"
+
+
 def _load_model(model_dir: Path | None) -> Any:
     """The model, refused (exit 2) when its sample period is not the command period."""
     from models.artifacts import MachineModel, check_model_period
@@ -106,16 +111,32 @@ FeedModeOpt = Annotated[
                            "G1 piece's F is 1 / its minutes in the plan: the controller "
                            "keeps the plan's timing) or g94 (mm/min, the piece's mean "
                            "feed).")]
+MotionModeOpt = Annotated[
+    MotionMode, typer.Option("--motion-mode", help="G-code export: g1 (the path as G1 "
+                             "chords within 1 um) or g5.2 (the planned path itself as "
+                             "LinuxCNC G5.2 NURBS blocks, one polynomial piece each, with the "
+                             "plan's mean feed per block; needs --feed-mode g94).")]
+FullProfilesOpt = Annotated[
+    bool, typer.Option("--full-profiles/--decimated-profiles",
+                       help="RESULT.json with every 250 us sample of every profile; by "
+                       "default a result of more samples than the JSON keeps is decimated "
+                       "keeping every feed and error peak (the result says so; simulate "
+                       "and exports need the full profiles).")]
 
 
 def _check_options(*, tolerance: float, export_format: ExportFormat | None,
                    export: Path | None, export_anyway: bool, planner: str, solver: str,
                    time_limit: float | None, max_motion: float, join: bool,
-                   path_tolerance: float | None) -> None:
+                   path_tolerance: float | None, feed_mode: FeedMode = FeedMode.g94,
+                   motion_mode: MotionMode = MotionMode.g1) -> None:
     """Refuse inconsistent or out-of-range options, naming the option (exit 2)."""
     from optimizer.errors import ProfileError
     from optimizer.limits import check_tolerance_mm
 
+    if motion_mode is MotionMode.g5_2 and feed_mode is FeedMode.g93:
+        raise ProfileError("G5.2 NURBS blocks carry G94 feeds (mm/min): LinuxCNC has no "
+                           "inverse-time (G93) NURBS; use --feed-mode g94 with --motion-mode "
+                           "g5.2", field="--motion-mode")
     if (export_format is None) != (export is None):
         raise ProfileError("--format and --export go together", field="--export")
     if export_anyway and export is None:
@@ -138,7 +159,8 @@ def _check_options(*, tolerance: float, export_format: ExportFormat | None,
 
 def _write_export(data: dict[str, Any], program: Any, reason: str | None,
                   export_format: ExportFormat | None, export: Path | None,
-                  export_anyway: bool, feed_mode: FeedMode) -> str:
+                  export_anyway: bool, feed_mode: FeedMode,
+                  motion_mode: MotionMode = MotionMode.g1) -> str:
     """Write the --format export (unless the result is not ok without --export-anyway).
 
     Returns the note the error line of a not-ok result ends with ("" otherwise).
@@ -151,7 +173,8 @@ def _write_export(data: dict[str, Any], program: Any, reason: str | None,
     if reason is not None and not export_anyway:
         return f"; the {kind} export {export} was not written (--export-anyway writes it)"
     text = (export_csv(data, program) if export_format is ExportFormat.csv else
-            export_gcode(data, program, inverse_time=feed_mode is FeedMode.g93))
+            export_gcode(data, program, inverse_time=feed_mode is FeedMode.g93,
+                         motion_mode=motion_mode.value))
     export.write_text(text)
     if reason is None:
         return ""
@@ -204,6 +227,8 @@ def optimize(
     corner_deg: CornerOpt = 30.0,
     progress: ProgressOpt = True,
     feed_mode: FeedModeOpt = FeedMode.g94,
+    motion_mode: MotionModeOpt = MotionMode.g1,
+    full_profiles: FullProfilesOpt = False,
 ) -> None:
     """Optimize the feedrate of PATH; print the totals as JSON.
 
@@ -213,22 +238,26 @@ def optimize(
     together stay within --tolerance (RESULT.json: path_deviation_mm,
     dynamic_error_mm, margin_mm).
 
-    RESULT.json is always written. A result that is not ok (infeasible, time_limit,
-    solver_failed: do not run it) exits 1 with its status and reason on stderr, and
-    the --export file is not written unless --export-anyway is given. Bad input
-    exits 2. With --plot the result is also run on the machine twin (--machine,
-    default the paper's machine) for the figure's actual contour error.
+    RESULT.json is always written; above 40,000 samples of profiles in all (10 s of
+    motion) they are decimated in it, every feed and error peak kept ("profiles" says
+    by how much), unless --full-profiles (what simulate needs). A result that is not
+    ok (infeasible, time_limit, solver_failed: do not run it) exits 1 with its status
+    and reason on stderr, and the --export file is not written unless --export-anyway
+    is given. Bad input exits 2. With --plot the result is also run on the machine twin
+    (--machine, default the paper's machine) for the figure's actual contour error.
     """
     from models.artifacts import machine_mismatch_warning
     from optimizer.export import not_ok_reason
     from optimizer.formats import load_toolpath
     from optimizer.limits import MachineLimits
     from optimizer.pipeline import optimize_program
+    from optimizer.result import decimate_result
 
     _check_options(tolerance=tolerance, export_format=export_format, export=export,
                    export_anyway=export_anyway, planner=planner, solver=solver,
                    time_limit=time_limit, max_motion=max_motion, join=join,
-                   path_tolerance=path_tolerance)
+                   path_tolerance=path_tolerance, feed_mode=feed_mode,
+                   motion_mode=motion_mode)
     params = None if machine is None else machine_params(machine)  # fails before the solve
     program = load_toolpath(path)
     limits = MachineLimits() if machine_limits is None else MachineLimits.from_json(machine_limits)
@@ -248,13 +277,16 @@ def optimize(
     if warnings:
         data["warnings"] = list(data.get("warnings", [])) + warnings
     data["margin"] = _margin_entry(mdl.card)
-    out.write_text(json.dumps(data, allow_nan=False))
+    written = data if full_profiles else decimate_result(data)
+    out.write_text(json.dumps(written, allow_nan=False))
     reason = not_ok_reason(data)
     export_note = _write_export(data, program, reason, export_format, export, export_anyway,
-                                feed_mode)
+                                feed_mode, motion_mode)
     summary = dict(data["totals"])
     summary["out"] = str(out)
     summary["margin"] = data["margin"]
+    if "profiles" in written:
+        summary["profiles"] = written["profiles"]
     if warnings:
         summary["warnings"] = warnings
     if export is not None:
