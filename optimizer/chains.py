@@ -8,7 +8,7 @@ a curvature jump that the per-sample jerk limit answers with a crawl. Here every
 each starting where the last ended) becomes one path:
 
 1. **Corners.** A turn sharper than ``corner_deg`` between two blocks (or a
-   tangent discontinuity inside a NURBS block, :func:`optimizer.pipeline.
+   tangent discontinuity inside a NURBS block, :func:`optimizer.corners.
    corner_arc_lengths`) is a real corner: the path is split there and the
    planner stops at it, as before.
 2. **Fit.** Each piece between corners is replaced by a cubic B-spline with
@@ -72,6 +72,7 @@ from optimizer.errors import ToolpathError
 from optimizer.nurbs import Nurbs
 from optimizer.profile import TimedProfile
 from optimizer.program import Program, RapidMove, Segment
+from optimizer.reports import PathTried
 from optimizer.result import PlannedPath, ResultStatus, SegmentResult
 
 __all__ = [
@@ -438,7 +439,7 @@ def _as_nurbs(pieces: list[BSpline]) -> Nurbs:
 
 
 def _corners_within(seg: Segment) -> np.ndarray:
-    from optimizer.pipeline import corner_arc_lengths
+    from optimizer.corners import corner_arc_lengths
 
     if seg.kind != "nurbs":
         return np.zeros(0)
@@ -786,7 +787,8 @@ def plan_joined(joined: JoinedProgram, index: int, tolerance_mm: float,
                                        n_control_points=curve2.n_control_points)
             best = dataclasses.replace(other, tolerance_mm=float(tolerance_mm),
                                        path=planned_path(curve2, fit2))
-    stages = dict(best.stages, paths_tried=tried)
+    stages = dataclasses.replace(best.stages, paths_tried=tuple(
+        PathTried(**t) for t in tried))  # type: ignore[arg-type]
     # the run's whole work: its fits and every plan tried
     return dataclasses.replace(best, stages=stages,
                                solve_time_s=fit.fit_time_s + time.perf_counter() - t0)
