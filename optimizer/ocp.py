@@ -23,7 +23,8 @@ Stage ``k`` (acados/fatrop layout: no global variables)
   stage's samples inside ``F`` (so NARX states exist only at stage boundaries);
 * path constraints: per-axis backward-difference acceleration and jerk at every
   sample of the stage, velocity at its middle and last sample, within
-  ``(1 - limit_margin)`` of the limits, the feed limit, ``sd >= 0``, and at every
+  ``(1 - limit_margin)`` of the limits, the feed limit, ``sd >= 0`` at the nodes and
+  ``s_i >= s_{i-1}`` at every sample, and at every
   other sample the contour-error estimate (Zhu et al. 2013, :func:`optimizer.nlp_contour.
   contour_estimate_sx`) within ``|eps| <= tolerance - margin``.
 
@@ -31,12 +32,15 @@ Objective and horizon
 ---------------------
 A window of fixed duration ``N M T`` maximizes its terminal progress ``s_N``
 (the dual of minimum time: the largest distance reachable in a given time is
-the inverse function of the least time to reach a given distance), with the
+the inverse function of the least time to reach a given distance), plus
+``PROGRESS_WEIGHT`` times the mean node progress as a tie-breaker, with the
 terminal set ``sd_N <= v_ref(s_N)``, ``v_ref`` the warm-start profile's feed
 as a function of arc length (piecewise linear): from there on the warm start,
 which is feasible, is slower than the state reached, so the rest of the path
 stays followable in the sense of toppra's controllable set (Pham & Pham 2018)
-restricted to the contour-feasible feeds the warm start found. Only the first
+restricted to the contour-feasible feeds the warm start found. The stages a
+window adds beyond the previous window's plan follow the warm start in time
+(:func:`_track`). Only the first
 ``C`` stages are committed; the next window starts from the committed state
 (its NARX states run on the true curve's demands).
 
@@ -109,6 +113,11 @@ END_FRACTION = 0.9
 PIN = 1e-9
 #: Trust-region exponent of the final solve of a window (regions 2**NARROW as wide).
 NARROW = -2
+#: Weight of the mean node progress beside the terminal progress: where the terminal set
+#: fixes ``s_N`` (a slow point of the warm start inside the window) the committed stages
+#: are otherwise free to dawdle; the time-optimal motion is the furthest along at every
+#: node (it dominates), so this only selects it among the motions of largest ``s_N``.
+PROGRESS_WEIGHT = 0.05
 #: Weight of the squared jerk change between stages (relative to the progress objective):
 #: removes the flat directions of bang-bang jerk without moving the optimum measurably.
 JERK_SMOOTHING = 1e-6
@@ -220,6 +229,9 @@ class OcpResult:
     converged : bool
         Every committed solve ended ``Solve_Succeeded`` (or fatrop's success).
     message : str
+    extra : dict
+        ``shifted_windows``; ``solver_cpu_s``: the solver's CPU time by part summed over
+        every solve (``total``, ``nlp_hess_l``, ``nlp_jac_g``, ``nlp_g``, ...), s.
     """
 
     status: OcpStatus
@@ -301,7 +313,10 @@ class WindowSolver:
         geo_x = [_local_poly(cx, s, starts, lens, Q) for s in s_list]
         geo_y = [_local_poly(cy, s, starts, lens, Q) for s in s_list]
         pos = [[g[0] for g in geo_x], [g[0] for g in geo_y]]
-        rows = []
+        # progress non-decreasing at every sample (s_dot >= 0 at the nodes does not keep
+        # the cubic between them from running back where the motion creeps)
+        rows = [(s_list[HISTORY + 1 + i] - s_list[HISTORY + i]) / T * 1e-3 for i in range(M)]
+        n_mono = len(rows)
         errs = []
         narx_next = []
         x_off = 4
@@ -361,6 +376,7 @@ class WindowSolver:
         one = np.ones(self.n_rows)
         lo = -one.copy()
         lo[-1] = 0.0  # feed >= 0
+        lo[:n_mono], one[:n_mono] = 0.0, np.inf
         # contour rows eps/bound - slack <= 1, eps/bound + slack >= -1 (before the feed row)
         n_c = len(self.contour_samples)
         for r in range(n_c):
@@ -394,7 +410,7 @@ class WindowSolver:
         g_parts.append((Z[N][2] * sc[2] - a_ref) / sc[2])
         lbg.append(np.array([-np.inf, -np.inf]))
         ubg.append(np.array([0.0, 0.0]))
-        f += -Z[N][0]
+        f += -Z[N][0] - PROGRESS_WEIGHT * sum(Z[k][0] for k in range(1, N + 1)) / N
         self.w = ca.vertcat(*w_parts)
         self.n_w = self.w.shape[0]
         self.lbg = np.concatenate(lbg)
@@ -616,6 +632,10 @@ class _Feed:
         acc = np.r_[0.0, np.diff(f)] / profile.sample_period_s
         self.a = acc[keep]
         self.duration_s = profile.duration_s
+        # the warm start in time: progress, feed (central differences)
+        self.t_all = np.asarray(profile.t_s, dtype=float)
+        self.s_all = np.asarray(profile.s_mm, dtype=float)
+        self.v_all = np.gradient(self.s_all, profile.sample_period_s)
 
     def terminal(self, s_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The terminal table at ``s_mm`` (increasing): the warm start's feed and
@@ -754,9 +774,10 @@ def plan_ocp(
     done = False
     shifted = 0
     n_shifted = 0
+    split: dict[str, float] = {}  # solver CPU time by part, summed over the solves
     while not done:
         if deadline is not None and time.perf_counter() > deadline:
-            return _fail(OcpStatus.TIME_LIMIT, "time limit", ws, iters, cpu0, build, windows)
+            return _fail(OcpStatus.TIME_LIMIT, "time limit", ws, iters, cpu0, build, windows, split)
         s0 = float(state[0])
         end_mode = feed.time_left(s0) <= END_FRACTION * N * stage_t
         # node guesses (global s, feed) of the window: the last solution shifted, then the
@@ -767,7 +788,7 @@ def plan_ocp(
         else:
             zp = prev[0][prev[0].size - ws.nz:] * prev[2]
             start = np.r_[prev[1] + zp[0], zp[1:4]]
-        kin, jerks = _rollout(start, feed, N - k0, stage_t, a_ref, j_ref, L)
+        kin, jerks = _track(start, feed, N - k0, stage_t, j_ref, L)
         c, v = _node_guess(ws, prev, state, feed, C, stage_t, L)
         c[k0:] = kin[:, 0]
         v[k0:] = kin[:, 1]
@@ -790,9 +811,17 @@ def plan_ocp(
         bis = 0
         n_end: int | None = None
         w_shift: np.ndarray | None = None
-        last_good: tuple[dict[str, Any], dict[str, Any]] | None = None
+        last_good: tuple[dict[str, Any], dict[str, Any], int, np.ndarray, np.ndarray] | None = None
+        # trust regions of the last solve that succeeded, once a re-solve failed: the
+        # tightened re-solves keep those (the failed regions would fail again)
+        fixed: tuple[int, np.ndarray, np.ndarray] | None = None
+        cold = False
+        warm_prev = prev
         while True:
-            trust = _trust(c, v, s0, T, L, NARROW if narrow else recentres)
+            widen = NARROW if narrow else recentres
+            if fixed is not None:
+                widen, c, v = fixed
+            trust = _trust(c, v, s0, T, L, widen)
             if end_mode:
                 # the last window may stop anywhere up to the end: the regions reach it
                 trust = (trust[0], np.where(np.arange(N + 1) > 0, L, trust[1]), trust[2])
@@ -815,32 +844,44 @@ def plan_ocp(
                 lbx[ws.slack_index(k)] = 0.0
             ubx[ws.z_slice(N).start + 2] = 0.0  # the terminal set: not accelerating
             if w0 is None:
-                w0 = _warm(ws, prev, z0, zsc, kin, jerks, s_lo, C, geo, glob)
+                w0 = _warm(ws, warm_prev, z0, zsc, kin, jerks, s_lo, C, geo, glob)
             w0 = np.clip(w0, lbx, ubx)
             if w_shift is None:
                 w_shift = w0.copy()
             if end_mode:
                 sol, n_end, it, st, b = _end_bisection(ws, w0, p, lbx, ubx, s_lo, L,
-                                                       scale[0], feed, s0, stage_t, lam)
+                                                       scale[0], feed, s0, stage_t, lam,
+                                                       split)
                 bis += b
                 iters += it
                 ok = sol is not None
             else:
                 kw = {} if lam is None else {"lam_x0": lam[0], "lam_g0": lam[1]}
-                sol = ws.solver(x0=w0, p=p, lbx=lbx, ubx=ubx, lbg=ws.lbg, ubg=ws.ubg, **kw)
-                st = ws.solver.stats()
+                sol, st = _call(ws, split, x0=w0, p=p, lbx=lbx, ubx=ubx, lbg=ws.lbg,
+                                ubg=ws.ubg, **kw)
                 iters += int(st.get("iter_count", 0))
                 ok = _solved(ws, st) or _feasible(ws, sol, lbx, ubx)
             if not ok and last_good is not None:
                 # a re-solve (wider or narrower regions, tighter bounds) that fails: the
                 # last solution that succeeded stands, checked like any other
-                sol, st = last_good
+                sol, st = last_good[0], last_good[1]
+                fixed = last_good[2:]
                 last_good = None
                 narrow = True
                 recentres = max(recentres, opt.recentres)
                 ok = True
             elif ok:
-                last_good = (sol, st)
+                last_good = (sol, st, widen, c.copy(), v.copy())
+            if not ok and not cold and prev is not None and recentres < 99:
+                # once per window: a fresh start that follows the warm start from the
+                # committed state (no shifted plan, no multipliers)
+                cold = True
+                kin, jerks = _track(state, feed, N, stage_t, j_ref, L)
+                c, v = kin[:, 0].copy(), kin[:, 1].copy()
+                recentres, narrow, fixed, lam, warm_prev, w0 = 0, False, None, None, None, None
+                tighten = np.ones(7)
+                bound_factor = 1.0
+                continue
             if not ok and prev is not None and recentres < 99 and shifted < (N - C) // C:
                 # the previous window's plan goes on for C more stages: commit those (in
                 # the last window too: the stop is planned again from there)
@@ -854,7 +895,7 @@ def plan_ocp(
                 status = str(st.get("return_status", st.get("success")))
                 return _fail(OcpStatus.FAILED,
                              f"window at s = {s0:.3f} mm: {ws.key.solver} {status}", ws, iters,
-                             cpu0, build, windows)
+                             cpu0, build, windows, split)
             assert sol is not None
             w = np.asarray(sol["x"]).ravel()
             lam = None if sol["lam_x"] is None else (sol["lam_x"], sol["lam_g"])
@@ -902,7 +943,7 @@ def plan_ocp(
                 return _fail(OcpStatus.FAILED,
                              f"window at s = {s0:.3f} mm breaks a bound between nodes after "
                              f"{tries} tightenings (limit ratio {worst.max():.4f}, contour "
-                             f"{eps.max():.4g} mm)", ws, iters, cpu0, build, windows)
+                             f"{eps.max():.4g} mm)", ws, iters, cpu0, build, windows, split)
             tries += 1
             tighten = tighten.copy()
             tighten[:6] *= np.maximum(worst * (1 + 2e-3), 1.0)
@@ -935,7 +976,7 @@ def plan_ocp(
     return OcpResult(OcpStatus.OK, profile, ws.key.solver, iters, time.process_time() - cpu0,
                      build, tuple(windows), max_du, max_pr, converged,
                      f"{n_shifted} window(s) kept the previous window's plan" if n_shifted
-                     else "", {"shifted_windows": n_shifted})
+                     else "", {"shifted_windows": n_shifted, "solver_cpu_s": split})
 
 
 def _node_guess(ws: WindowSolver, prev: tuple[np.ndarray, float, np.ndarray] | None,
@@ -988,10 +1029,26 @@ def _trust_active(s: np.ndarray, trust: tuple[np.ndarray, np.ndarray, np.ndarray
 
 
 def _fail(status: OcpStatus, message: str, ws: WindowSolver, iters: int, cpu0: float,
-          build: float, windows: list[WindowStats]) -> OcpResult:
+          build: float, windows: list[WindowStats], split: dict[str, float]) -> OcpResult:
     logger.info("OCP: %s", message)
     return OcpResult(status, None, ws.key.solver, iters, time.process_time() - cpu0, build,
-                     tuple(windows), message=message)
+                     tuple(windows), message=message, extra={"solver_cpu_s": dict(split)})
+
+
+def _call(ws: WindowSolver, split: dict[str, float], **kw: Any
+          ) -> tuple[dict[str, Any], dict[str, Any]]:
+    """One solve of the window NLP; adds its CPU times to ``split``, s: ``total`` (the
+    call, ``time.process_time``) and by part (the solver's ``t_proc_*`` statistics:
+    ``nlp_f``, ``nlp_g``, ``nlp_grad_f``, ``nlp_jac_g``, ``nlp_hess_l``; the rest of
+    ``total`` is the solver's own linear algebra and bookkeeping)."""
+    t0 = time.process_time()
+    sol = ws.solver(**kw)
+    split["total"] = split.get("total", 0.0) + time.process_time() - t0
+    st = ws.solver.stats()
+    for k, v in st.items():
+        if k.startswith("t_proc_") and isinstance(v, float):
+            split[k[7:]] = split.get(k[7:], 0.0) + v
+    return sol, st
 
 
 def _feasible(ws: WindowSolver, sol: dict[str, Any], lbx: np.ndarray, ubx: np.ndarray) -> bool:
@@ -1023,31 +1080,56 @@ def _samples(ws: WindowSolver, w: np.ndarray, n_stages: int, s_lo: float, zsc: n
     return np.concatenate(out) if out else np.empty(0), np.r_[s_lo + z[0], z[1:4]]
 
 
-def _rollout(state: np.ndarray, feed: _Feed, n: int, stage_t: float, a_max: float,
-             j_max: float, L: float) -> tuple[np.ndarray, np.ndarray]:
+def _track(state: np.ndarray, feed: _Feed, n: int, stage_t: float, j_max: float,
+           L: float) -> tuple[np.ndarray, np.ndarray]:
     """Kinematic states ``(s, sd, sdd, j_prev)`` at ``n + 1`` nodes and ``n`` stage jerks of a
-    motion from ``state`` that tracks the warm start's feed from below (exact propagation,
-    jerk chosen per stage by a critically damped feed tracker)."""
-    z = np.array(state, dtype=float)
-    zs = np.empty((n + 1, 4))
-    js = np.empty(n)
-    zs[0] = z
+    motion from ``state`` that follows the warm start in time.
+
+    The warm start is aligned at the time ``t*`` where it passes ``state``'s progress;
+    the stage jerks ``j`` minimise, by linear least squares over the exact triple
+    integrator ``x_{k+1} = A x_k + B j_k`` (``x = (s, sd, sdd)``, stage duration ``h``),
+
+    ``sum_k ((s_k - s_w(t* + k h)) / h_s)^2 + ((sd_k - sd_w(t* + k h)) / h_v)^2
+    + (j_k / j_max)^2 * 1e-4``
+
+    with ``h_s = max(sd_w) h`` and ``h_v = max(sd_w)`` (``s_w``, ``sd_w`` the warm
+    start's progress and feed). From rest this is the warm start's own launch (a
+    feed-tracking rule in arc length would stay near rest where the warm start's feed
+    at ``s = 0`` is 0); a motion ahead of the warm start is brought back to it. The
+    progress is then kept within ``[s, L]`` and non-decreasing.
+    """
     h = stage_t
+    A = np.array([[1.0, h, h * h / 2], [0.0, 1.0, h], [0.0, 0.0, 1.0]])
+    B = np.array([h**3 / 6, h * h / 2, h])
+    x0 = np.asarray(state[:3], dtype=float)
+    # prediction matrices: x_k = P_k x0 + sum_{i<k} G_{k,i} j_i
+    P = np.empty((n + 1, 3, 3))
+    P[0] = np.eye(3)
     for k in range(n):
-        v_ref = 0.95 * float(np.interp(z[0] + z[1] * h, feed.s, feed.f))
-        v_ref = min(v_ref, 0.95 * float(np.interp(min(z[0] + 3 * z[1] * h, L), feed.s, feed.f)),
-                    math.sqrt(max(0.0, 0.3 * a_max * (L - z[0]))))
-        a_des = np.clip((v_ref - z[1]) / (6 * h), -0.7 * a_max, 0.7 * a_max)
-        j = float(np.clip((a_des - z[2]) / (2 * h), -0.7 * j_max, 0.7 * j_max))
-        s = z[0] + z[1] * h + z[2] * h**2 / 2 + j * h**3 / 6
-        v = z[1] + z[2] * h + j * h**2 / 2
-        a = z[2] + j * h
-        if v < 0.0:
-            v, a, j = 0.0, 0.0, 0.0
-            s = z[0]
-        z = np.array([min(s, L), v, a, j])
-        zs[k + 1] = z
-        js[k] = j
+        P[k + 1] = A @ P[k]
+    G = np.zeros((n + 1, 3, n))
+    for k in range(n):
+        G[k + 1] = A @ G[k]
+        G[k + 1, :, k] = B
+    t_star = float(np.interp(x0[0], feed.s, feed.t))
+    t_k = t_star + h * np.arange(1, n + 1)
+    s_t = np.interp(t_k, feed.t_all, feed.s_all, right=L)
+    v_t = np.interp(t_k, feed.t_all, feed.v_all, right=0.0)
+    v_sc = max(float(feed.v_all.max()), 1.0)
+    w_s, w_v = 1.0 / (v_sc * h), 1.0 / v_sc
+    free = (P[1:] @ x0)  # (n, 3)
+    rows = [w_s * G[1:, 0, :], w_v * G[1:, 1, :], 1e-2 / j_max * np.eye(n)]
+    rhs = [w_s * (s_t - free[:, 0]), w_v * (v_t - free[:, 1]), np.zeros(n)]
+    js = np.linalg.lstsq(np.vstack(rows), np.concatenate(rhs), rcond=None)[0]
+    js = np.clip(js, -0.9 * j_max, 0.9 * j_max)
+    zs = np.empty((n + 1, 4))
+    zs[0] = state
+    x = x0.copy()
+    for k in range(n):
+        x = A @ x + B * js[k]
+        zs[k + 1, :3] = x
+        zs[k + 1, 3] = js[k]
+    zs[:, 0] = np.minimum(np.maximum.accumulate(zs[:, 0]), L)
     return zs, js
 
 
@@ -1083,7 +1165,8 @@ def _warm(ws: WindowSolver, prev: tuple[np.ndarray, float, np.ndarray] | None,
 
 def _end_bisection(ws: WindowSolver, w0: np.ndarray, p: np.ndarray, lbx: np.ndarray,
                    ubx: np.ndarray, s_lo: float, L: float, s_scale: float, feed: _Feed,
-                   s0: float, stage_t: float, lam: tuple[Any, Any] | None
+                   s0: float, stage_t: float, lam: tuple[Any, Any] | None,
+                   split: dict[str, float]
                    ) -> tuple[dict[str, Any] | None, int | None, int, dict[str, Any], int]:
     """Least number of stages ``n`` that reaches rest at ``L``: stages ``n..N`` held there.
 
@@ -1109,8 +1192,7 @@ def _end_bisection(ws: WindowSolver, w0: np.ndarray, p: np.ndarray, lbx: np.ndar
                 lb[ws.u_index(k)], ub[ws.u_index(k)] = -PIN, PIN
         x0 = np.clip(x0, lb, ub)
         kw = {} if lam0 is None else {"lam_x0": lam0[0], "lam_g0": lam0[1]}
-        sol = ws.solver(x0=x0, p=p, lbx=lb, ubx=ub, lbg=ws.lbg, ubg=ws.ubg, **kw)
-        st = ws.solver.stats()
+        sol, st = _call(ws, split, x0=x0, p=p, lbx=lb, ubx=ub, lbg=ws.lbg, ubg=ws.ubg, **kw)
         return sol, st, _solved(ws, st) or _feasible(ws, sol, lb, ub)
 
     # upper guess: the warm start's time left, then every stage

@@ -1047,7 +1047,8 @@ def _ocp_span(curve: Path, bound: ContourBound, limits: MachineLimits, model: An
                         max_dual_infeasibility=res.max_dual_infeasibility,
                         max_constraint_violation=res.max_constraint_violation,
                         cpu_s=res.cpu_s, build_cpu_s=res.build_cpu_s,
-                        windows=len(res.windows))
+                        windows=len(res.windows),
+                        solver_cpu_s=res.extra.get("solver_cpu_s"))
     if res.status is not OcpStatus.OK or res.profile is None:
         return _with_planner(out, dataclasses.replace(
             ran, code=PlannerCode.NLP_FAILED, reason=f"the NLP {res.status}: {res.message}"))

@@ -91,7 +91,9 @@ class PlannerReport:
     when it ran: IPOPT/fatrop iterations over all windows, whether every window
     converged, the largest dual infeasibility and constraint violation, CPU s of the
     solves and of building the solver, windows solved, and the OCP profile's cycle
-    time; ``heuristic_cycle_time_s`` is the warm start's.
+    time; ``heuristic_cycle_time_s`` is the warm start's; ``solver_cpu_s`` the solver's
+    CPU time, s, ``total`` and by part (``nlp_hess_l``, ``nlp_jac_g``, ``nlp_g``, ...),
+    summed over the solves.
     """
 
     code: PlannerCode
@@ -106,6 +108,7 @@ class PlannerReport:
     build_cpu_s: float | None = None
     windows: int | None = None
     nlp_cycle_time_s: float | None = None
+    solver_cpu_s: dict[str, float] | None = None
 
     @property
     def planner(self) -> str:
@@ -120,6 +123,8 @@ class PlannerReport:
                        max_dual_infeasibility=self.max_dual_infeasibility,
                        max_constraint_violation=self.max_constraint_violation,
                        cpu_s=self.cpu_s, build_cpu_s=self.build_cpu_s, windows=self.windows)
+            if self.solver_cpu_s is not None:
+                out["solver_cpu_s"] = dict(self.solver_cpu_s)
         if self.nlp_cycle_time_s is not None:
             out["nlp_cycle_time_s"] = self.nlp_cycle_time_s
         out["planner"] = self.planner
