@@ -1,4 +1,5 @@
-"""Programs as CAM systems post them, planned as one path per cutting run (optimizer.chains).
+"""Programs as CAM systems post them, planned as one path per cutting run
+(optimizer.planning.chains).
 
     .venv/bin/python bench/bench_chains.py                       # every table
     .venv/bin/python bench/bench_chains.py --tables chains --tolerances 0.05
@@ -42,11 +43,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import chain_programs as cp  # noqa: E402
 
-from optimizer.chains import source_segments_of, twin_error_to_program  # noqa: E402
-from optimizer.formats import load_toolpath  # noqa: E402
-from optimizer.limits import MachineLimits  # noqa: E402
-from optimizer.pipeline import load_default_model, optimize_program  # noqa: E402
-from optimizer.program import Program, Segment  # noqa: E402
+from optimizer.planning.chains import source_segments_of, twin_error_to_program  # noqa: E402
+from optimizer.planning.limits import MachineLimits  # noqa: E402
+from optimizer.planning.pipeline import load_default_model, optimize_program  # noqa: E402
+from optimizer.toolpath.formats import load_toolpath  # noqa: E402
+from optimizer.toolpath.program import Program, Segment  # noqa: E402
 
 
 def _twin_mm(result, program: Program) -> float:
@@ -111,7 +112,7 @@ def blocks_table(programs: list[tuple[str, Program]], tols: list[float], model) 
 
 def sizes_table(folder: Path, tol: float, model) -> None:
     from optimizer.export import export_gcode
-    from optimizer.result import decimate_result
+    from optimizer.planning.result import decimate_result
 
     print("| program | cutting segments | runs | tol mm | status | cycle s | solve CPU s | "
           "samples | kept | JSON full MB | JSON decimated MB | peaks kept | "

@@ -1,6 +1,6 @@
 """Accuracy of the second-order contour-error estimate against the exact projection.
 
-For the butterfly (optimizer.examples.butterfly_curve, in the work area) and
+For the butterfly (optimizer.geometry.examples.butterfly_curve, in the work area) and
 every shared LinuxCNC path (each program scaled uniformly so that its
 bounding box is 1000 mm wide, centred in the 0..1200 mm work area: the
 files are 6..130 mm across, too small for following errors of mm size):
@@ -9,7 +9,7 @@ files are 6..130 mm across, too small for following errors of mm size):
   up to +-0.3 mm across it, at 2000 random points per program;
 - "disk": following errors uniform in a 3 mm disk (any direction);
 
-the estimate ``optimizer.contour.estimate_along`` is compared with the exact
+the estimate ``optimizer.planning.contour.estimate_along`` is compared with the exact
 signed distance ``Nurbs.project`` (seeded at the reference point). Printed:
 median and 95th percentile of |estimate - exact| in um, and of the relative
 error |estimate - exact| / max(|exact|, 1 um), and the share of samples
@@ -32,10 +32,10 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from models.constants import WORK_AREA_MM  # noqa: E402
-from optimizer.contour import estimate_along  # noqa: E402
-from optimizer.examples import butterfly_curve  # noqa: E402
-from optimizer.formats import load_toolpath  # noqa: E402
-from optimizer.nurbs import Nurbs  # noqa: E402
+from optimizer.geometry.examples import butterfly_curve  # noqa: E402
+from optimizer.geometry.nurbs import Nurbs  # noqa: E402
+from optimizer.planning.contour import estimate_along  # noqa: E402
+from optimizer.toolpath.formats import load_toolpath  # noqa: E402
 
 LINUXCNC = Path(__file__).resolve().parents[1] / "tests" / "data" / "linuxcnc"
 
@@ -104,8 +104,8 @@ def main() -> None:
 
 def twin_errors(curves: list[Nurbs]) -> tuple[np.ndarray, np.ndarray]:
     """Estimate from the twin's following errors vs the exact contour error."""
-    from optimizer.limits import MachineLimits
-    from optimizer.pipeline import JerkLimitFailed, jerk_limited_profile
+    from optimizer.planning.limits import MachineLimits
+    from optimizer.planning.pipeline import JerkLimitFailed, jerk_limited_profile
     from optimizer.verify import verify_on_twin
 
     est_all, exact_all = [], []

@@ -1,12 +1,12 @@
 """Contour-error prediction on the butterfly test path (not used in training), paper fig. 13.
 
-The butterfly (:func:`optimizer.examples.butterfly_curve`) is run with a
+The butterfly (:func:`optimizer.geometry.examples.butterfly_curve`) is run with a
 feedrate profile under the identification limits (2500 mm/s, 25000 mm/s^2,
 500000 mm/s^3 per axis): the jerk-limited kinematic profile at full limits, and
 the same profile with a feed override, so slow motion is scored too. For each:
 
 * predicted: the model's free run from the velocity demand, then the
-  second-order contour estimate (:func:`optimizer.contour.predict_errors`);
+  second-order contour estimate (:func:`optimizer.planning.contour.predict_errors`);
 * actual: the twin run, exact contour error by projection
   (:func:`optimizer.verify.verify_on_twin`).
 
@@ -26,10 +26,10 @@ from pathlib import Path
 import numpy as np
 
 from models.artifacts import get_model, load_model
-from optimizer.contour import predict_errors
-from optimizer.examples import butterfly_curve
-from optimizer.limits import MachineLimits
-from optimizer.pipeline import jerk_limited_profile, time_scaled
+from optimizer.geometry.examples import butterfly_curve
+from optimizer.planning.contour import predict_errors
+from optimizer.planning.limits import MachineLimits
+from optimizer.planning.pipeline import jerk_limited_profile, time_scaled
 from optimizer.plots import plot_prediction
 from optimizer.verify import verify_on_twin
 

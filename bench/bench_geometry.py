@@ -19,8 +19,8 @@ import time
 import numpy as np
 from scipy.interpolate import BSpline
 
-from optimizer.examples import butterfly_curve, random_nurbs
-from optimizer.nurbs import Nurbs
+from optimizer.geometry.examples import butterfly_curve, random_nurbs
+from optimizer.geometry.nurbs import Nurbs
 
 
 def best_of(fn, repeat: int) -> tuple[float, float]:

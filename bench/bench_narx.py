@@ -124,8 +124,8 @@ def calibration_traces(progress: bool = True):
     from models.traces import Trace
     from models.twin import MachineParams, simulate_machine
     from optimizer.excitation import identification_run
-    from optimizer.limits import MachineLimits
-    from optimizer.pipeline import jerk_limited_segment
+    from optimizer.planning.limits import MachineLimits
+    from optimizer.planning.pipeline import jerk_limited_segment
     from optimizer.verify import verify_on_twin
 
     params = MachineParams.default()
@@ -135,7 +135,7 @@ def calibration_traces(progress: bool = True):
            Trace.from_run(sp.x_mm, sp.y_mm, run))
     from bench_optimize import DEFAULT_FILES, LINUXCNC, scaled_program
 
-    from optimizer.formats import load_toolpath
+    from optimizer.toolpath.formats import load_toolpath
 
     day = CALIBRATION_DAY0
     for name in DEFAULT_FILES[::2]:

@@ -25,11 +25,11 @@ from pathlib import Path
 
 import numpy as np
 
-from optimizer.examples import butterfly_curve
-from optimizer.formats import load_toolpath
-from optimizer.limits import MachineLimits
-from optimizer.pipeline import load_default_model, optimize_program
-from optimizer.program import Program, Segment
+from optimizer.geometry.examples import butterfly_curve
+from optimizer.planning.limits import MachineLimits
+from optimizer.planning.pipeline import load_default_model, optimize_program
+from optimizer.toolpath.formats import load_toolpath
+from optimizer.toolpath.program import Program, Segment
 from optimizer.verify import verify_on_twin
 
 LINUXCNC = Path(__file__).resolve().parents[1] / "tests" / "data" / "linuxcnc"

@@ -1,6 +1,6 @@
 """The optimizer's table (issue 5): cycle times and contour errors, proven on the twin.
 
-Paths: the butterfly (optimizer.examples.butterfly_curve, 1000 mm in the work
+Paths: the butterfly (optimizer.geometry.examples.butterfly_curve, 1000 mm in the work
 area) and LinuxCNC programs from tests/data/linuxcnc/, each
 program scaled by one factor so its bounding box is 1000 mm wide, centred in
 the 0..1200 mm work area (the files are 6..130 mm across). Every cutting
@@ -16,7 +16,7 @@ Columns, per path and tolerance:
   corners planned as stops, as the optimizer does) with all limits scaled by
   one factor (a feed override), bisection on the factor until the twin's actual max
   contour error is within the tolerance (12 steps);
-- ``ours``: :func:`optimizer.pipeline.optimize_program`; predicted max contour
+- ``ours``: :func:`optimizer.planning.pipeline.optimize_program`; predicted max contour
   error, actual (twin, exact projection) max contour error, solve time,
   real-time factor (solve / motion time), ``ours / override``.
 
@@ -51,16 +51,16 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from models.constants import COMMAND_PERIOD_S, WORK_AREA_MM  # noqa: E402
-from optimizer.baseline import kinematic_baseline  # noqa: E402
-from optimizer.examples import butterfly_curve  # noqa: E402
-from optimizer.formats import load_toolpath  # noqa: E402
-from optimizer.limits import MachineLimits  # noqa: E402
-from optimizer.pipeline import (  # noqa: E402
+from optimizer.geometry.examples import butterfly_curve  # noqa: E402
+from optimizer.planning.baseline import kinematic_baseline  # noqa: E402
+from optimizer.planning.limits import MachineLimits  # noqa: E402
+from optimizer.planning.pipeline import (  # noqa: E402
     jerk_limited_segment,
     load_default_model,
     optimize_program,
 )
-from optimizer.program import Program, Segment  # noqa: E402
+from optimizer.toolpath.formats import load_toolpath  # noqa: E402
+from optimizer.toolpath.program import Program, Segment  # noqa: E402
 from optimizer.verify import verify_on_twin  # noqa: E402
 
 LINUXCNC = Path(__file__).resolve().parents[1] / "tests" / "data" / "linuxcnc"

@@ -23,9 +23,9 @@ from pathlib import Path
 
 import numpy as np
 
-from optimizer.formats import load_toolpath
-from optimizer.limits import MachineLimits
-from optimizer.pipeline import load_default_model, optimize_program
+from optimizer.planning.limits import MachineLimits
+from optimizer.planning.pipeline import load_default_model, optimize_program
+from optimizer.toolpath.formats import load_toolpath
 from optimizer.verify import verify_on_twin
 
 LINUXCNC = Path(__file__).resolve().parents[1] / "tests" / "data" / "linuxcnc"

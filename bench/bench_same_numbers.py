@@ -26,9 +26,9 @@ from typing import Any
 
 import numpy as np
 
-from optimizer.formats import load_toolpath
-from optimizer.limits import MachineLimits
-from optimizer.pipeline import load_default_model, optimize_program
+from optimizer.planning.limits import MachineLimits
+from optimizer.planning.pipeline import load_default_model, optimize_program
+from optimizer.toolpath.formats import load_toolpath
 
 LINUXCNC = Path(__file__).resolve().parents[1] / "tests" / "data" / "linuxcnc"
 TIMINGS = {"toppra_solve_time_s", "cpu_s", "build_cpu_s"}

@@ -168,9 +168,9 @@ def days(n_days: int) -> None:
 
     from models.artifacts import get_model
     from models.calibration import trace_residual
-    from optimizer.formats import load_toolpath
-    from optimizer.limits import MachineLimits
-    from optimizer.pipeline import jerk_limited_segment
+    from optimizer.planning.limits import MachineLimits
+    from optimizer.planning.pipeline import jerk_limited_segment
+    from optimizer.toolpath.formats import load_toolpath
     from optimizer.verify import verify_on_twin
 
     model = get_model()

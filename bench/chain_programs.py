@@ -30,10 +30,10 @@ from pathlib import Path
 
 import numpy as np
 
-from optimizer.examples import arc_nurbs
-from optimizer.formats import load_toolpath
-from optimizer.nurbs import Nurbs
-from optimizer.program import Program
+from optimizer.geometry.examples import arc_nurbs
+from optimizer.geometry.nurbs import Nurbs
+from optimizer.toolpath.formats import load_toolpath
+from optimizer.toolpath.program import Program
 
 LINUXCNC = Path(__file__).resolve().parents[1] / "tests" / "data" / "linuxcnc"
 CHORD_TOLERANCE_MM = 0.005

@@ -2,7 +2,7 @@
 
 :func:`model_margin_mm` reads a model card (:mod:`models.artifacts`): the calibrated
 split-conformal margin when the card has one, else a figure from the validation
-metrics. The planner (:mod:`optimizer.pipeline`) plans within ``tolerance - margin``.
+metrics. The planner (:mod:`optimizer.planning.pipeline`) plans within ``tolerance - margin``.
 """
 
 from __future__ import annotations

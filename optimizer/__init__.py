@@ -1,16 +1,10 @@
 """Paths and profiles: NURBS geometry, toolpath formats, feedrate profiles,
 the toppra baseline, contour error and the feedrate NLP."""
 
-from optimizer.arclength import ArcLengthTable
-from optimizer.contour import (
-    ActualErrors,
-    PredictedErrors,
-    actual_errors,
-    contour_error_estimate,
-    predict_errors,
-)
 from optimizer.errors import ProfileError, ToolpathError
-from optimizer.examples import (
+from optimizer.export import export_csv, export_gcode
+from optimizer.geometry.arclength import ArcLengthTable
+from optimizer.geometry.examples import (
     arc_nurbs,
     butterfly_curve,
     circle,
@@ -18,12 +12,18 @@ from optimizer.examples import (
     polyline_nurbs,
     random_nurbs,
 )
-from optimizer.export import export_csv, export_gcode
-from optimizer.formats import load_toolpath, parse_toolpath
-from optimizer.nurbs import DifferentialGeometry, Nurbs
-from optimizer.program import Program, RapidMove, Segment
-from optimizer.projection import Projection, Projector, project
-from optimizer.result import ProgramResult, ResultStatus, SegmentResult, load_result
+from optimizer.geometry.nurbs import DifferentialGeometry, Nurbs
+from optimizer.geometry.projection import Projection, Projector, project
+from optimizer.planning.contour import (
+    ActualErrors,
+    PredictedErrors,
+    actual_errors,
+    contour_error_estimate,
+    predict_errors,
+)
+from optimizer.planning.result import ProgramResult, ResultStatus, SegmentResult, load_result
+from optimizer.toolpath.formats import load_toolpath, parse_toolpath
+from optimizer.toolpath.program import Program, RapidMove, Segment
 
 __all__ = [
     "ActualErrors",

@@ -16,7 +16,7 @@ How the feed is built (all seeded, deterministic):
    the limits so the tangential part has room.
 3. A forward-backward pass on ``v**2`` (constant tangential acceleration between
    grid points) gives an acceleration-limited feed along ``s``; it is timed at
-   the command period (:func:`optimizer.profile.profile_from_feed_table`).
+   the command period (:func:`optimizer.planning.profile.profile_from_feed_table`).
 4. ``s(t)`` is smoothed by two moving averages in time, which bounds the jerk
    (a box of width ``Tb`` turns an acceleration step ``da`` into a ramp of jerk
    ``da / Tb``) and keeps the run rest-to-rest.
@@ -39,11 +39,16 @@ import numpy as np
 from numba import njit
 
 from models.constants import COMMAND_PERIOD_S, IDENTIFICATION_SAMPLES
-from optimizer.limits import MachineLimits
-from optimizer.profile import Setpoints, TimedProfile, axis_setpoints, profile_from_feed_table
+from optimizer.planning.limits import MachineLimits
+from optimizer.planning.profile import (
+    Setpoints,
+    TimedProfile,
+    axis_setpoints,
+    profile_from_feed_table,
+)
 
 if TYPE_CHECKING:
-    from optimizer.nurbs import Nurbs
+    from optimizer.geometry.nurbs import Nurbs
 
 __all__ = ["ExcitationReport", "IdentificationRun", "identification_run", "range_coverage"]
 
@@ -285,7 +290,7 @@ def identification_run(
     IdentificationRun
         ``profile.n_samples == n_samples``; the run starts and ends at rest.
     """
-    from optimizer.examples import random_nurbs  # geometry lives beside this module
+    from optimizer.geometry.examples import random_nurbs  # geometry lives beside this module
 
     limits = MachineLimits() if limits is None else limits
     T = sample_period_s

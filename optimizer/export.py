@@ -4,7 +4,7 @@
   command sample (250 us), what the paper's TwinCAT interpolator sends to
   the drives. This is the profile exactly; nothing is re-planned.
 - **Feed table CSV** (:func:`write_feed_table_csv`): ``s_mm, feed_mm_s`` per
-  sample; :func:`optimizer.profile.profile_from_feed_table` times it back
+  sample; :func:`optimizer.planning.profile.profile_from_feed_table` times it back
   (constant tangential acceleration between rows).
 - **G-code** (:func:`gcode_lines`, :func:`write_gcode`): the path split into
   short ``G1`` pieces, each with an ``F`` word (mm/min, ``G94``) equal to the
@@ -14,7 +14,7 @@
   most ``max_piece_mm`` long. ``G93`` inverse time would fix the timing of
   each piece more tightly, but LinuxCNC-style planners blend and
   re-accelerate either way, and ``G94`` F words are what every control and
-  :mod:`optimizer.formats` reads. The G-code is therefore an approximation of
+  :mod:`optimizer.toolpath.formats` reads. The G-code is therefore an approximation of
   the profile: the path within ``chord_tolerance_mm`` plus the coordinate
   rounding (``decimals``), the feed per piece, the accelerations up to the
   CNC's own planner. Use the setpoints CSV for the exact profile.
@@ -44,11 +44,11 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from optimizer.profile import TimedProfile, axis_setpoints
-from optimizer.result import check_full_profile
+from optimizer.planning.profile import TimedProfile, axis_setpoints
+from optimizer.planning.result import check_full_profile
 
 if TYPE_CHECKING:
-    from optimizer.program import MachineWord, Program, RapidMove
+    from optimizer.toolpath.program import MachineWord, Program, RapidMove
 
 __all__ = [
     "export_csv",
@@ -92,7 +92,7 @@ def write_setpoints_csv(path: str | Path, curve: Any, profile: TimedProfile) -> 
 def write_feed_table_csv(path: str | Path, profile: TimedProfile) -> None:
     """Write ``s_mm,feed_mm_s`` per sample (rows with no progress are dropped).
 
-    Read back with :func:`optimizer.profile.profile_from_feed_table`; the
+    Read back with :func:`optimizer.planning.profile.profile_from_feed_table`; the
     timing agrees with ``profile`` to within a sample period per stop.
     """
     s = profile.s_mm
@@ -204,7 +204,7 @@ def bezier_pieces(curve: Any, u_breaks: np.ndarray) -> list[tuple[np.ndarray, np
 
     Parameters
     ----------
-    curve : optimizer.nurbs.Nurbs
+    curve : optimizer.geometry.nurbs.Nurbs
         Clamped (its ends are its first and last control points).
     u_breaks : ndarray, shape (M,)
         Increasing parameters from ``curve.domain[0]`` to ``curve.domain[1]``.
@@ -454,7 +454,7 @@ def _planned_curves(segments: list[dict[str, Any]]) -> list[Any] | None:
     """The planned path of each segment of a joined result, None for a plain result."""
     if not any(seg.get("path") for seg in segments):
         return None
-    from optimizer.result import PlannedPath
+    from optimizer.planning.result import PlannedPath
 
     return [PlannedPath.from_dict(seg["path"]) for seg in segments]
 
@@ -496,7 +496,7 @@ def export_gcode(result: Any, program: Program | None = None, *,
         the planned curve's own polynomial pieces. Needs ``program`` and
         ``G94`` (LinuxCNC's NURBS blocks have no inverse-time form).
 
-    A joined result (its segments carry planned paths, :mod:`optimizer.chains`)
+    A joined result (its segments carry planned paths, :mod:`optimizer.planning.chains`)
     is written along its planned paths, each cutting run's non-cutting moves
     before it. The header says which path blending the controller must use:
     ``G64 P`` no larger than the chord tolerance (the pieces are already the

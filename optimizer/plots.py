@@ -22,8 +22,8 @@ from matplotlib.colors import Normalize  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
 from models.twin.characterize import breakaway_current, cogging_map, friction_map  # noqa: E402
-from optimizer.baseline import BaselineFailed, kinematic_baseline  # noqa: E402
-from optimizer.pipeline import (  # noqa: E402
+from optimizer.planning.baseline import BaselineFailed, kinematic_baseline  # noqa: E402
+from optimizer.planning.pipeline import (  # noqa: E402
     check_limits,
     corner_arc_lengths,
     jerk_limited_profile,
@@ -366,11 +366,11 @@ def plot_optimization(
 
     Parameters
     ----------
-    program : optimizer.program.Program
+    program : optimizer.toolpath.program.Program
         The toolpath the result was computed for (segment ``i`` of the result
         is ``program.segments[i]``).
-    result : optimizer.result.ProgramResult
-    limits : optimizer.limits.MachineLimits
+    result : optimizer.planning.result.ProgramResult
+    limits : optimizer.planning.limits.MachineLimits
         The limits of the run (the baselines are planned under them).
     out_dir : Path
         Existing folder for the PNG.

@@ -3,7 +3,7 @@
 This is the ground truth of every benchmark: the setpoints of a timed profile
 go to the twin (:func:`models.twin.simulate_machine`), and the contour error is
 the exact signed distance from each measured position to the path
-(:func:`optimizer.contour.actual_errors`: Newton projection seeded at the
+(:func:`optimizer.planning.contour.actual_errors`: Newton projection seeded at the
 reference parameter), not an estimate.
 """
 
@@ -15,9 +15,9 @@ from typing import Any
 import numpy as np
 
 from models.traces import Trace
-from optimizer.contour import actual_errors
 from optimizer.errors import ToolpathError
-from optimizer.profile import Setpoints, TimedProfile, axis_setpoints
+from optimizer.planning.contour import actual_errors
+from optimizer.planning.profile import Setpoints, TimedProfile, axis_setpoints
 
 __all__ = ["TwinCheck", "pick_segment", "run_identification", "verify_on_twin"]
 
@@ -81,7 +81,7 @@ def verify_on_twin(
 
     Parameters
     ----------
-    curve : optimizer.nurbs.Nurbs
+    curve : optimizer.geometry.nurbs.Nurbs
     profile : TimedProfile
         Sampled at the twin's command period.
     machine : models.twin.MachineParams, optional

@@ -25,16 +25,16 @@ from models.errors import ContourfeedError, ModelFileError
 from models.fit import fit_machine_model
 from models.model_check import check_model as check_model_on_trace
 from models.traces import read_trace
-from optimizer.chains import count_pieces
 from optimizer.errors import ToolpathError
 from optimizer.export import export_csv, export_gcode
-from optimizer.formats import parse_toolpath
-from optimizer.formats.bounds import discontinuity_problem, zero_length_problem
-from optimizer.limits import MachineLimits, check_tolerance_mm
-from optimizer.pipeline import check_limits, optimize_program, predict_program
+from optimizer.planning.chains import count_pieces
+from optimizer.planning.limits import MachineLimits, check_tolerance_mm
+from optimizer.planning.pipeline import check_limits, optimize_program, predict_program
+from optimizer.planning.profile import TimedProfile
+from optimizer.planning.result import ProgramResult, decimate_result
 from optimizer.plots import plot_optimization
-from optimizer.profile import TimedProfile
-from optimizer.result import ProgramResult, decimate_result
+from optimizer.toolpath.formats import parse_toolpath
+from optimizer.toolpath.formats.bounds import discontinuity_problem, zero_length_problem
 
 __all__ = [
     "ResultMismatch",
@@ -131,7 +131,7 @@ def check_program_caps(program: Any, name: str, *, join: bool = False) -> None:
 
 
 def load_program(toolpath: dict[str, Any], *, join: bool = False) -> Any:
-    """Parse a request's toolpath into an :class:`optimizer.program.Program`.
+    """Parse a request's toolpath into an :class:`optimizer.toolpath.program.Program`.
 
     Raises
     ------
@@ -174,7 +174,7 @@ def min_motion_time_s(length_mm: float, limits: dict[str, Any] | None) -> float:
 
     The path feed cannot exceed the tangential limit nor ``sqrt(vx^2 + vy^2)``
     with both axes at their velocity limits (defaults 2500 mm/s per axis):
-    :attr:`optimizer.limits.MachineLimits.fastest_feed_mm_s`, the bound
+    :attr:`optimizer.planning.limits.MachineLimits.fastest_feed_mm_s`, the bound
     ``contourfeed optimize`` checks too.
     """
     parsed = MachineLimits.from_dict(limits or {}, source="limits")
@@ -303,13 +303,13 @@ def optimize(request: dict[str, Any], models_dir: Path | None = None) -> dict[st
     request : dict
         A validated ``OptimizeRequest``: ``toolpath``, ``tolerance_mm``,
         optional ``limits`` (``{"all"|"x"|"y": {...}, "feed_max_mm_s"}``, within
-        :data:`optimizer.limits.LIMIT_RANGES`), ``model``, ``time_limit_s`` and
+        :data:`optimizer.planning.limits.LIMIT_RANGES`), ``model``, ``time_limit_s`` and
         ``programmed_feed`` (cap each segment's feed at its F word).
 
     Returns
     -------
     dict
-        :meth:`optimizer.result.ProgramResult.to_dict`: ``status``, ``totals``
+        :meth:`optimizer.planning.result.ProgramResult.to_dict`: ``status``, ``totals``
         and one result per cutting segment (profile at every 250 us sample).
     """
     program = load_program(request["toolpath"], join=bool(request.get("join", True)))
@@ -359,7 +359,7 @@ def _model_period_s(model: Any) -> float:
 
 def limit_report(curve: Any, profile: Any, limits: Any) -> dict[str, Any]:
     """Whether ``profile`` keeps within ``limits`` along ``curve``: the largest limit ratio
-    and where (:func:`optimizer.pipeline.check_limits`).
+    and where (:func:`optimizer.planning.pipeline.check_limits`).
 
     A profile above the limits (a jump of the arc length, a feed no machine
     reaches) drives the model far outside its training data: its prediction
@@ -480,7 +480,7 @@ def _program_of(request: dict[str, Any], result: dict[str, Any]) -> Any:
 
 def answer_result(request: dict[str, Any], result: dict[str, Any]) -> dict[str, Any]:
     """An optimize result as the JSON answer gives it: its profiles decimated
-    (:func:`optimizer.result.decimate_result`, every feed and error peak kept) unless the
+    (:func:`optimizer.planning.result.decimate_result`, every feed and error peak kept) unless the
     request asked for ``full_profiles``; the stored result, which the exports use, stays
     whole."""
     if request.get("full_profiles"):

@@ -2,7 +2,7 @@
 
 Without a contour-error-aware plan, the way to hold a tolerance is the feed
 override knob: run the CNC's own jerk-limited plan (every cutting segment's
-jerk-limited kinematic profile, :func:`optimizer.pipeline.jerk_limited_segment`)
+jerk-limited kinematic profile, :func:`optimizer.planning.pipeline.jerk_limited_segment`)
 and turn the whole program down by one factor until the contour error fits.
 This module finds that factor on the same model and against the same target
 as the optimizer (predicted ``|contour| <= tolerance - margin`` and every axis
@@ -53,10 +53,10 @@ def feed_override(request: dict[str, Any], result: dict[str, Any],
         ``cycle_time_s`` are ``None`` when no override down to the smallest step
         holds (``message`` says why).
     """
-    from optimizer.evaluation import check_profile
-    from optimizer.limits import MachineLimits
-    from optimizer.pipeline import jerk_limited_segment, time_scaled
-    from optimizer.settings import DEFAULT_SETTINGS
+    from optimizer.planning.evaluation import check_profile
+    from optimizer.planning.limits import MachineLimits
+    from optimizer.planning.pipeline import jerk_limited_segment, time_scaled
+    from optimizer.planning.settings import DEFAULT_SETTINGS
     from service import engine
 
     program = engine.load_program(request["toolpath"])

@@ -68,7 +68,7 @@ MAX_BATCH_ITEMS = 500
 #: Characters of a G-code/DXF/JSON toolpath text.
 MAX_TEXT_CHARS = 8_000_000
 
-# The toolpath bounds are optimizer.formats.bounds' (the readers apply them to every
+# The toolpath bounds are optimizer.toolpath.formats.bounds' (the readers apply them to every
 # format, this object form included); restated here so the OpenAPI document shows
 # them without the service importing the optimizer at start-up.
 # tests/service/test_toolpath_limits.py checks that the two agree.

@@ -18,8 +18,8 @@ MAX_LINES = 120
 #: of the file. An entry must go as soon as its function is short enough (the test
 #: fails on a stale entry), and nothing may be added: the list only shrinks.
 KNOWN_LONG: dict[str, str] = {
-    "optimizer/ocp.py::plan_ocp": "NLP",
-    "optimizer/ocp.py::WindowSolver.__init__": "NLP",
+    "optimizer/planning/ocp.py::plan_ocp": "NLP",
+    "optimizer/planning/ocp.py::WindowSolver.__init__": "NLP",
     "optimizer/export.py::export_gcode": "planning",
 }
 

@@ -15,7 +15,7 @@ from models.errors import ContourfeedError
 
 __all__ = ["ProfileOpt", "ToolpathArg", "app", "echo_json", "user_errors"]
 
-#: The toolpath argument of every command that reads one (formats: optimizer.formats).
+#: The toolpath argument of every command that reads one (formats: optimizer.toolpath.formats).
 ToolpathArg = Annotated[
     Path, typer.Argument(help="Toolpath file (.json, .ngc, .nc, .gcode, .tap, .dxf).")
 ]

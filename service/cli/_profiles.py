@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from optimizer.errors import ProfileError
-from optimizer.profile import TimedProfile, load_profiles
+from optimizer.planning.profile import TimedProfile, load_profiles
 from optimizer.verify import pick_segment
 
 __all__ = ["SegmentRun", "segment_runs", "totals"]
@@ -124,7 +124,7 @@ def _planned_paths(profile_path: Path) -> list[Any] | None:
     planned on the program's own segments."""
     import json
 
-    from optimizer.result import PlannedPath
+    from optimizer.planning.result import PlannedPath
 
     try:
         data = json.loads(Path(profile_path).read_text())

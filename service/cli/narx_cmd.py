@@ -13,7 +13,7 @@ import typer
 from service.cli._app import ProfileOpt, ToolpathArg, app, echo_json, user_errors
 
 if TYPE_CHECKING:
-    from optimizer.contour import PredictedErrors
+    from optimizer.planning.contour import PredictedErrors
 
 logger = logging.getLogger(__name__)
 
@@ -156,9 +156,9 @@ def predict(
     model was trained on, which is said in the output and on stderr.
     """
     from models.artifacts import check_model_period, get_model, load_model
-    from optimizer.contour import predict_errors
-    from optimizer.formats import load_toolpath
-    from optimizer.limits import MachineLimits
+    from optimizer.planning.contour import predict_errors
+    from optimizer.planning.limits import MachineLimits
+    from optimizer.toolpath.formats import load_toolpath
     from service.cli._profiles import segment_runs, totals
     from service.engine import limit_report, limit_warning
 

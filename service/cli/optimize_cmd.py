@@ -41,7 +41,7 @@ class MotionMode(str, Enum):  # noqa: UP042  (typer needs a str mixin)
 def _load_model(model_dir: Path | None) -> Any:
     """The model, refused (exit 2) when its sample period is not the command period."""
     from models.artifacts import MachineModel, check_model_period
-    from optimizer.pipeline import load_default_model
+    from optimizer.planning.pipeline import load_default_model
 
     model = load_default_model() if model_dir is None else MachineModel.load(model_dir)
     check_model_period(model, name=None if model_dir is None else str(model_dir))
@@ -128,7 +128,7 @@ def _check_options(*, tolerance: float, export_format: ExportFormat | None,
                    motion_mode: MotionMode = MotionMode.g1) -> None:
     """Refuse inconsistent or out-of-range options, naming the option (exit 2)."""
     from optimizer.errors import ProfileError
-    from optimizer.limits import check_tolerance_mm
+    from optimizer.planning.limits import check_tolerance_mm
 
     if motion_mode is MotionMode.g5_2 and feed_mode is FeedMode.g93:
         raise ProfileError("G5.2 NURBS blocks carry G94 feeds (mm/min): LinuxCNC has no "
@@ -244,10 +244,10 @@ def optimize(
     """
     from models.artifacts import machine_mismatch_warning
     from optimizer.export import not_ok_reason
-    from optimizer.formats import load_toolpath
-    from optimizer.limits import MachineLimits
-    from optimizer.pipeline import optimize_program
-    from optimizer.result import decimate_result
+    from optimizer.planning.limits import MachineLimits
+    from optimizer.planning.pipeline import optimize_program
+    from optimizer.planning.result import decimate_result
+    from optimizer.toolpath.formats import load_toolpath
 
     _check_options(tolerance=tolerance, export_format=export_format, export=export,
                    export_anyway=export_anyway, planner=planner, solver=solver,
@@ -309,7 +309,7 @@ def _planned_program(program: Any, result: Any) -> Any:
     """The program the result's profiles run along: a joined result's planned paths (the
     figure's twin error is then to the planned path; ``simulate`` measures the program as
     written)."""
-    from optimizer.program import Program, Segment
+    from optimizer.toolpath.program import Program, Segment
 
     if all(s.path is None for s in result.segments):
         return program

@@ -7,8 +7,8 @@ from typing import Annotated, Any
 import numpy as np
 import typer
 
-from optimizer.formats import load_toolpath
-from optimizer.program import Program, Segment
+from optimizer.toolpath.formats import load_toolpath
+from optimizer.toolpath.program import Program, Segment
 from service.cli._app import ToolpathArg, app, echo_json, user_errors
 
 __all__ = ["path_app", "program_info", "segment_info"]

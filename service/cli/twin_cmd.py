@@ -108,13 +108,13 @@ def simulate(
     every sample is within it, 1 (the worst excess on stderr) when not.
     """
     from models.traces import write_trace
-    from optimizer.chains import twin_error_to_program
-    from optimizer.formats import load_toolpath
+    from optimizer.planning.chains import twin_error_to_program
+    from optimizer.toolpath.formats import load_toolpath
     from optimizer.verify import verify_on_twin
     from service.cli._profiles import segment_runs, totals
 
     if tolerance is not None:
-        from optimizer.limits import check_tolerance_mm
+        from optimizer.planning.limits import check_tolerance_mm
 
         check_tolerance_mm(tolerance, field="--tolerance")
     params = machine_params(machine)

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
-from optimizer.arclength import ArcLengthTable
-from optimizer.examples import arc_nurbs, butterfly_curve, circle, line_nurbs, random_nurbs
-from optimizer.nurbs import Nurbs
+from optimizer.geometry.arclength import ArcLengthTable
+from optimizer.geometry.examples import arc_nurbs, butterfly_curve, circle, line_nurbs, random_nurbs
+from optimizer.geometry.nurbs import Nurbs
 
 
 def quad_length(curve: Nurbs, u_end: float) -> float:
@@ -115,8 +115,8 @@ def test_table_attributes_and_unclamped_domain():
 def test_degenerate_curves_terminate_with_bounded_pieces(cp, weights):
     """Used to loop for ever (capacity *= 8 without bound): now the table is built, or a
     ToolpathError says the curve cannot be resolved; never more than 2048 pieces a span."""
-    from optimizer.arclength import _MAX_SPAN_PIECES
     from optimizer.errors import ToolpathError
+    from optimizer.geometry.arclength import _MAX_SPAN_PIECES
 
     curve = Nurbs(cp, len(cp) - 1, weights)
     try:

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from optimizer.baseline import kinematic_baseline
-from optimizer.examples import circle, line_nurbs
-from optimizer.limits import AxisLimits, MachineLimits
-from optimizer.pipeline import check_limits
+from optimizer.geometry.examples import circle, line_nurbs
+from optimizer.planning.baseline import kinematic_baseline
+from optimizer.planning.limits import AxisLimits, MachineLimits
+from optimizer.planning.pipeline import check_limits
 
 
 def test_straight_line_is_bang_bang_with_cruise():
@@ -75,7 +75,7 @@ def test_a_gear_under_a_low_override_solves_and_keeps_the_limits():
     retries with shorter time units and gets the same kind of profile."""
     from pathlib import Path
 
-    from optimizer.formats import load_toolpath
+    from optimizer.toolpath.formats import load_toolpath
 
     files = Path(__file__).resolve().parents[1] / "data" / "linuxcnc"
     program = load_toolpath(files / "g6_ruota_dentata_v1.ngc").fitted(1000.0, (600.0, 600.0))

@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from optimizer.chains import cutting_runs, join_program, programmed_distance_mm
 from optimizer.errors import ToolpathError
-from optimizer.formats.gcode import read_gcode
+from optimizer.planning.chains import cutting_runs, join_program, programmed_distance_mm
+from optimizer.toolpath.formats.gcode import read_gcode
 
 
 def _chords_gcode(vertices: np.ndarray, *, retract_after: int | None = None) -> str:
@@ -88,7 +88,7 @@ def test_runs_split_at_retracts_and_a_turn_sharper_than_the_corner_angle_is_a_st
                                 for k in (5, 10)], atol=1e-9)
     assert joined.fits[1].corners_mm == ()
     # the planner stops at them: they are C0 knots of the planned curve
-    from optimizer.corners import corner_arc_lengths
+    from optimizer.geometry.corners import corner_arc_lengths
 
     assert corner_arc_lengths(joined.program.segments[0].curve).size == 2
     assert len(joined.program.rapids) == len(program.rapids)
@@ -114,8 +114,8 @@ def test_export_of_a_joined_result_rereads_as_the_planned_path_and_feed(tmp_path
     (plus the 5-decimal rounding) of the planned path, every piece's feed the plan's mean
     feed over it; the rapids and plunges of the source kept, Z included."""
     from optimizer.export import export_gcode
-    from optimizer.formats import load_toolpath
-    from optimizer.pipeline import optimize_program
+    from optimizer.planning.pipeline import optimize_program
+    from optimizer.toolpath.formats import load_toolpath
 
     src = tmp_path / "rr.ngc"
     src.write_text("G21 G90 G17\nG0 Z5\nG0 X-12 Y-10\nG1 Z-1 F300\nF3000\nG1 X12 Y-10\n"
@@ -154,7 +154,7 @@ def test_export_of_a_joined_result_rereads_as_the_planned_path_and_feed(tmp_path
 
 def test_spindle_and_tool_words_stay_in_place_or_a_joined_run_is_refused(tmp_path):
     from optimizer.export import export_gcode
-    from optimizer.pipeline import optimize_program
+    from optimizer.planning.pipeline import optimize_program
 
     text = ("G21 G90 G17\nT2 M6\nG0 Z5\nG0 X0 Y0\nS12000 M3\nG1 Z-1 F300\nG1 X10 Y0 F3000\n"
             "G1 X20 Y1\nG1 X30 Y3\nG0 Z5\nM5\nM2\n")
@@ -197,8 +197,8 @@ def test_g52_export_of_a_joined_result_rereads_as_the_planned_path_and_feed(tmp_
     polyline), each block's F the plan's mean feed over it (3 decimals), the rapids and
     plunges of the source kept; G93 with G5.2 is refused."""
     from optimizer.export import export_gcode
-    from optimizer.formats import load_toolpath
-    from optimizer.pipeline import optimize_program
+    from optimizer.planning.pipeline import optimize_program
+    from optimizer.toolpath.formats import load_toolpath
 
     src = tmp_path / "rr.ngc"
     src.write_text("G21 G90 G17\nG0 Z5\nG0 X-12 Y-10\nG1 Z-1 F300\nF3000\nG1 X12 Y-10\n"
@@ -253,7 +253,7 @@ def test_the_fits_and_the_alternative_plans_count_against_the_time_limit():
     whole budget: about three times the limit.)"""
     import time
 
-    from optimizer.pipeline import load_default_model, optimize_program
+    from optimizer.planning.pipeline import load_default_model, optimize_program
 
     th = np.linspace(0.0, 2 * math.pi, 201)
     program = read_gcode(_chords_gcode(np.column_stack([60 * np.cos(th), 40 * np.sin(th)])),

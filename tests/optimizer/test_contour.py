@@ -14,16 +14,16 @@ import pytest
 from scipy.spatial import cKDTree
 
 from models.constants import WORK_AREA_MM
-from optimizer.contour import (
+from optimizer.geometry.examples import circle
+from optimizer.geometry.nurbs import Nurbs
+from optimizer.planning.contour import (
     PredictedErrors,
     contour_error_estimate,
     estimate_along,
     predict_errors,
 )
-from optimizer.examples import circle
-from optimizer.formats import load_toolpath
-from optimizer.nurbs import Nurbs
-from optimizer.profile import profile_from_feed_table
+from optimizer.planning.profile import profile_from_feed_table
+from optimizer.toolpath.formats import load_toolpath
 
 LINUXCNC = Path(__file__).resolve().parents[1] / "data" / "linuxcnc"
 FILES = ["g6_curva_farfalla_v1.ngc", "g6_curva_stella_v1.ngc", "g6_curva_chitarra_v1.ngc",
@@ -143,7 +143,7 @@ def test_predict_errors_uses_the_velocity_demand_and_the_estimate():
     assert isinstance(pred, PredictedErrors)
     assert pred.contour_mm.shape == (prof.n_samples,)
     # on a circle the estimate is exact: |p| = 100 - contour
-    from optimizer.profile import axis_setpoints
+    from optimizer.planning.profile import axis_setpoints
 
     sp = axis_setpoints(c, prof)
     p = sp.position_mm - np.column_stack([pred.ex_mm, pred.ey_mm])
@@ -155,8 +155,8 @@ def test_predict_errors_uses_the_velocity_demand_and_the_estimate():
 
 def test_actual_errors_on_the_twin_are_exact():
     from models.twin import MachineParams, simulate_machine
-    from optimizer.contour import actual_errors
-    from optimizer.profile import axis_setpoints
+    from optimizer.planning.contour import actual_errors
+    from optimizer.planning.profile import axis_setpoints
 
     c = circle(40.0)
     prof = profile_from_feed_table(np.array([0, 40, c.length - 40, c.length]),
@@ -176,11 +176,11 @@ def test_actual_errors_stay_on_the_reference_branch_where_the_butterfly_crosses_
     measured on the reference's branch, so it follows the closed-form estimate from the
     true following errors there instead of jumping sign for a sample."""
     from models.twin import MachineParams, simulate_machine
-    from optimizer.contour import actual_errors
-    from optimizer.examples import butterfly_curve
-    from optimizer.limits import MachineLimits
-    from optimizer.pipeline import jerk_limited_profile
-    from optimizer.profile import axis_setpoints
+    from optimizer.geometry.examples import butterfly_curve
+    from optimizer.planning.contour import actual_errors
+    from optimizer.planning.limits import MachineLimits
+    from optimizer.planning.pipeline import jerk_limited_profile
+    from optimizer.planning.profile import axis_setpoints
 
     c = butterfly_curve()
     prof = jerk_limited_profile(c, MachineLimits()).profile
@@ -209,8 +209,8 @@ def test_zero_speed_cusp_limit():
 def test_actual_errors_follow_a_tool_lagging_along_a_hairpin():
     """A 0.4 mm hairpin run with the actual point = the reference 30 ms earlier: the tool is
     on the path, 3 mm of arc behind; the branch window reaches back in time to find it."""
-    from optimizer.contour import actual_errors
-    from optimizer.profile import TimedProfile, axis_setpoints
+    from optimizer.planning.contour import actual_errors
+    from optimizer.planning.profile import TimedProfile, axis_setpoints
 
     cp = np.array([(0, 0), (5, 0), (10, 0), (10.4, 0.2), (10, 0.4), (5, 0.4), (0, 0.4)], float)
     knots = np.concatenate([[0.0] * 4, np.linspace(0, 1, 5)[1:-1], [1.0] * 4])

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from optimizer.errors import ProfileError
-from optimizer.formats.gcode import read_gcode
-from optimizer.pipeline import optimize_program
-from optimizer.result import decimate_result
+from optimizer.planning.pipeline import optimize_program
+from optimizer.planning.result import decimate_result
+from optimizer.toolpath.formats.gcode import read_gcode
 
 
 @pytest.fixture(scope="module")
@@ -58,8 +58,8 @@ def test_a_small_result_is_not_decimated(full):
 
 def test_a_decimated_profile_is_refused_where_every_sample_is_needed(full, tmp_path):
     from optimizer.export import export_csv, export_gcode
-    from optimizer.profile import load_profiles
-    from optimizer.result import ProgramResult
+    from optimizer.planning.profile import load_profiles
+    from optimizer.planning.result import ProgramResult
 
     small = decimate_result(full, max_samples=200)
     with pytest.raises(ProfileError, match="decimated.*full-profiles"):

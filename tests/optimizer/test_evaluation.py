@@ -15,14 +15,14 @@ import numpy as np
 import pytest
 
 from models.linear_arx import ArxRegressor
-from optimizer.baseline import kinematic_baseline
-from optimizer.contour import predict_errors
-from optimizer.evaluation import check_profile
-from optimizer.examples import butterfly_curve, random_nurbs
-from optimizer.limits import MachineLimits
-from optimizer.nurbs import Nurbs
-from optimizer.pipeline import check_limits, first_pass, jerk_limited_profile, time_scaled
-from optimizer.profile import TimedProfile, axis_setpoints
+from optimizer.geometry.examples import butterfly_curve, random_nurbs
+from optimizer.geometry.nurbs import Nurbs
+from optimizer.planning.baseline import kinematic_baseline
+from optimizer.planning.contour import predict_errors
+from optimizer.planning.evaluation import check_profile
+from optimizer.planning.limits import MachineLimits
+from optimizer.planning.pipeline import check_limits, first_pass, jerk_limited_profile, time_scaled
+from optimizer.planning.profile import TimedProfile, axis_setpoints
 
 
 @pytest.fixture(scope="module")
@@ -122,7 +122,7 @@ def test_a_non_planar_curve_is_refused_by_the_contour_estimate(arx):
 
 def test_a_nan_setpoint_fails_the_limit_check():
     """As np.max does for the reference check: a NaN never passes as within the limits."""
-    from optimizer.evaluation import _difference_kernel
+    from optimizer.planning.evaluation import _difference_kernel
 
     pos = np.column_stack([np.linspace(0.0, 1.0, 8), np.zeros(8)])
     pos[4, 1] = np.nan

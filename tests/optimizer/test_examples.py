@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from optimizer.errors import ToolpathError
-from optimizer.examples import (
+from optimizer.geometry.examples import (
     arc_nurbs,
     butterfly_curve,
     butterfly_points,

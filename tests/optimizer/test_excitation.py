@@ -7,8 +7,8 @@ import pytest
 
 from models.constants import IDENTIFICATION_SAMPLES
 from optimizer.excitation import identification_run, range_coverage
-from optimizer.limits import AxisLimits, MachineLimits
-from optimizer.profile import axis_setpoints
+from optimizer.planning.limits import AxisLimits, MachineLimits
+from optimizer.planning.profile import axis_setpoints
 
 
 @pytest.fixture(scope="module")

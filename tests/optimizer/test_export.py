@@ -1,12 +1,10 @@
-"""Exports: setpoints CSV, feed table CSV and G-code re-read by optimizer.formats."""
+"""Exports: setpoints CSV, feed table CSV and G-code re-read by optimizer.toolpath.formats."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from optimizer.baseline import kinematic_baseline
-from optimizer.examples import circle, random_nurbs
 from optimizer.export import (
     export_csv,
     export_gcode,
@@ -14,8 +12,10 @@ from optimizer.export import (
     write_gcode,
     write_setpoints_csv,
 )
-from optimizer.formats import load_toolpath
-from optimizer.profile import axis_setpoints, profile_from_feed_table
+from optimizer.geometry.examples import circle, random_nurbs
+from optimizer.planning.baseline import kinematic_baseline
+from optimizer.planning.profile import axis_setpoints, profile_from_feed_table
+from optimizer.toolpath.formats import load_toolpath
 
 
 @pytest.fixture(scope="module")
@@ -73,9 +73,9 @@ def test_gcode_reread_gives_the_same_path(case, tmp_path):
 
 
 def test_result_exports(tmp_path):
-    from optimizer.contour import PredictedErrors
-    from optimizer.limits import MachineLimits
-    from optimizer.result import (
+    from optimizer.planning.contour import PredictedErrors
+    from optimizer.planning.limits import MachineLimits
+    from optimizer.planning.result import (
         BaselineTimes,
         ProgramResult,
         ResultProfile,
@@ -125,9 +125,9 @@ M2
 
 def _fake_result(program, status="ok", message=""):
     """A result of ``program``: a triangular feed table per segment (no optimization)."""
-    from optimizer.contour import PredictedErrors
-    from optimizer.limits import MachineLimits
-    from optimizer.result import (
+    from optimizer.planning.contour import PredictedErrors
+    from optimizer.planning.limits import MachineLimits
+    from optimizer.planning.result import (
         BaselineTimes,
         ProgramResult,
         ResultProfile,
@@ -234,7 +234,7 @@ def test_g52_blocks_of_arcs_and_lines_block_by_block_are_the_program(tmp_path):
     G5.2 blocks read back on the program's own curves: every block's control points on
     its block (dense samples within 1 um of the arc's circle and of the lines), the arc's
     blocks rational (weights other than 1)."""
-    from optimizer.pipeline import optimize_program
+    from optimizer.planning.pipeline import optimize_program
 
     src = tmp_path / "arc.ngc"
     src.write_text("G21 G90 G17\nG0 Z5\nG0 X0 Y0\nG1 Z-1 F300\nG1 X10 Y0 F3000\n"

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from optimizer.errors import ProfileError
-from optimizer.limits import AxisLimits, MachineLimits
+from optimizer.planning.limits import AxisLimits, MachineLimits
 
 
 def test_defaults_are_the_papers():
@@ -71,7 +71,7 @@ def test_a_limits_file_keeps_within_the_rest_ranges(tmp_path, data, field):
     and field; a feed limit of 1e-6 mm/s planned days of 250 us samples (175 GiB)."""
     import json
 
-    from optimizer.limits import LIMIT_RANGES
+    from optimizer.planning.limits import LIMIT_RANGES
 
     path = tmp_path / "lim.json"
     path.write_text(json.dumps(data))
@@ -103,7 +103,7 @@ def test_fastest_feed_bounds_the_motion_time():
 
 @pytest.mark.parametrize("value", [1e-9, 0.0, -1.0, 11.0, float("inf"), float("nan"), "0.1"])
 def test_tolerance_range_is_one_definition(value):
-    from optimizer.limits import TOLERANCE_RANGE_MM, check_tolerance_mm
+    from optimizer.planning.limits import TOLERANCE_RANGE_MM, check_tolerance_mm
 
     assert TOLERANCE_RANGE_MM == (1e-4, 10.0)
     with pytest.raises(ProfileError) as err:

@@ -7,8 +7,8 @@ import casadi as ca
 import numpy as np
 
 from models.narx import NarxRegressor
-from optimizer.contour import contour_error_estimate
-from optimizer.nlp_contour import contour_estimate_sx, contour_spec_for
+from optimizer.planning.contour import contour_error_estimate
+from optimizer.planning.nlp_contour import contour_estimate_sx, contour_spec_for
 
 
 class _Model:

@@ -1,4 +1,4 @@
-"""The receding-horizon OCP (optimizer.ocp) and the pipeline's ``planner="nlp"``.
+"""The receding-horizon OCP (optimizer.planning.ocp) and the pipeline's ``planner="nlp"``.
 
 Real solves with the shipped NARX models on short paths; every profile is checked
 independently here (backward differences on the true curve, the free-run
@@ -12,12 +12,12 @@ import math
 import numpy as np
 import pytest
 
-from optimizer.evaluation import check_profile
-from optimizer.examples import line_nurbs
-from optimizer.limits import MachineLimits
-from optimizer.ocp import stage_geometry
-from optimizer.pipeline import load_default_model, optimize_segment
-from optimizer.result import ResultStatus
+from optimizer.geometry.examples import line_nurbs
+from optimizer.planning.evaluation import check_profile
+from optimizer.planning.limits import MachineLimits
+from optimizer.planning.ocp import stage_geometry
+from optimizer.planning.pipeline import load_default_model, optimize_segment
+from optimizer.planning.result import ResultStatus
 
 LIMITS = MachineLimits()
 
@@ -28,9 +28,9 @@ def narx():
 
 
 def test_stage_geometry_matches_the_curve_between_breakpoints_and_keeps_knots():
-    from optimizer.examples import butterfly_curve
-    from optimizer.nlp_geometry import DEGREE
-    from optimizer.ocp import knot_arc_lengths
+    from optimizer.geometry.examples import butterfly_curve
+    from optimizer.planning.nlp_geometry import DEGREE
+    from optimizer.planning.ocp import knot_arc_lengths
 
     curve = butterfly_curve()
     knots = knot_arc_lengths(curve)
@@ -81,7 +81,7 @@ def test_planner_nlp_reports_what_planned_the_segment(line_result):
 
 
 def test_the_planned_profile_is_rest_to_rest_within_limits_and_tolerance(line_result, narx):
-    from optimizer.profile import TimedProfile
+    from optimizer.planning.profile import TimedProfile
 
     curve, res = line_result
     prof = TimedProfile(res.profile.sample_period_s, np.asarray(res.profile.s_mm))
@@ -145,8 +145,8 @@ def test_the_window_guess_from_rest_follows_the_warm_starts_launch():
     """From rest the guessed stage jerks launch the motion as the warm start does (a rule
     that tracks the warm start's feed as a function of arc length stays near rest where
     that feed is 0 at s = 0), and the guess obeys the exact triple integrator."""
-    from optimizer.ocp import _Feed, _track
-    from optimizer.profile import TimedProfile
+    from optimizer.planning.ocp import _Feed, _track
+    from optimizer.planning.profile import TimedProfile
 
     T, j_max, L = 250e-6, 5e5, 20.0
     t = np.arange(0, 0.3, T)

@@ -16,8 +16,8 @@ from geomdl import NURBS as GeomdlNurbs
 from scipy.interpolate import BSpline
 
 from optimizer.errors import ToolpathError
-from optimizer.examples import circle
-from optimizer.nurbs import Nurbs
+from optimizer.geometry.examples import circle
+from optimizer.geometry.nurbs import Nurbs
 
 
 def random_curve(rng, degree, n=12, dim=2, domain=(0.0, 1.0), rational=True):
@@ -300,7 +300,7 @@ def _de_casteljau(points: np.ndarray, t: float) -> np.ndarray:
 def test_max_degree_matches_exact_bezier_evaluation():
     """Degree MAX_DEGREE (15) against de Casteljau on homogeneous points: the point within
     1e-9 of the coordinate magnitude, C' within 1e-6 relative (rational, 1 m work area)."""
-    from optimizer.nurbs import MAX_DEGREE
+    from optimizer.geometry.nurbs import MAX_DEGREE
 
     rng = np.random.default_rng(2)
     p = MAX_DEGREE
@@ -319,7 +319,7 @@ def test_max_degree_matches_exact_bezier_evaluation():
 
 
 def test_degree_above_the_maximum_is_refused():
-    from optimizer.nurbs import MAX_DEGREE
+    from optimizer.geometry.nurbs import MAX_DEGREE
 
     cp = [[float(i), float(i % 2)] for i in range(MAX_DEGREE + 10)]
     with pytest.raises(ToolpathError, match=f"degree must be <= {MAX_DEGREE}") as info:
@@ -330,7 +330,7 @@ def test_degree_above_the_maximum_is_refused():
 def test_basis_derivatives_do_not_overflow_at_high_degree():
     """A2.3's factor p!/(p-k)! was an int64 and overflowed from p = 21 on (length 1.6e10
     mm instead of 24.23 mm at degree 24): the p-th derivative of a Bezier is p! D^p P."""
-    from optimizer._nurbs_kernels import _eval_homogeneous_many
+    from optimizer.geometry._nurbs_kernels import _eval_homogeneous_many
 
     p = 24
     cp = np.array([[float(i), float(i % 2)] for i in range(p + 1)])

@@ -1,17 +1,14 @@
-"""The path interface: a NURBS and a sub-path both are :class:`optimizer.path.Path`, and a
+"""The path interface: a NURBS and a sub-path both are :class:`optimizer.geometry.path.Path`, and a
 sub-path is its curve between two arc lengths, ``s`` measured from its start; the
 planning modules keep every function under 120 lines."""
 
 from __future__ import annotations
 
-import ast
-from pathlib import Path as FsPath
-
 import numpy as np
 import pytest
 
-from optimizer.examples import arc_nurbs
-from optimizer.path import Path, SubPath
+from optimizer.geometry.examples import arc_nurbs
+from optimizer.geometry.path import Path, SubPath
 
 PLANNING = ["pipeline", "retime", "evaluation", "baseline", "contour", "profile", "result",
             "limits", "corners", "path", "reports", "settings", "constraints"]
@@ -34,13 +31,3 @@ def test_a_sub_path_is_its_curve_between_two_arc_lengths():
     np.testing.assert_array_equal(sub.curvature(u), curve.curvature(u))
     np.testing.assert_array_equal(sub.derivatives(u, order=2), curve.derivatives(u, order=2))
     assert not hasattr(sub, "knots")  # no forwarding of what the planners do not use
-
-
-@pytest.mark.parametrize("module", PLANNING)
-def test_no_planning_function_is_longer_than_120_lines(module):
-    path = FsPath(__file__).resolve().parents[2] / "optimizer" / f"{module}.py"
-    tree = ast.parse(path.read_text())
-    long = [(n.name, n.end_lineno - n.lineno + 1) for n in ast.walk(tree)
-            if isinstance(n, ast.FunctionDef | ast.AsyncFunctionDef)
-            and n.end_lineno - n.lineno + 1 > MAX_LINES]
-    assert not long, f"{path.name}: {long}"

@@ -20,11 +20,11 @@ import pytest
 
 from models.linear_arx import ArxRegressor
 from models.twin import MachineParams, simulate_machine
-from optimizer.baseline import PathDerivatives, fast_time_optimal, kinematic_baseline
-from optimizer.evaluation import check_profile
-from optimizer.examples import arc_nurbs, line_nurbs, random_nurbs
-from optimizer.limits import MachineLimits
-from optimizer.pipeline import (
+from optimizer.geometry.examples import arc_nurbs, line_nurbs, random_nurbs
+from optimizer.planning.baseline import PathDerivatives, fast_time_optimal, kinematic_baseline
+from optimizer.planning.evaluation import check_profile
+from optimizer.planning.limits import MachineLimits
+from optimizer.planning.pipeline import (
     first_pass,
     jerk_limited_profile,
     optimize_program,
@@ -34,10 +34,10 @@ from optimizer.pipeline import (
     smooth_profile,
     time_scaled,
 )
-from optimizer.profile import axis_setpoints
-from optimizer.program import Program, Segment
-from optimizer.result import ProgramResult, ResultStatus
-from optimizer.settings import DEFAULT_SETTINGS, PlannerSettings
+from optimizer.planning.profile import axis_setpoints
+from optimizer.planning.result import ProgramResult, ResultStatus
+from optimizer.planning.settings import DEFAULT_SETTINGS, PlannerSettings
+from optimizer.toolpath.program import Program, Segment
 
 PROBE_ITERATIONS = DEFAULT_SETTINGS.probe_iterations
 
@@ -124,8 +124,8 @@ def test_samples_checked_counts_every_check(model, tol, monkeypatch):
     """``stages["samples_checked"]`` (the work measure bench_optimize prints) is the
     number of samples of every check_profile call of the segment, probes included
     (1e-6 mm asks the slow-motion probe, 0.05 mm does not)."""
-    import optimizer.pipeline as pipeline
-    import optimizer.retime as retime
+    import optimizer.planning.pipeline as pipeline
+    import optimizer.planning.retime as retime
 
     counted = []
     real = pipeline.check_profile
@@ -267,7 +267,7 @@ def test_cli_optimize_writes_result_and_export(model, tmp_path):
     from typer.testing import CliRunner
 
     from models.artifacts import MachineModel
-    from optimizer.profile import load_profile
+    from optimizer.planning.profile import load_profile
     from service.cli import app
 
     model_dir = MachineModel.from_regressors(model.x, model.y, name="arx-test").save(
@@ -282,7 +282,7 @@ def test_cli_optimize_writes_result_and_export(model, tmp_path):
     summary = json.loads(r.stdout)
     assert summary["status"] == "ok" and summary["n_segments"] == 1
     prof = load_profile(out)
-    from optimizer.formats import load_toolpath
+    from optimizer.toolpath.formats import load_toolpath
 
     curve = load_toolpath(src).segments[0].curve
     assert_within_limits(curve, prof, LIMITS)
@@ -294,8 +294,8 @@ def test_cli_optimize_writes_result_and_export(model, tmp_path):
 
 def test_interior_corner_is_a_stop_and_limits_hold(model):
     """g5_trident-xy.ngc has a cusp inside its NURBS: planned as two pieces with a stop."""
-    from optimizer.corners import corner_arc_lengths
-    from optimizer.formats import load_toolpath
+    from optimizer.geometry.corners import corner_arc_lengths
+    from optimizer.toolpath.formats import load_toolpath
 
     curve = load_toolpath(str(LINUXCNC_FILES / "g5_trident-xy.ngc")).segments[0].curve
     corners = corner_arc_lengths(curve)
@@ -309,7 +309,7 @@ def test_interior_corner_is_a_stop_and_limits_hold(model):
     assert np.all(np.isfinite(res.predicted.contour_mm))
     json.dumps(res.to_dict(), allow_nan=False)
     # the jerk-limited baseline of the whole segment stops at the corner too
-    from optimizer.pipeline import jerk_limited_segment
+    from optimizer.planning.pipeline import jerk_limited_segment
 
     jl = jerk_limited_segment(curve, LIMITS)
     assert jl.duration_s == pytest.approx(res.baseline.jerk_limited_cycle_time_s, abs=1e-9)
@@ -322,8 +322,8 @@ def test_a_feature_finer_than_the_grid_is_reported_not_hidden(model, monkeypatch
     resolve. Planned as a corner it is fine (next test); taken as part of the end (as corners
     within 0.05 mm of the ends once were) no feed passes it within the limits, and the
     result says so instead of hiding it."""
-    import optimizer.corners as corners
-    from optimizer.formats import load_toolpath
+    import optimizer.geometry.corners as corners
+    from optimizer.toolpath.formats import load_toolpath
 
     monkeypatch.setattr(corners, "CORNER_END_MM", 0.05)
     curve = load_toolpath(
@@ -337,7 +337,7 @@ def test_a_feature_finer_than_the_grid_is_reported_not_hidden(model, monkeypatch
 def test_margin_covers_the_worst_validation_error():
     from types import SimpleNamespace
 
-    from optimizer.pipeline import model_margin_mm
+    from optimizer.planning.pipeline import model_margin_mm
 
     def card(mse, worst):
         metrics = {"free_run_mse_mm2": mse}
@@ -434,7 +434,7 @@ def test_refinement_raises_the_cap_where_the_prediction_has_slack(model):
 def test_a_near_cusp_passes_under_a_low_override():
     """A spot of g6_curva_delfino (scaled to 1000 mm) needs 1.4 mm/s at full limits and
     less under a 6 % override: the cap's floor scales with the limits."""
-    from optimizer.formats import load_toolpath
+    from optimizer.toolpath.formats import load_toolpath
 
     program = load_toolpath(LINUXCNC_FILES / "g6_curva_delfino_v1.ngc").fitted(1000.0,
                                                                                (600.0, 600.0))
@@ -448,9 +448,9 @@ def test_a_near_cusp_passes_under_a_low_override():
 def test_a_knot_corner_is_kept_exact_when_the_turn_samples_see_it_early():
     """Speed still rising into a corner at a triple knot: the least-speed search over the
     turn samples lands 0.1 mm early; the knot's own arc length must win (found in review)."""
-    from optimizer.corners import corner_arc_lengths
-    from optimizer.nurbs import Nurbs
-    from optimizer.pipeline import jerk_limited_segment
+    from optimizer.geometry.corners import corner_arc_lengths
+    from optimizer.geometry.nurbs import Nurbs
+    from optimizer.planning.pipeline import jerk_limited_segment
 
     c = Nurbs([[0, 0], [1, 0], [1.1, 0], [5, 0], [5, 10], [5, 11], [5, 12]], 3, None,
               [0, 0, 0, 0, 1, 1, 1, 2, 2, 2, 2])
@@ -466,7 +466,7 @@ def test_a_segment_no_local_slow_down_holds_gets_a_uniform_override():
     remove, so every first pass stalls; the jerk-limited profile slowed as a whole holds (the
     fallback bisects the factor). It used to end ``infeasible`` with a message saying the model
     predicts at best 1.5 um, below the target."""
-    from optimizer.formats import load_toolpath
+    from optimizer.toolpath.formats import load_toolpath
     PROBE_FACTORS = DEFAULT_SETTINGS.probe_factors  # noqa: N806
 
     curve = load_toolpath(str(LINUXCNC_FILES / "g6_homer_v1.ngc")).segments[8].curve
@@ -487,8 +487,8 @@ def test_a_cusp_just_before_the_end_is_a_corner(model):
     its end. That cusp used to be dropped as "at the end" (corners within 0.05 mm were), so
     no feed >= the 1 mm/s floor passed it within the limits: solver_failed. Now it is a stop
     and the 0.021 mm after it a piece of its own."""
-    from optimizer.corners import CORNER_END_MM, corner_arc_lengths
-    from optimizer.formats import load_toolpath
+    from optimizer.geometry.corners import CORNER_END_MM, corner_arc_lengths
+    from optimizer.toolpath.formats import load_toolpath
 
     curve = load_toolpath(str(LINUXCNC_FILES / "g5_curva_delfino_v1_g5.ngc")).segments[0].curve
     corners = corner_arc_lengths(curve)
@@ -510,10 +510,10 @@ def test_a_pass_that_creeps_to_its_hold_is_run_again_with_harder_cuts(monkeypatc
     pass still creeps, to 18.0 s, and the restart gives 17.7 s). With the retime the
     jerk-limited profile holds 0.02 mm there (10.0 s): the first pass is tested here without
     the retime."""
-    import optimizer.pipeline as pipeline
-    from optimizer.formats import load_toolpath
+    import optimizer.planning.pipeline as pipeline
+    from optimizer.toolpath.formats import load_toolpath
     CREEP_ITERATIONS = DEFAULT_SETTINGS.creep_iterations  # noqa: N806
-    from optimizer.retime import Retimed
+    from optimizer.planning.retime import Retimed
 
     def unchanged(curve, profile, limits, **kwargs):
         return Retimed(profile, 0, 0, 0, profile)
@@ -538,8 +538,8 @@ def test_corners_next_to_each_other_or_to_an_end_are_all_stops(model, points, co
     """Corners close to an end or to each other are stops too: dropping those within 0.05 mm
     of an end and merging those within 0.5 mm of each other made each of these end
     solver_failed or crawl at the feed floor."""
-    from optimizer.corners import corner_arc_lengths
-    from optimizer.examples import polyline_nurbs
+    from optimizer.geometry.corners import corner_arc_lengths
+    from optimizer.geometry.examples import polyline_nurbs
 
     curve = polyline_nurbs(points)
     assert corner_arc_lengths(curve) == pytest.approx(corners, abs=1e-9)
@@ -555,8 +555,8 @@ def test_a_fallback_cut_short_is_a_time_limit_not_infeasible(monkeypatch):
     time_limit, never an infeasible whose message says the target is reachable. The deadline
     hitting inside the search is not reproducible in a test: the search is made to return
     what it returns then (None)."""
-    import optimizer.pipeline as pipeline
-    from optimizer.formats import load_toolpath
+    import optimizer.planning.pipeline as pipeline
+    from optimizer.toolpath.formats import load_toolpath
 
     monkeypatch.setattr(pipeline, "_slowed_that_holds", lambda *a, **k: None)
     curve = load_toolpath(str(LINUXCNC_FILES / "g6_homer_v1.ngc")).segments[8].curve
@@ -571,7 +571,7 @@ def test_a_program_time_limit_passes_unused_time_on(monkeypatch):
     first two lines of three equal ones finish well inside their thirds, so the last gets
     more than a third of the whole budget (g6_homer_v1 at 0.02 mm with 3 s: 16 / 16 ok; with
     fixed shares one segment ended time_limit after 0.98 s of solving)."""
-    import optimizer.pipeline as pipeline
+    import optimizer.planning.pipeline as pipeline
 
     budgets: list[float | None] = []
     real = pipeline.optimize_segment
@@ -622,7 +622,7 @@ def test_a_retimed_piece_that_carries_error_across_a_corner_goes_back():
     its own, but with the retimed stop of the piece before the corner at s = 195.8 mm the model
     predicted 0.12 mm just after it (the following error at rest enters the next piece, whatever
     the dwell): that piece goes back to its first pass, and the segment holds."""
-    from optimizer.formats import load_toolpath
+    from optimizer.toolpath.formats import load_toolpath
 
     curve = load_toolpath(str(LINUXCNC_FILES / "g6_curva_farfalla_v1.ngc")).segments[0].curve
     res = optimize_segment(curve, 0.02, LIMITS, glitch_model())

@@ -10,11 +10,11 @@ TOOLPATHS = Path(__file__).resolve().parents[1] / "data" / "linuxcnc"
 
 
 def test_plot_optimization_of_a_two_segment_program_and_a_foreign_result(tmp_path):
-    from optimizer.examples import arc_nurbs, line_nurbs
-    from optimizer.limits import MachineLimits
-    from optimizer.pipeline import optimize_program
+    from optimizer.geometry.examples import arc_nurbs, line_nurbs
+    from optimizer.planning.limits import MachineLimits
+    from optimizer.planning.pipeline import optimize_program
     from optimizer.plots import plot_optimization
-    from optimizer.program import Program, Segment
+    from optimizer.toolpath.program import Program, Segment
 
     line = line_nurbs((100.0, 100.0), (400.0, 250.0))
     arc = arc_nurbs((400.0, 250.0), (500.0, 350.0), (500.0, 250.0), clockwise=False)
@@ -34,11 +34,11 @@ def test_plot_optimization_of_a_solver_failed_segment(tmp_path, monkeypatch):
     0.05 mm of an end once were): solver_failed, and its baselines cannot be planned
     either; the figure is still drawn (without them, the limit panel tall enough for the
     violation)."""
-    import optimizer.corners as corners
-    import optimizer.pipeline as pipeline
-    from optimizer.formats import load_toolpath
-    from optimizer.limits import MachineLimits
+    import optimizer.geometry.corners as corners
+    import optimizer.planning.pipeline as pipeline
+    from optimizer.planning.limits import MachineLimits
     from optimizer.plots import plot_optimization
+    from optimizer.toolpath.formats import load_toolpath
 
     monkeypatch.setattr(corners, "CORNER_END_MM", 0.05)
     program = load_toolpath(TOOLPATHS / "g5_curva_delfino_v1_g5.ngc")

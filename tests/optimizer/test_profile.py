@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from optimizer.errors import ProfileError
-from optimizer.examples import circle
-from optimizer.profile import (
+from optimizer.geometry.examples import circle
+from optimizer.planning.profile import (
     TimedProfile,
     axis_setpoints,
     backward_difference,
@@ -128,7 +128,7 @@ def test_setpoints_refuse_profiles_past_the_end():
 
 
 def test_unknown_keys_are_refused_naming_key_and_file(tmp_path):
-    from optimizer.profile import load_profiles
+    from optimizer.planning.profile import load_profiles
 
     for text, key in (('{"s_mm": [0, 1, 2], "extra": 1}', "extra"),
                       ('{"feed_table": {"s_mm": [0, 1], "feed_mm_s": [1, 0], "v": 2}}',
@@ -154,7 +154,7 @@ def test_unknown_keys_are_refused_naming_key_and_file(tmp_path):
 def test_a_profile_at_another_period_is_refused_naming_both(tmp_path):
     """The model and the twin work at 250 us: a profile sampled every 10 ms was run as if
     its samples were 250 us apart (0.1757 instead of 0.0324 mm predicted)."""
-    from optimizer.profile import load_profiles
+    from optimizer.planning.profile import load_profiles
 
     path = tmp_path / "p.json"
     path.write_text('{"sample_period_s": 0.01, "s_mm": [0, 1, 2]}')
@@ -176,7 +176,7 @@ def test_a_profile_at_another_period_is_refused_naming_both(tmp_path):
 
 
 def test_load_profile_of_a_multi_segment_result_needs_the_segment(tmp_path):
-    from optimizer.profile import load_profiles
+    from optimizer.planning.profile import load_profiles
 
     prof = TimedProfile(T, np.linspace(0.0, 1.0, 11))
     path = tmp_path / "m.json"

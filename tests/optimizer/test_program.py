@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from optimizer.errors import ToolpathError
-from optimizer.formats import load_toolpath
-from optimizer.program import Program
+from optimizer.toolpath.formats import load_toolpath
+from optimizer.toolpath.program import Program
 
 LINUXCNC = Path(__file__).resolve().parents[1] / "data" / "linuxcnc"
 

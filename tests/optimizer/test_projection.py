@@ -16,10 +16,10 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from optimizer.examples import butterfly_curve, circle, random_nurbs
-from optimizer.formats import load_toolpath
-from optimizer.nurbs import Nurbs
-from optimizer.projection import Projection, project
+from optimizer.geometry.examples import butterfly_curve, circle, random_nurbs
+from optimizer.geometry.nurbs import Nurbs
+from optimizer.geometry.projection import Projection, project
+from optimizer.toolpath.formats import load_toolpath
 
 LINUXCNC_DIR = Path(__file__).resolve().parents[1] / "data" / "linuxcnc"
 

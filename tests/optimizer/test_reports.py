@@ -9,7 +9,7 @@ import json
 
 import pytest
 
-from optimizer.reports import (
+from optimizer.planning.reports import (
     CreepReport,
     JoinedPlannerReport,
     PathTried,
@@ -19,7 +19,7 @@ from optimizer.reports import (
     RetimeReport,
     SegmentReport,
 )
-from optimizer.settings import DEFAULT_SETTINGS, PlannerSettings
+from optimizer.planning.settings import DEFAULT_SETTINGS, PlannerSettings
 
 # one piece's stages in the form the planner wrote them as a dict (g5_trident-xy at
 # 0.02 mm, first piece, with a probe and a creep restart added)
@@ -109,7 +109,7 @@ def test_settings_are_checked_and_frozen():
 
 
 def test_the_contour_bound_is_tolerance_minus_margin():
-    from optimizer.constraints import ContourBound
+    from optimizer.planning.constraints import ContourBound
 
     bound = ContourBound(0.05, 0.004)
     assert bound.target_mm == 0.05 - 0.004

@@ -7,12 +7,12 @@ import json
 import numpy as np
 import pytest
 
-from optimizer.contour import PredictedErrors
-from optimizer.examples import circle
-from optimizer.limits import MachineLimits
-from optimizer.profile import load_profile, profile_from_feed_table
-from optimizer.reports import PieceReport, SegmentReport
-from optimizer.result import (
+from optimizer.geometry.examples import circle
+from optimizer.planning.contour import PredictedErrors
+from optimizer.planning.limits import MachineLimits
+from optimizer.planning.profile import load_profile, profile_from_feed_table
+from optimizer.planning.reports import PieceReport, SegmentReport
+from optimizer.planning.result import (
     BaselineTimes,
     ProgramResult,
     ResultProfile,
@@ -53,7 +53,7 @@ def test_round_trip_and_totals(tmp_path):
         "sample_period_s", "t_s", "s_mm", "feed_mm_s", "x_mm", "y_mm"}
     back = load_result(path)
     assert back.to_dict() == res.to_dict()
-    # optimizer.profile.load_profile accepts the whole result file
+    # optimizer.planning.profile.load_profile accepts the whole result file
     prof = load_profile(path, segment=1)
     np.testing.assert_array_equal(prof.s_mm, res.segments[1].profile.s_mm)
 

@@ -7,14 +7,14 @@ import time
 import numpy as np
 import pytest
 
-from optimizer.baseline import kinematic_baseline
-from optimizer.constraints import ContourBound
-from optimizer.evaluation import check_profile
-from optimizer.examples import random_nurbs
-from optimizer.limits import MachineLimits
-from optimizer.pipeline import first_pass, load_default_model
-from optimizer.profile import TimedProfile
-from optimizer.retime import _whole_samples, speed_up, warped
+from optimizer.geometry.examples import random_nurbs
+from optimizer.planning.baseline import kinematic_baseline
+from optimizer.planning.constraints import ContourBound
+from optimizer.planning.evaluation import check_profile
+from optimizer.planning.limits import MachineLimits
+from optimizer.planning.pipeline import first_pass, load_default_model
+from optimizer.planning.profile import TimedProfile
+from optimizer.planning.retime import _whole_samples, speed_up, warped
 
 from .test_pipeline import assert_within_limits
 

@@ -420,7 +420,7 @@ def test_optimize_job_exports_g52_blocks_and_answers_decimated_or_full_profiles(
     """An optimize job's G-code with ``motion_mode=g5.2`` is G5.2 blocks (G93 with it: 422);
     its JSON answer is decimated when the result holds more samples than the answer keeps
     (``profiles`` says so), whole with ``full_profiles``; the exports use the whole result."""
-    from optimizer import result as result_module
+    from optimizer.planning import result as result_module
 
     text = "G21 G90 G17\nG0 Z5\nG0 X0 Y0\nG1 Z-1 F300\nF3000\nG1 X20 Y0\nG3 X20 Y10 I0 J5\n" \
         "G1 X0 Y10\nG0 Z5\nM2\n"

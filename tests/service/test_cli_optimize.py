@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from optimizer.formats import load_toolpath
+from optimizer.toolpath.formats import load_toolpath
 
 runner = CliRunner()
 
@@ -109,8 +109,8 @@ def test_a_result_that_must_not_run_exits_1_and_is_not_exported(two_cuts, tmp_pa
 @pytest.mark.parametrize(("code", "expected"), [(0, True), (1, False)])
 def test_exit_code_follows_the_status(monkeypatch, two_cuts, tmp_path, code, expected):
     """time_limit and solver_failed (do not run) exit 1 like infeasible; ok exits 0."""
-    import optimizer.pipeline as pipeline
-    from optimizer.result import ProgramResult, ResultStatus
+    import optimizer.planning.pipeline as pipeline
+    from optimizer.planning.result import ProgramResult, ResultStatus
 
     real = pipeline.optimize_program
 

@@ -108,7 +108,7 @@ def test_train_says_which_period_it_found(model_1ms, tmp_path):
 
 def test_simulate_tolerance_judges_the_run(tmp_path):
     path = TOOLPATHS / "g5_nurbs-xy.ngc"
-    from optimizer.formats import load_toolpath
+    from optimizer.toolpath.formats import load_toolpath
 
     length = load_toolpath(path).segments[0].curve.length
     prof = tmp_path / "profile.json"

@@ -55,7 +55,7 @@ def test_identify_with_machine_override(tmp_path):
 
 def _triangle_feed_profile(path: Path, tmp_path: Path, peak_mm_s: float) -> Path:
     """A feed table rising to ``peak_mm_s`` at mid-length of the first segment, saved."""
-    from optimizer.formats import load_toolpath
+    from optimizer.toolpath.formats import load_toolpath
 
     length = load_toolpath(path).segments[0].curve.length
     prof = tmp_path / "profile.json"
@@ -213,8 +213,8 @@ THREE_CUTS = ("G21 G90 G17\nG0 Z5\nG0 X100 Y100\nG1 Z-1 F100\nG1 X130 Y110 F1200
 @pytest.fixture
 def three_cuts(tmp_path) -> tuple[Path, Path]:
     """The toolpath and a whole result file of it: a feed table per segment."""
-    from optimizer.formats import load_toolpath
-    from optimizer.profile import profile_from_feed_table
+    from optimizer.planning.profile import profile_from_feed_table
+    from optimizer.toolpath.formats import load_toolpath
 
     path = tmp_path / "three.ngc"
     path.write_text(THREE_CUTS)

@@ -3,7 +3,7 @@ the schema keeps literal numbers so that importing it does not load the optimize
 
 from __future__ import annotations
 
-from optimizer.limits import LIMIT_RANGES, TOLERANCE_RANGE_MM
+from optimizer.planning.limits import LIMIT_RANGES, TOLERANCE_RANGE_MM
 from service import schemas
 
 

@@ -73,9 +73,9 @@ def _finished(client: TestClient, body: dict[str, Any]) -> str:
 
 
 def test_preview_and_override_routes(settings: Settings) -> None:
-    from optimizer.evaluation import check_profile
-    from optimizer.limits import MachineLimits
-    from optimizer.pipeline import jerk_limited_segment, time_scaled
+    from optimizer.planning.evaluation import check_profile
+    from optimizer.planning.limits import MachineLimits
+    from optimizer.planning.pipeline import jerk_limited_segment, time_scaled
     from service import engine
 
     item = {"toolpath": {"format": "gcode", "text": PROGRAM.read_text(), "name": PROGRAM.name},

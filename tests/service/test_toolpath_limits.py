@@ -9,7 +9,7 @@ from typing import Any
 import pytest
 from fastapi.testclient import TestClient
 
-from optimizer.formats import bounds
+from optimizer.toolpath.formats import bounds
 from service import schemas
 from service.app import create_app
 from service.settings import Settings

@@ -89,7 +89,7 @@ def test_cli_reports_an_unreachable_service() -> None:
 def test_uvicorn_optimizes_the_butterfly_with_the_shipped_default_model(server: str) -> None:
     import numpy as np
 
-    from optimizer.examples import butterfly_curve
+    from optimizer.geometry.examples import butterfly_curve
 
     curve = butterfly_curve()
     toolpath = {"units": "mm", "segments": [{

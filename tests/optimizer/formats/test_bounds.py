@@ -1,4 +1,5 @@
-"""The toolpath bounds (optimizer.formats.bounds), applied alike by the G-code, JSON and DXF
+"""The toolpath bounds (optimizer.toolpath.formats.bounds), applied alike by the G-code, JSON and
+DXF
 readers, each error naming the file and the line (G-code), field (JSON) or entity (DXF)."""
 
 from __future__ import annotations
@@ -9,8 +10,8 @@ import ezdxf
 import pytest
 
 from optimizer.errors import ToolpathError
-from optimizer.formats import parse_toolpath
-from optimizer.formats.bounds import MAX_DEGREE
+from optimizer.toolpath.formats import parse_toolpath
+from optimizer.toolpath.formats.bounds import MAX_DEGREE
 
 G5_HEAVY = ("G21 G17 G90\nF1000\nG0 X0 Y0\nG5.2 X10 Y5 P1\nX20 Y5 P1000000000000\n"
             "X30 Y0 P1\nG5.3\nM2\n")

@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 from optimizer.errors import ToolpathError
-from optimizer.formats import parse_toolpath
-from optimizer.formats.bounds import discontinuity_problem
-from optimizer.nurbs import Nurbs
+from optimizer.geometry.nurbs import Nurbs
+from optimizer.toolpath.formats import parse_toolpath
+from optimizer.toolpath.formats.bounds import discontinuity_problem
 
 # degree 2, knot 0.5 three times (= degree + 1): the curve ends at P2 = (20, 0) and restarts
 # at P3 = (20, 15), 15 mm away

@@ -1,7 +1,7 @@
 """DXF reading: files are built with ezdxf in tmp_path and read back.
 
 Curves are compared with ezdxf's own B-spline evaluation (``construction_tool``),
-an implementation independent of ``optimizer.nurbs``.
+an implementation independent of ``optimizer.geometry.nurbs``.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from optimizer.errors import ToolpathError
-from optimizer.formats import load_toolpath, parse_toolpath
+from optimizer.toolpath.formats import load_toolpath, parse_toolpath
 
 RNG_SEED = 7
 

@@ -16,8 +16,8 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from optimizer.errors import ToolpathError
-from optimizer.formats import parse_toolpath
-from optimizer.program import Program
+from optimizer.toolpath.formats import parse_toolpath
+from optimizer.toolpath.program import Program
 
 TOOLPATHS = Path(__file__).resolve().parents[2] / "data" / "linuxcnc"
 _CAMPAIGN = os.environ.get("CONTOURFEED_FUZZ_EXAMPLES")
@@ -150,7 +150,7 @@ def test_random_g5_blocks_follow_linuxcnc_rules(data):
     """Generated G5.2 programs: current position first, LinuxCNC knots, units converted."""
     import numpy as np
 
-    from optimizer.formats.gcode import linuxcnc_g5_knots
+    from optimizer.toolpath.formats.gcode import linuxcnc_g5_knots
 
     coord = st.floats(-500, 500, allow_nan=False).map(lambda v: round(v, 4))
     n = data.draw(st.integers(2, 12))

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from optimizer.errors import ToolpathError
-from optimizer.formats import parse_toolpath
-from optimizer.formats.gcode import read_gcode
+from optimizer.toolpath.formats import parse_toolpath
+from optimizer.toolpath.formats.gcode import read_gcode
 
 
 def gcode(text: str, name: str = "t.ngc"):

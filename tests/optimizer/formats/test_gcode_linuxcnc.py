@@ -26,8 +26,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from optimizer.formats import load_toolpath
-from optimizer.formats.gcode import linuxcnc_g5_knots
+from optimizer.toolpath.formats import load_toolpath
+from optimizer.toolpath.formats.gcode import linuxcnc_g5_knots
 
 TOOLPATHS = Path(__file__).resolve().parents[2] / "data" / "linuxcnc"
 

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from optimizer.errors import ToolpathError
-from optimizer.formats import parse_toolpath, program_to_json
-from optimizer.formats.json_format import read_json, toolpath_schema
+from optimizer.toolpath.formats import parse_toolpath, program_to_json
+from optimizer.toolpath.formats.json_format import read_json, toolpath_schema
 
 
 def schema_validator():

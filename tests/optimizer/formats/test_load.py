@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from optimizer.errors import ToolpathError
-from optimizer.formats import SUFFIXES, load_toolpath, parse_toolpath
+from optimizer.toolpath.formats import SUFFIXES, load_toolpath, parse_toolpath
 
 TOOLPATHS = Path(__file__).resolve().parents[2] / "data" / "linuxcnc"
 GCODE = "G21\nG0 X0 Y0\nG1 X10 F100\n"

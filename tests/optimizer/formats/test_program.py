@@ -7,8 +7,8 @@ import dataclasses
 import pytest
 
 from optimizer.errors import ToolpathError
-from optimizer.examples import line_nurbs
-from optimizer.program import Program, RapidMove, Segment
+from optimizer.geometry.examples import line_nurbs
+from optimizer.toolpath.program import Program, RapidMove, Segment
 
 
 def test_segment_fields_and_validation():

@@ -1,13 +1,13 @@
 """Example curves: exact lines, arcs and circles, a seeded random NURBS, the butterfly.
 
 The line and arc constructors are what the G-code reader calls for G1 and
-G2/G3 moves; all curves here are ordinary :class:`~optimizer.nurbs.Nurbs`
+G2/G3 moves; all curves here are ordinary :class:`~optimizer.geometry.nurbs.Nurbs`
 objects with the domain ``[0, 1]``.
 
 Examples
 --------
 >>> import numpy as np
->>> from optimizer.examples import arc_nurbs, circle, line_nurbs
+>>> from optimizer.geometry.examples import arc_nurbs, circle, line_nurbs
 >>> c = circle(5.0, center_mm=(10.0, 0.0))
 >>> np.allclose(c(0.25), [10.0, 5.0])
 True
@@ -29,7 +29,7 @@ from numpy.typing import ArrayLike
 from scipy.interpolate import make_lsq_spline
 
 from optimizer.errors import ToolpathError
-from optimizer.nurbs import Nurbs
+from optimizer.geometry.nurbs import Nurbs
 
 __all__ = [
     "arc_nurbs",

@@ -32,7 +32,7 @@ the speed series; bisection keeps the iterate in its bracket), so
 Examples
 --------
 >>> import numpy as np
->>> from optimizer.examples import circle
+>>> from optimizer.geometry.examples import circle
 >>> table = circle(10.0).arc_length
 >>> round(table.length_mm / (2 * np.pi * 10.0), 12)
 1.0
@@ -51,11 +51,11 @@ import numpy as np
 from numba import njit
 from numpy.typing import ArrayLike
 
-from optimizer._nurbs_kernels import _binomials, _eval_point_on
 from optimizer.errors import ToolpathError
+from optimizer.geometry._nurbs_kernels import _binomials, _eval_point_on
 
 if TYPE_CHECKING:
-    from optimizer.nurbs import Nurbs
+    from optimizer.geometry.nurbs import Nurbs
 
 __all__ = ["ArcLengthTable"]
 

@@ -13,7 +13,7 @@ Inside one window of a receding-horizon feedrate NLP the block adds, per axis ``
   reference position, the window's own velocity expression), and continuity
   ``X_{b+1} = roll(X_b, u_block)``;
 * at every sample the second-order contour estimate of
-  :func:`optimizer.contour.contour_error_estimate`, written symbolically
+  :func:`optimizer.planning.contour.contour_error_estimate`, written symbolically
   (:func:`contour_estimate_sx`) with the tangent, normal and curvature of the
   window's geometry pieces at ``s_k``;
 * ``|eps_k| <= bound + gamma`` with one elastic slack ``gamma >= 0`` per
@@ -23,7 +23,7 @@ Inside one window of a receding-horizon feedrate NLP the block adds, per axis ``
 
 The pipeline re-predicts the whole output profile with the free-run model and
 keeps its own profile when the bound is exceeded (the symbolic estimate
-:func:`contour_estimate_sx` is also the stage constraint of :mod:`optimizer.ocp`).
+:func:`contour_estimate_sx` is also the stage constraint of :mod:`optimizer.planning.ocp`).
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from optimizer.nlp_geometry import piecewise_poly_derivatives
+from optimizer.planning.nlp_geometry import piecewise_poly_derivatives
 
 __all__ = ["ContourBlock", "ContourSpec", "contour_estimate_sx", "contour_spec_for"]
 
@@ -44,7 +44,7 @@ SLACK_WEIGHT = 10.0
 
 
 def contour_estimate_sx(e: Any, tangent: Any, normal: Any, kappa: Any) -> Any:
-    """Symbolic :func:`optimizer.contour.contour_error_estimate` (same formula).
+    """Symbolic :func:`optimizer.planning.contour.contour_error_estimate` (same formula).
 
     Parameters
     ----------

@@ -1,9 +1,9 @@
 """One pass over a profile: axis limits and predicted errors of every sample.
 
-The first pass of the optimizer (:func:`optimizer.pipeline.first_pass`) checks
+The first pass of the optimizer (:func:`optimizer.planning.pipeline.first_pass`) checks
 a profile tens of times per segment. :func:`check_profile` gives the same
-numbers as :func:`optimizer.pipeline.check_limits` followed by
-:func:`optimizer.contour.predict_errors` (the reference implementations, kept
+numbers as :func:`optimizer.planning.pipeline.check_limits` followed by
+:func:`optimizer.planning.contour.predict_errors` (the reference implementations, kept
 for everything else: the limit ratios and following errors bit for bit, the
 contour error to 1e-15 mm), for half the cost: one curve evaluation gives the
 setpoints and the frame of the contour estimate (the two calls evaluate the
@@ -26,16 +26,16 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from optimizer.constraints import ContourBound
-from optimizer.contour import (
+from optimizer.geometry.path import Path
+from optimizer.planning.constraints import ContourBound
+from optimizer.planning.contour import (
     ErrorModel,
     PredictedErrors,
     contour_error_estimate,
     predict_axis_errors,
 )
-from optimizer.limits import MachineLimits
-from optimizer.path import Path
-from optimizer.profile import TimedProfile
+from optimizer.planning.limits import MachineLimits
+from optimizer.planning.profile import TimedProfile
 
 __all__ = ["Check", "check_profile", "limit_ratios"]
 
@@ -81,7 +81,7 @@ def _difference_kernel(pos: np.ndarray, s: np.ndarray, period_s: float, lim: np.
                        order: np.ndarray, room: np.ndarray) -> None:  # pragma: no cover
     """Backward differences of ``pos`` (at rest before sample 0) and :func:`limit_ratios`.
 
-    The same operations in the same order as ``optimizer.profile.backward_difference``
+    The same operations in the same order as ``optimizer.planning.profile.backward_difference``
     chained three times, so the same floating-point values. ``room`` (left alone when
     empty: its three powers cost a third of the kernel): the smallest of ``r_v ** -1``,
     ``r_a ** -1/2``, ``r_j ** -1/3`` (each limit's ratio to the power of how it scales
@@ -171,7 +171,8 @@ class Check:
         return self.worst <= 1.0 + limit_rtol and bound.holds(self.max_contour_error_mm)
 
     def predicted(self) -> PredictedErrors:
-        """The predicted errors as :func:`optimizer.contour.predict_errors` returns them."""
+        """The predicted errors as :func:`optimizer.planning.contour.predict_errors` returns
+        them."""
         if self.errors_mm is None or self.contour_mm is None:
             raise ValueError("checked without a model: no predicted errors")
         return PredictedErrors(self.errors_mm[:, 0], self.errors_mm[:, 1], self.contour_mm)
@@ -189,7 +190,7 @@ def check_profile(
 
     Parameters
     ----------
-    curve : optimizer.path.Path
+    curve : optimizer.geometry.path.Path
         A planar curve.
     profile : TimedProfile
         ``s(t)`` within ``[0, curve.length]``.
@@ -240,7 +241,7 @@ def check_profile(
 @numba.njit(cache=True, nogil=True)
 def _contour_kernel(e: np.ndarray, d1: np.ndarray, d2: np.ndarray,
                     out: np.ndarray) -> None:  # pragma: no cover - compiled
-    """:func:`optimizer.contour.contour_error_estimate` with the frame from C', C''.
+    """:func:`optimizer.planning.contour.contour_error_estimate` with the frame from C', C''.
 
     Tangent ``C'/|C'|``, normal the tangent turned +90 deg, signed curvature
     ``C' x C'' / |C'|^3``; NaN where ``|C'| = 0`` (left to the caller).

@@ -1,6 +1,6 @@
 """Typed reports of the planners: what planned each piece of a segment, and the work done.
 
-The planner of one cutting segment (:func:`optimizer.pipeline.optimize_segment`)
+The planner of one cutting segment (:func:`optimizer.planning.pipeline.optimize_segment`)
 returns, with its profile, a :class:`SegmentReport`: one :class:`PieceReport` per
 rest-to-rest piece (a segment with interior corners has several), each with its
 :class:`PlannerReport` (which algorithm's profile is the answer and why, with a
@@ -49,7 +49,7 @@ __all__ = [
 class PlannerCode(enum.Enum):
     """Why a piece's profile is the one it is (the value is the JSON ``reason`` prefix).
 
-    ``NLP``: the OCP's profile (:mod:`optimizer.ocp`) is the answer. The others leave
+    ``NLP``: the OCP's profile (:mod:`optimizer.planning.ocp`) is the answer. The others leave
     the heuristic's (first pass + retime): ``ASKED_FOR`` (planner ``"heuristic"``),
     ``NO_WARM_START`` (the heuristic did not end ``ok``), ``NO_CASADI_EXPORT`` (the
     model's networks have no CasADi form), ``NLP_FAILED`` (the OCP ended without a
@@ -162,7 +162,7 @@ class JoinedPlannerReport:
 
 @dataclass(frozen=True)
 class RetimeReport:
-    """One retime (:func:`optimizer.retime.speed_up`): rounds that shortened the
+    """One retime (:func:`optimizer.planning.retime.speed_up`): rounds that shortened the
     profile, checks made, and the input's cycle time, s."""
 
     rounds: int

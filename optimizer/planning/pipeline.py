@@ -2,7 +2,7 @@
 
 For each cutting segment, rest to rest:
 
-1. **Kinematic baseline** (:func:`optimizer.baseline.kinematic_baseline`):
+1. **Kinematic baseline** (:func:`optimizer.planning.baseline.kinematic_baseline`):
    toppra under the axis velocity and acceleration limits. Its cycle time is
    the kinematic lower bound; its controllable set is the NLP's terminal set.
 2. **First pass** (cheap, no NLP): the toppra profile under a per-grid feed
@@ -26,14 +26,14 @@ For each cutting segment, rest to rest:
    (``refine_iterations``): lowering alone overshoots by its step, and the
    refinement takes that back. Each try is timed under :func:`sloped_cap` of the cap, so that
    a lowered stretch is braked into and left at a fraction of the axis acceleration.
-3. **Retime** (:func:`optimizer.retime.speed_up`): the moving average has one
+3. **Retime** (:func:`optimizer.planning.retime.speed_up`): the moving average has one
    width for the whole path, set by the largest acceleration swing, so every
    smaller transition (the ramps from and to rest above all) is slower than
    the jerk limit allows, and no cap raise helps there. The profile that held
    is played faster by a smooth time warp wherever its limits and its
    predicted error leave room, checked again like every try. The
    jerk-limited profile (the limit-only pass) gets the same.
-4. **OCP** (planner ``"nlp"``, :func:`optimizer.ocp.plan_ocp`): the receding-horizon
+4. **OCP** (planner ``"nlp"``, :func:`optimizer.planning.ocp.plan_ocp`): the receding-horizon
    optimal control problem warm-started from the retimed profile. Its answer is
    accepted only if it passes the same checks (axis limits by finite
    differences, predicted contour error) and is faster.
@@ -46,9 +46,9 @@ is the answer (nothing is faster).
 Details:
 
 - The first pass re-solves the time-optimal feed under each new cap with
-  :func:`optimizer.baseline.fast_time_optimal` (toppra's recursion, compiled),
+  :func:`optimizer.planning.baseline.fast_time_optimal` (toppra's recursion, compiled),
   so an iteration costs milliseconds plus one check of every sample
-  (:func:`optimizer.evaluation.check_profile`: one curve evaluation, the
+  (:func:`optimizer.planning.evaluation.check_profile`: one curve evaluation, the
   finite differences, the NARX free runs, the contour estimate; about 310 ns
   per sample): linear in the number of samples.
 - A tolerance below what the model predicts even for slow motion (a uniform
@@ -69,9 +69,9 @@ Details:
 - A path feature finer than the planning grid that no feed >= 1 mm/s can pass
   within the limits ends ``solver_failed`` with the place in the message; the
   profile is never silently out of limits.
-- Every tuning constant is a field of :class:`optimizer.settings.PlannerSettings`
-  (``settings=``, default :data:`optimizer.settings.DEFAULT_SETTINGS`); the report of
-  each segment is an :class:`optimizer.reports.SegmentReport` (``SegmentResult.stages``).
+- Every tuning constant is a field of :class:`optimizer.planning.settings.PlannerSettings`
+  (``settings=``, default :data:`optimizer.planning.settings.DEFAULT_SETTINGS`); the report of
+  each segment is an :class:`optimizer.planning.reports.SegmentReport` (``SegmentResult.stages``).
 """
 
 from __future__ import annotations
@@ -89,22 +89,22 @@ from scipy.ndimage import maximum_filter1d, minimum_filter1d
 
 from models.constants import COMMAND_PERIOD_S
 from models.margin import load_default_model, model_margin_mm
-from optimizer.baseline import (
+from optimizer.errors import ProfileError
+from optimizer.geometry.corners import corner_arc_lengths
+from optimizer.geometry.path import Path, SubPath
+from optimizer.planning.baseline import (
     BaselineFailed,
     KinematicBaseline,
     PathDerivatives,
     fast_time_optimal,
     kinematic_baseline,
 )
-from optimizer.constraints import ContourBound
-from optimizer.contour import ErrorModel, PredictedErrors, predict_errors
-from optimizer.corners import corner_arc_lengths
-from optimizer.errors import ProfileError
-from optimizer.evaluation import Check, check_profile, limit_ratios
-from optimizer.limits import MachineLimits
-from optimizer.path import Path, SubPath
-from optimizer.profile import TimedProfile, axis_setpoints, profile_from_feed_table
-from optimizer.reports import (
+from optimizer.planning.constraints import ContourBound
+from optimizer.planning.contour import ErrorModel, PredictedErrors, predict_errors
+from optimizer.planning.evaluation import Check, check_profile, limit_ratios
+from optimizer.planning.limits import MachineLimits
+from optimizer.planning.profile import TimedProfile, axis_setpoints, profile_from_feed_table
+from optimizer.planning.reports import (
     CreepReport,
     JoinedPlannerReport,
     PieceReport,
@@ -113,15 +113,15 @@ from optimizer.reports import (
     RetimeReport,
     SegmentReport,
 )
-from optimizer.result import (
+from optimizer.planning.result import (
     BaselineTimes,
     ProgramResult,
     ResultProfile,
     ResultStatus,
     SegmentResult,
 )
-from optimizer.retime import Retimed, speed_up
-from optimizer.settings import DEFAULT_SETTINGS, PlannerSettings
+from optimizer.planning.retime import Retimed, speed_up
+from optimizer.planning.settings import DEFAULT_SETTINGS, PlannerSettings
 
 __all__ = [
     "FirstPass",
@@ -149,7 +149,7 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 #: Planners of a cutting segment: ``"heuristic"`` (first pass + retime) or ``"nlp"`` (the
-#: receding-horizon OCP of :mod:`optimizer.ocp`, warm-started from the heuristic, which
+#: receding-horizon OCP of :mod:`optimizer.planning.ocp`, warm-started from the heuristic, which
 #: stays the answer when the OCP does not beat it).
 PLANNERS = ("heuristic", "nlp")
 #: The default planner: the heuristic until the OCP beats it on every benchmark row.
@@ -418,7 +418,7 @@ def _raise_cap_for_limits(
     The refinement of a limit-only pass (the jerk-limited profile): the feed at
     grid point ``s_g`` shapes the filtered profile over the filter window around
     the time the profile passes ``s_g``; over that span the smallest ``room``
-    (:class:`optimizer.evaluation.Check`: the speed-up that would bring a sample
+    (:class:`optimizer.planning.evaluation.Check`: the speed-up that would bring a sample
     to its first limit if velocity, acceleration and jerk scaled with it to the
     powers 1, 2, 3), ``q``, sets the raise ``min(raise_max, q)`` where every
     ratio there is below ``raise_below``; never above ``ceiling``, not where
@@ -558,7 +558,7 @@ def first_pass(
     settings : PlannerSettings
 
     Each iteration re-solves the time-optimal feed under the new cap with
-    :func:`optimizer.baseline.fast_time_optimal` (the toppra recursion,
+    :func:`optimizer.planning.baseline.fast_time_optimal` (the toppra recursion,
     compiled), not toppra itself: the pass solves tens of times.
     """
     T = baseline.profile.sample_period_s
@@ -898,7 +898,7 @@ def jerk_limited_profile(
         raise err
     fraction, best, cap = min(passes, key=lambda p: p[1].duration_s)
     # the moving average is slower than the jerk limit wherever the acceleration swings
-    # by less than the most: play it faster there (optimizer.retime)
+    # by less than the most: play it faster there (optimizer.planning.retime)
     retimed = speed_up(curve, best, limits, deadline=deadline, settings=settings)
     checked += retimed.samples_checked
     passes = [(f, retimed.profile if p is best else p, c) for f, p, c in passes]
@@ -1027,12 +1027,12 @@ def _ocp_span(curve: Path, bound: ContourBound, limits: MachineLimits, model: An
               settings: PlannerSettings = DEFAULT_SETTINGS) -> _SpanOutcome:
     """The heuristic's outcome, or the OCP's profile where it is shorter and holds.
 
-    The piece's :class:`~optimizer.reports.PlannerReport` says what planned it
-    (:class:`~optimizer.reports.PlannerCode`, with the reason), the solver, its
+    The piece's :class:`~optimizer.planning.reports.PlannerReport` says what planned it
+    (:class:`~optimizer.planning.reports.PlannerCode`, with the reason), the solver, its
     iterations, whether it converged, the largest dual infeasibility and constraint
     violation, the CPU time and the heuristic's cycle time.
     """
-    from optimizer.ocp import OcpOptions, OcpStatus, plan_ocp
+    from optimizer.planning.ocp import OcpOptions, OcpStatus, plan_ocp
 
     heuristic_s = out.profile.duration_s
     if not all(hasattr(reg, "module_") for reg in (model.x, model.y)):
@@ -1228,7 +1228,7 @@ def _contour_span(curve: Path, limits: MachineLimits, model: Any, bound: Contour
                   base: KinematicBaseline, jl: JerkLimited, jl_pred: Check, rep: PieceReport,
                   deadline: float | None, settings: PlannerSettings) -> _SpanOutcome:
     """The contour passes of a piece whose jerk-limited profile breaks the target, and
-    the answer: the fastest pass that held, retimed (:func:`optimizer.retime.speed_up`);
+    the answer: the fastest pass that held, retimed (:func:`optimizer.planning.retime.speed_up`);
     else a uniform override that holds (:func:`_slowed_that_holds`); else the closest
     profile, ``INFEASIBLE`` or ``TIME_LIMIT``."""
     assert rep.samples_checked is not None
@@ -1334,7 +1334,7 @@ def jerk_limited_segment(curve: Path, limits: MachineLimits,
     """The jerk-limited kinematic profile of a whole segment, interior corners as stops.
 
     What :func:`optimize_segment` reports as the jerk-limited baseline: each
-    rest-to-rest piece between corners (:func:`optimizer.corners.corner_arc_lengths`)
+    rest-to-rest piece between corners (:func:`optimizer.geometry.corners.corner_arc_lengths`)
     gets :func:`jerk_limited_profile`, joined by a dwell of ``settings.corner_dwell_s``.
 
     Raises
@@ -1407,14 +1407,14 @@ def optimize_segment(
 ) -> SegmentResult:
     """Fastest profile along one segment (rest to rest) within the contour tolerance.
 
-    A segment with interior corners (:func:`optimizer.corners.corner_arc_lengths`) is
+    A segment with interior corners (:func:`optimizer.geometry.corners.corner_arc_lengths`) is
     planned as rest-to-rest pieces joined by a dwell of ``settings.corner_dwell_s``; the
     prediction of the joined profile is checked as a whole (:func:`_join_checked`).
 
     Parameters
     ----------
     curve : Path
-        Usually an :class:`optimizer.nurbs.Nurbs` (corner detection needs its knots).
+        Usually an :class:`optimizer.geometry.nurbs.Nurbs` (corner detection needs its knots).
     tolerance_mm : float
         Bound on the contour error, mm, > 0.
     limits : MachineLimits
@@ -1426,9 +1426,9 @@ def optimize_segment(
     time_limit_s : float, optional
         Wall-clock budget of this segment, s.
     planner : {"heuristic", "nlp"}
-        ``"nlp"``: each piece is planned again by :func:`optimizer.ocp.plan_ocp` from
+        ``"nlp"``: each piece is planned again by :func:`optimizer.planning.ocp.plan_ocp` from
         the heuristic's profile, kept where shorter and it holds (the piece's
-        :class:`~optimizer.reports.PlannerReport` says which planned it and why).
+        :class:`~optimizer.planning.reports.PlannerReport` says which planned it and why).
     solver : {"ipopt", "fatrop"}
         The NLP's solver.
     settings : PlannerSettings
@@ -1514,7 +1514,7 @@ def optimize_program(
 
     Parameters
     ----------
-    program : optimizer.program.Program
+    program : optimizer.toolpath.program.Program
     tolerance_mm : float
         Contour tolerance, mm.
     limits : MachineLimits
@@ -1531,13 +1531,13 @@ def optimize_program(
         tolerance, not by a feed chosen without them.
     join : bool
         Plan every cutting run (blocks joined end to start, no rapid between) as one
-        path (:func:`optimizer.chains.join_program`): one result segment per run,
+        path (:func:`optimizer.planning.chains.join_program`): one result segment per run,
         its ``path`` the planned curve, planned within ``tolerance_mm`` minus its
         certified deviation from the program as written.
     path_tolerance_mm, corner_deg : float, optional
         With ``join``: the path's share of the tolerance (default chosen per run)
         and the sharpest turn that is not a corner (default
-        :data:`optimizer.chains.CORNER_DEG`).
+        :data:`optimizer.planning.chains.CORNER_DEG`).
     progress : callable, optional
         Called with the fraction (0..1) of the program's length planned so far.
     planner, solver : str
@@ -1549,7 +1549,7 @@ def optimize_program(
     model = load_default_model() if model is None else model
     fits: tuple[Any, ...] = ()
     if join:
-        from optimizer import chains
+        from optimizer.planning import chains
 
         margin = model_margin_mm(model) if margin_mm is None else float(margin_mm)
         joined = chains.join_program(
@@ -1585,7 +1585,7 @@ def optimize_program(
         if fit is None:
             result = plan(seg.curve, tolerance_mm)
         else:
-            from optimizer.chains import plan_joined
+            from optimizer.planning.chains import plan_joined
 
             result = plan_joined(joined, i, tolerance_mm, plan,
                                  chosen=path_tolerance_mm is not None, time_limit_s=budget)

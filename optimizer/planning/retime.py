@@ -1,6 +1,6 @@
 """Shorten a checked profile by a smooth time warp where its limits leave room.
 
-The first pass (:func:`optimizer.pipeline.first_pass`) shapes a profile through
+The first pass (:func:`optimizer.planning.pipeline.first_pass`) shapes a profile through
 its feed cap: the time-optimal feed under the cap, then a moving average that
 bounds the jerk. The moving average has one width for the whole path, set by
 the largest acceleration swing (``+a -> -a``), so every other transition, the
@@ -39,13 +39,13 @@ import numpy as np
 from scipy.interpolate import CubicSpline
 from scipy.ndimage import maximum_filter1d, minimum_filter1d
 
-from optimizer.constraints import ContourBound
-from optimizer.contour import ErrorModel
-from optimizer.evaluation import check_profile
-from optimizer.limits import MachineLimits
-from optimizer.path import Path
-from optimizer.profile import TimedProfile
-from optimizer.settings import DEFAULT_SETTINGS, PlannerSettings
+from optimizer.geometry.path import Path
+from optimizer.planning.constraints import ContourBound
+from optimizer.planning.contour import ErrorModel
+from optimizer.planning.evaluation import check_profile
+from optimizer.planning.limits import MachineLimits
+from optimizer.planning.profile import TimedProfile
+from optimizer.planning.settings import DEFAULT_SETTINGS, PlannerSettings
 
 __all__ = ["Retimed", "speed_up", "warped"]
 

@@ -1,7 +1,7 @@
 """LinuxCNC G-code (rs274ngc dialect) reader for NURBS toolpaths.
 
 Reads what LinuxCNC's interpreter would cut in the XY plane and returns it as
-a :class:`~optimizer.program.Program`:
+a :class:`~optimizer.toolpath.program.Program`:
 
 - ``G5.2``/``G5.3`` NURBS blocks (weight ``P``, order ``L``). As in
   ``Interp::convert_nurbs`` (``src/emc/rs274ngc/interp_convert.cc``), the
@@ -47,16 +47,16 @@ from typing import NoReturn
 import numpy as np
 
 from optimizer.errors import ToolpathError
-from optimizer.examples import arc_nurbs, line_nurbs
-from optimizer.formats.bounds import (
+from optimizer.geometry.examples import arc_nurbs, line_nurbs
+from optimizer.geometry.nurbs import Nurbs
+from optimizer.toolpath.formats.bounds import (
     MAX_DEGREE,
     coordinate_problem,
     discontinuity_problem,
     weight_ratio_problem,
     zero_length_problem,
 )
-from optimizer.nurbs import Nurbs
-from optimizer.program import MachineWord, Program, RapidMove, Segment
+from optimizer.toolpath.program import MachineWord, Program, RapidMove, Segment
 
 __all__ = ["read_gcode", "linuxcnc_g5_knots"]
 

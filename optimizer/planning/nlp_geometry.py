@@ -18,7 +18,8 @@ bounds is ``q3 v^3 + 3 q2 v a + q1 j`` (``qk`` the k-th arc-length derivative),
 so the third derivative matters (a least-squares position fit gets it wrong by
 tenths of a percent of the jerk). A cubic NURBS has jumps of ``q3`` at its knots
 that no smooth piece follows exactly; the driver's a-posteriori check on the
-true curve (:func:`optimizer.pipeline.check_profile` of the OCP's answer) catches what the margin
+true curve (:func:`optimizer.planning.pipeline.check_profile` of the OCP's answer) catches what the
+margin
 does not.
 """
 
@@ -98,7 +99,7 @@ def fit_window_geometry(
 
     Parameters
     ----------
-    curve : optimizer.nurbs.Nurbs
+    curve : optimizer.geometry.nurbs.Nurbs
         2-D curve with ``arc_length.u_of_s`` and ``length``.
     s_lo_mm, s_hi_mm : float
         Arc-length range, mm; clipped to ``[0, curve.length]``.

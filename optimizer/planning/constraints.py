@@ -4,7 +4,7 @@
 ``eps_c`` of a profile, and a plan holds the tolerance when ``|eps_c| <= tolerance -
 margin`` at every sample, the margin covering the model's own prediction error
 (:func:`models.margin.model_margin_mm`). The kinematic limits are
-:class:`optimizer.limits.MachineLimits`.
+:class:`optimizer.planning.limits.MachineLimits`.
 """
 
 from __future__ import annotations

@@ -3,7 +3,7 @@
 One :class:`SegmentResult` per cutting segment, gathered in a
 :class:`ProgramResult` with totals. The JSON written by the command line
 (``RESULT.json``) and answered by the service is :meth:`ProgramResult.to_dict`;
-:func:`optimizer.profile.load_profile` reads a profile back out of it
+:func:`optimizer.planning.profile.load_profile` reads a profile back out of it
 (``{"segments": [{"profile": {"sample_period_s": ..., "s_mm": [...]}}]}``).
 
 JSON shape of one segment::
@@ -36,11 +36,11 @@ from typing import Any
 
 import numpy as np
 
-from optimizer.contour import PredictedErrors
 from optimizer.errors import ProfileError
-from optimizer.limits import MachineLimits
-from optimizer.profile import TimedProfile, axis_setpoints
-from optimizer.reports import SegmentReport
+from optimizer.planning.contour import PredictedErrors
+from optimizer.planning.limits import MachineLimits
+from optimizer.planning.profile import TimedProfile, axis_setpoints
+from optimizer.planning.reports import SegmentReport
 
 __all__ = [
     "BaselineTimes",
@@ -143,7 +143,7 @@ class ResultProfile:
 
     @classmethod
     def from_profile(cls, curve: Any, profile: TimedProfile) -> ResultProfile:
-        """Sample ``profile`` along ``curve`` (an :class:`optimizer.nurbs.Nurbs`)."""
+        """Sample ``profile`` along ``curve`` (an :class:`optimizer.geometry.nurbs.Nurbs`)."""
         sp = axis_setpoints(curve, profile)
         return cls(profile.sample_period_s, profile.s_mm, sp.x_mm, sp.y_mm)
 
@@ -189,12 +189,12 @@ def _finite_or_none(x: float | None) -> float | None:
 class PlannedPath:
     """The path a segment's profile runs along when it is not the program's own segment.
 
-    A cutting run of several blocks (:mod:`optimizer.chains`) is planned as one
+    A cutting run of several blocks (:mod:`optimizer.planning.chains`) is planned as one
     curve within ``deviation_mm`` of the program as written.
 
     Parameters
     ----------
-    curve : optimizer.nurbs.Nurbs
+    curve : optimizer.geometry.nurbs.Nurbs
         The planned path; the profile's ``s_mm`` is arc length along it.
     source_segments : tuple of int
         ``(first, stop)``: the program's cutting segments ``[first, stop)`` it replaces.
@@ -228,7 +228,7 @@ class PlannedPath:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> PlannedPath:
-        from optimizer.nurbs import Nurbs
+        from optimizer.geometry.nurbs import Nurbs
 
         c = data["curve"]
         first, stop = data["source_segments"]
@@ -267,7 +267,7 @@ class SegmentResult:
     min_achievable_contour_error_mm : float or None
         For ``INFEASIBLE``: the smallest max |contour error| the model predicts
         for any profile tried (the slowest screened one included).
-    stages : optimizer.reports.SegmentReport
+    stages : optimizer.planning.reports.SegmentReport
         What planned the segment and the work done (first-pass iterations, retimes,
         the planner of each piece, ...); JSON: :meth:`SegmentReport.to_dict`.
     path : PlannedPath or None

@@ -17,7 +17,7 @@ Stage ``k`` (acados/fatrop layout: no global variables)
 * dynamics ``z_{k+1} = F(z_k, j_k)``: exact triple-integrator propagation of
   the ``M`` samples ``s_i = s + sd (iT) + sdd (iT)^2/2 + j (iT)^3/6``, the axis
   positions ``x(s_i), y(s_i)`` from a smooth piecewise-quintic fit of the
-  curve in arc length (:mod:`optimizer.nlp_geometry`: position, tangent and
+  curve in arc length (:mod:`optimizer.planning.nlp_geometry`: position, tangent and
   ``kappa n`` exact at the breakpoints, C2), the velocity demand
   ``u_i = (x_i - x_{i-1}) / T`` and the NARX recurrence rolled over the
   stage's samples inside ``F`` (so NARX states exist only at stage boundaries);
@@ -25,7 +25,7 @@ Stage ``k`` (acados/fatrop layout: no global variables)
   sample of the stage, velocity at its middle and last sample, within
   ``(1 - limit_margin)`` of the limits, the feed limit, ``sd >= 0`` at the nodes and
   ``s_i >= s_{i-1}`` at every sample, and at every
-  other sample the contour-error estimate (Zhu et al. 2013, :func:`optimizer.nlp_contour.
+  other sample the contour-error estimate (Zhu et al. 2013, :func:`optimizer.planning.nlp_contour.
   contour_estimate_sx`) within ``|eps| <= tolerance - margin``.
 
 Objective and horizon
@@ -55,7 +55,7 @@ Every committed stretch is checked sample by sample on the true curve (axis
 limits by backward differences; the contour error by the NARX on the true
 demands): a window whose samples between the nodes break a limit is solved
 again with that limit tightened by the excess. The pipeline checks the whole
-profile once more (:func:`optimizer.evaluation.check_profile`) and keeps its
+profile once more (:func:`optimizer.planning.evaluation.check_profile`) and keeps its
 heuristic profile when the OCP's answer does not hold or is not shorter.
 
 References: J. Verscheure et al., "Time-optimal path tracking for robots: a
@@ -80,10 +80,10 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from optimizer.limits import MachineLimits
-from optimizer.nlp_contour import contour_estimate_sx
-from optimizer.nlp_geometry import DEGREE, horner_derivatives
-from optimizer.profile import TimedProfile
+from optimizer.planning.limits import MachineLimits
+from optimizer.planning.nlp_contour import contour_estimate_sx
+from optimizer.planning.nlp_geometry import DEGREE, horner_derivatives
+from optimizer.planning.profile import TimedProfile
 
 __all__ = [
     "OcpOptions",
@@ -509,7 +509,7 @@ def stage_geometry(curve: Any, a_mm: np.ndarray, b_mm: np.ndarray, Q: int,
     """Per-stage geometry parameters: ``Q`` quintic Hermite pieces over ``[a_k, b_k]``.
 
     Position, unit tangent and ``kappa n`` are exact at the breakpoints (C2 across
-    pieces, as :func:`optimizer.nlp_geometry.fit_window_geometry`). The breakpoints
+    pieces, as :func:`optimizer.planning.nlp_geometry.fit_window_geometry`). The breakpoints
     are uniform, but an interior breakpoint moves onto a knot of the curve
     (``knots_mm``) near it, so that the jump of the third derivative there (a real
     jerk jump of the sampled setpoints) is the pieces' too. Returns shape
@@ -698,7 +698,7 @@ class _Narx:
 
 
 def _contour(curve: Any, s_mm: np.ndarray, e: np.ndarray) -> np.ndarray:
-    from optimizer.contour import estimate_along
+    from optimizer.planning.contour import estimate_along
 
     u = curve.arc_length.u_of_s(np.clip(s_mm, 0.0, float(curve.length)))
     out: np.ndarray = estimate_along(curve, u, e)
@@ -728,7 +728,7 @@ def plan_ocp(
 
     Parameters
     ----------
-    curve : optimizer.nurbs.Nurbs or optimizer.pipeline.CurveSpan
+    curve : optimizer.geometry.nurbs.Nurbs or optimizer.planning.pipeline.CurveSpan
         Planar curve with ``length``, ``geometry`` and ``arc_length.u_of_s``.
     limits : MachineLimits
     model : models.narx.MachineModel

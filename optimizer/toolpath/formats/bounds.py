@@ -22,7 +22,7 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike
 
-from optimizer.nurbs import MAX_DEGREE, Nurbs
+from optimizer.geometry.nurbs import MAX_DEGREE, Nurbs
 
 __all__ = [
     "MAX_DEGREE",

@@ -1,7 +1,7 @@
 """Compiled kernels of the NURBS evaluation (numba): span search, basis derivatives, Horner.
 
-Private module: :class:`optimizer.nurbs.Nurbs`, :mod:`optimizer.arclength` and
-:mod:`optimizer.projection` call these on the arrays a ``Nurbs`` holds, as
+Private module: :class:`optimizer.geometry.nurbs.Nurbs`, :mod:`optimizer.geometry.arclength` and
+:mod:`optimizer.geometry.projection` call these on the arrays a ``Nurbs`` holds, as
 ``scipy.interpolate`` keeps its compiled ``_bspl`` apart from ``BSpline``.
 
 Two representations are used (Piegl & Tiller, *The NURBS Book*):

@@ -23,7 +23,7 @@ import numpy as np
 from models.constants import COMMAND_PERIOD_S
 from models.errors import not_utf8_message
 from optimizer.errors import ProfileError
-from optimizer.path import Path as CurvePath
+from optimizer.geometry.path import Path as CurvePath
 
 __all__ = [
     "ProfileFile",
@@ -156,7 +156,7 @@ class TimedProfile:
         """
         if not isinstance(data, dict):
             raise ProfileError("a profile must be a JSON object", file=source)
-        if "decimated" in data:  # optimizer.result.decimate_result: not every sample
+        if "decimated" in data:  # optimizer.planning.result.decimate_result: not every sample
             raise ProfileError(
                 "is a decimated profile (some of its samples, for reading and plotting): it "
                 "cannot be run; write the result with full profiles (contourfeed optimize "
@@ -407,7 +407,7 @@ def axis_setpoints(curve: CurvePath, profile: TimedProfile) -> Setpoints:
 
     Parameters
     ----------
-    curve : optimizer.path.Path
+    curve : optimizer.geometry.path.Path
         The cutting segment; its arc-length table maps ``s`` to ``u``.
     profile : TimedProfile
         ``s(t)`` along ``curve``; must stay within ``[0, curve.length]``.

@@ -1,10 +1,11 @@
 """The planner's tuning constants, in one frozen dataclass.
 
-Every number the heuristic planner (:mod:`optimizer.pipeline`, :mod:`optimizer.retime`,
-the grid of :mod:`optimizer.baseline`) chooses rather than derives lives in
+Every number the heuristic planner (:mod:`optimizer.planning.pipeline`,
+:mod:`optimizer.planning.retime`,
+the grid of :mod:`optimizer.planning.baseline`) chooses rather than derives lives in
 :class:`PlannerSettings`; each field's docstring
 says what it bounds and why it has that value. Physics (limits, the sample period, the
-model) is not here: it comes with the machine (:class:`optimizer.limits.MachineLimits`)
+model) is not here: it comes with the machine (:class:`optimizer.planning.limits.MachineLimits`)
 and the model card. Every planning function takes ``settings`` (default
 :data:`DEFAULT_SETTINGS`), so a caller can change one constant for one call without
 touching module state.
@@ -26,7 +27,7 @@ class PlannerSettings:
     counts.
     """
 
-    # -- the kinematic baseline (optimizer.baseline) ----------------------------------
+    # -- the kinematic baseline (optimizer.planning.baseline) ----------------------------------
     grid_step_mm: float = 0.5
     """Largest spacing of the toppra grid (and of the first pass's feed cap), mm."""
     min_grid_intervals: int = 200
@@ -52,7 +53,7 @@ class PlannerSettings:
     needs 1.4 mm/s at full limits needs less under a 6 % override)."""
     cap_slope_fraction: float = 0.5
     """The cap is entered and left at this fraction of the smallest axis acceleration
-    (:func:`optimizer.pipeline.sloped_cap`): steep enough to follow the cap, shallow
+    (:func:`optimizer.planning.pipeline.sloped_cap`): steep enough to follow the cap, shallow
     enough that a repair does not make an acceleration pulse."""
 
     # -- the jerk filter --------------------------------------------------------------
@@ -125,7 +126,7 @@ class PlannerSettings:
     corner_dwell_s: float = 0.02
     """Rest between the pieces of a segment split at a corner, s (the servo settles)."""
 
-    # -- retime (optimizer.retime) ---------------------------------------------------
+    # -- retime (optimizer.planning.retime) ---------------------------------------------------
     warp_span_s: float = 0.015
     """Half-width of the envelope of the room and of its smoothing, s: wide enough
     that the warp's own derivatives stay small against the limits."""

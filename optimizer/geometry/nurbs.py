@@ -18,7 +18,7 @@ Leibniz rule (Piegl & Tiller, *The NURBS Book*, eq. 4.8 / algorithm A4.2):
     C^{(k)} = \\frac{1}{w}\\Big(A^{(k)} - \\sum_{i=1}^{k} \\binom{k}{i}
               w^{(i)} C^{(k-i)}\\Big).
 
-How it is computed (numba-compiled kernels, :mod:`optimizer._nurbs_kernels`): once
+How it is computed (numba-compiled kernels, :mod:`optimizer.geometry._nurbs_kernels`): once
 per curve, the exact B-spline derivatives of the homogeneous curve at each
 non-empty knot span start (basis-function derivatives by algorithm A2.3 of the
 same book) give the span's homogeneous polynomial in the local variable
@@ -38,7 +38,7 @@ polynomial of the first or last non-empty knot span (as ``scipy`` does with
 Examples
 --------
 >>> import numpy as np
->>> from optimizer.nurbs import Nurbs
+>>> from optimizer.geometry.nurbs import Nurbs
 >>> c = Nurbs([[0, 0], [1, 2], [3, 2], [4, 0]], degree=3)
 >>> c(0.5)
 array([2. , 1.5])
@@ -60,10 +60,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from optimizer._nurbs_kernels import _eval_homogeneous_many, _eval_many, _eval_many_order3
-from optimizer.arclength import ArcLengthTable
 from optimizer.errors import ToolpathError
-from optimizer.projection import Projection, Projector
+from optimizer.geometry._nurbs_kernels import _eval_homogeneous_many, _eval_many, _eval_many_order3
+from optimizer.geometry.arclength import ArcLengthTable
+from optimizer.geometry.projection import Projection, Projector
 
 __all__ = ["Nurbs", "DifferentialGeometry"]
 
@@ -385,7 +385,7 @@ class Nurbs:
 
         ``h**i / i! * sum_j |N_j^(i)(brk[k])| |cw_j|`` on span k: at least
         ``|coef|``, and what the coefficients' rounding errors scale with (so
-        :mod:`optimizer.arclength` can tell rounding noise from shape).
+        :mod:`optimizer.geometry.arclength` can tell rounding noise from shape).
         """
         return self._span_polynomials(self._poly[0], absolute=True)
 
@@ -644,7 +644,8 @@ class Nurbs:
     # -- lazily built companions ------------------------------------------
     @cached_property
     def arc_length(self) -> ArcLengthTable:
-        """Arc-length table s(u) <-> u(s), built on first use (see :mod:`optimizer.arclength`)."""
+        """Arc-length table s(u) <-> u(s), built on first use (see
+        :mod:`optimizer.geometry.arclength`)."""
         return ArcLengthTable(self)
 
     @property
@@ -669,11 +670,11 @@ class Nurbs:
             Reference parameters (e.g. the commanded position) that seed a local
             Newton search; the global minimum is certified either way.
         **kwargs
-            Passed to :meth:`optimizer.projection.Projector.project`.
+            Passed to :meth:`optimizer.geometry.projection.Projector.project`.
 
         Returns
         -------
-        optimizer.projection.Projection
+        optimizer.geometry.projection.Projection
         """
         return self.projector.project(points, u_ref=u_ref, **kwargs)
 

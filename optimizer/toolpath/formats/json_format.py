@@ -17,7 +17,7 @@ and feed; weights and knots have no unit). Unknown keys are errors, so a
 misspelled ``"wieghts"`` is not silently dropped.
 
 The same rules are written as a JSON schema (draft 2020-12) in
-``optimizer/schemas/toolpath.schema.json``; the reader also checks what a
+``optimizer/toolpath/schemas/toolpath.schema.json``; the reader also checks what a
 schema cannot say (knot count, knot order, dimensions agreeing).
 """
 
@@ -31,15 +31,15 @@ from typing import Any
 import numpy as np
 
 from optimizer.errors import ToolpathError
-from optimizer.formats.bounds import (
+from optimizer.geometry.nurbs import Nurbs
+from optimizer.toolpath.formats.bounds import (
     MAX_DEGREE,
     coordinate_problem,
     discontinuity_problem,
     weight_ratio_problem,
     zero_length_problem,
 )
-from optimizer.nurbs import Nurbs
-from optimizer.program import Program, Segment
+from optimizer.toolpath.program import Program, Segment
 
 __all__ = ["read_json", "program_to_json", "toolpath_schema", "SCHEMA_PATH", "UNIT_SCALE_MM"]
 

@@ -1,6 +1,6 @@
 """Toolpath formats: JSON (the API's), LinuxCNC G-code and DXF, all read into a Program.
 
->>> from optimizer.formats import parse_toolpath
+>>> from optimizer.toolpath.formats import parse_toolpath
 >>> doc = '{"degree": 1, "control_points": [[0, 0], [10, 0]]}'
 >>> parse_toolpath(doc, "json").segments[0].curve.length
 10.0
@@ -13,10 +13,10 @@ from collections.abc import Callable
 from pathlib import Path
 
 from optimizer.errors import ToolpathError
-from optimizer.formats.dxf import read_dxf
-from optimizer.formats.gcode import read_gcode
-from optimizer.formats.json_format import program_to_json, read_json
-from optimizer.program import Program
+from optimizer.toolpath.formats.dxf import read_dxf
+from optimizer.toolpath.formats.gcode import read_gcode
+from optimizer.toolpath.formats.json_format import program_to_json, read_json
+from optimizer.toolpath.program import Program
 
 __all__ = [
     "FORMATS",

@@ -42,7 +42,7 @@ non-zero higher derivative gives the direction. In 3-D distances are unsigned.
 Examples
 --------
 >>> import numpy as np
->>> from optimizer.examples import circle
+>>> from optimizer.geometry.examples import circle
 >>> c = circle(10.0)
 >>> pr = c.project(np.array([[0.0, 9.0], [0.0, 12.0]]))
 >>> np.round(pr.distance, 12).tolist()   # inside the ccw circle = left = + normal side
@@ -62,10 +62,10 @@ import numpy as np
 from numba import njit
 from numpy.typing import ArrayLike
 
-from optimizer._nurbs_kernels import _binomials, _eval_point, _eval_point_on, _find_piece
+from optimizer.geometry._nurbs_kernels import _binomials, _eval_point, _eval_point_on, _find_piece
 
 if TYPE_CHECKING:
-    from optimizer.nurbs import Nurbs
+    from optimizer.geometry.nurbs import Nurbs
 
 __all__ = ["Projection", "Projector", "project"]
 
@@ -574,7 +574,7 @@ class Projector:
             ``(lo, hi)``, shape (N,) each: search only the part of the curve with
             parameter in ``[lo, hi]`` for each point (the distance to that part,
             e.g. the branch of the reference point where the curve crosses
-            itself; :func:`optimizer.contour.actual_errors`). The certificate
+            itself; :func:`optimizer.planning.contour.actual_errors`). The certificate
             holds within the bounds.
 
         Returns

@@ -26,7 +26,7 @@ contour error is the signed distance from ``p`` to that circle. With
     |\kappa|\,|p - c| = \sqrt{(1 + \kappa e_n)^2 + (\kappa e_t)^2},
 
 and the signed distance (positive on the ``n`` side of the curve, the sign
-of :meth:`optimizer.nurbs.Nurbs.project`) is
+of :meth:`optimizer.geometry.nurbs.Nurbs.project`) is
 
 .. math::
 
@@ -63,8 +63,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from optimizer.path import Path
-from optimizer.profile import Setpoints, TimedProfile, axis_setpoints
+from optimizer.geometry.path import Path
+from optimizer.planning.profile import Setpoints, TimedProfile, axis_setpoints
 
 __all__ = [
     "ActualErrors",
@@ -135,7 +135,7 @@ def estimate_along(curve: Path, u: np.ndarray, e_mm: np.ndarray) -> np.ndarray:
 
     Parameters
     ----------
-    curve : optimizer.path.Path
+    curve : optimizer.geometry.path.Path
         2-D reference curve.
     u : ndarray, shape (N,)
         Curve parameters of the reference points.
@@ -237,7 +237,7 @@ def predict_errors(curve: Path, profile: TimedProfile, model: ErrorModel) -> Pre
 
     Parameters
     ----------
-    curve : optimizer.path.Path
+    curve : optimizer.geometry.path.Path
     profile : TimedProfile
         ``s(t)`` along ``curve``.
     model : models.narx.MachineModel
@@ -266,7 +266,7 @@ def actual_errors(
 
     Parameters
     ----------
-    curve : optimizer.path.Path
+    curve : optimizer.geometry.path.Path
     profile : TimedProfile
         The commanded profile (gives the reference points).
     x_mm, y_mm : ndarray, shape (N,)

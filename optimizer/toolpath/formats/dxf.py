@@ -21,15 +21,15 @@ from typing import Any
 import numpy as np
 
 from optimizer.errors import ToolpathError
-from optimizer.examples import arc_nurbs, line_nurbs
-from optimizer.formats.bounds import (
+from optimizer.geometry.examples import arc_nurbs, line_nurbs
+from optimizer.geometry.nurbs import Nurbs
+from optimizer.toolpath.formats.bounds import (
     coordinate_problem,
     discontinuity_problem,
     weight_ratio_problem,
     zero_length_problem,
 )
-from optimizer.nurbs import Nurbs
-from optimizer.program import Program, RapidMove, Segment
+from optimizer.toolpath.program import Program, RapidMove, Segment
 
 __all__ = ["read_dxf"]
 

@@ -16,12 +16,12 @@ explicit grid in ``sigma`` is always passed. Results are scaled back to mm and s
 
 The time-optimal ``s_dot(s)`` on the grid is timed with constant tangential
 acceleration between grid points (toppra's own ``ParametrizeConstAccel``
-rule, via :func:`optimizer.profile.profile_from_feed_table`) and sampled at
+rule, via :func:`optimizer.planning.profile.profile_from_feed_table`) and sampled at
 the command period. Acceleration jumps at grid points, so the axis jerk of
 this profile is unbounded: toppra has no jerk limits (toppra issue #133).
 It is a lower bound on the cycle time, not a profile for the machine; the
-jerk-limited profiles come from the first pass (:mod:`optimizer.pipeline`) and the
-OCP (:mod:`optimizer.ocp`).
+jerk-limited profiles come from the first pass (:mod:`optimizer.planning.pipeline`) and the
+OCP (:mod:`optimizer.planning.ocp`).
 """
 
 from __future__ import annotations
@@ -41,10 +41,10 @@ from toppra.constraint.linear_constraint import LinearConstraint
 
 from models.constants import COMMAND_PERIOD_S
 from optimizer.errors import ProfileError
-from optimizer.limits import MachineLimits
-from optimizer.path import Path
-from optimizer.profile import TimedProfile, profile_from_feed_table
-from optimizer.settings import DEFAULT_SETTINGS, PlannerSettings
+from optimizer.geometry.path import Path
+from optimizer.planning.limits import MachineLimits
+from optimizer.planning.profile import TimedProfile, profile_from_feed_table
+from optimizer.planning.settings import DEFAULT_SETTINGS, PlannerSettings
 
 __all__ = [
     "BaselineFailed",
@@ -186,7 +186,7 @@ def kinematic_baseline(
 
     Parameters
     ----------
-    curve : optimizer.path.Path
+    curve : optimizer.geometry.path.Path
         2-D cutting segment.
     limits : MachineLimits
         Axis velocity and acceleration limits (jerk limits are ignored: toppra

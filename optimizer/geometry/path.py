@@ -1,11 +1,12 @@
 """The path interface the planners take, and the sub-path of a curve between two arc lengths.
 
-Every planning algorithm (:mod:`optimizer.baseline`, :mod:`optimizer.pipeline`,
-:mod:`optimizer.retime`, :mod:`optimizer.evaluation`, :mod:`optimizer.ocp`) reads a
+Every planning algorithm (:mod:`optimizer.planning.baseline`, :mod:`optimizer.planning.pipeline`,
+:mod:`optimizer.planning.retime`, :mod:`optimizer.planning.evaluation`,
+:mod:`optimizer.planning.ocp`) reads a
 path through :class:`Path` only: positions and parametric derivatives in the curve's
 own parameter ``u``, the differential geometry, the projection of measured points, and
 the arc-length map ``s <-> u`` with ``s`` from 0 to ``length`` (as toppra's algorithms
-take an ``AbstractGeometricPath``). :class:`optimizer.nurbs.Nurbs` is one;
+take an ``AbstractGeometricPath``). :class:`optimizer.geometry.nurbs.Nurbs` is one;
 :class:`SubPath` is the part of one between two arc lengths.
 """
 
@@ -17,7 +18,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 if TYPE_CHECKING:
-    from optimizer.nurbs import DifferentialGeometry
+    from optimizer.geometry.nurbs import DifferentialGeometry
 
 __all__ = ["ArcLengthMap", "Path", "SubPath"]
 
@@ -84,7 +85,7 @@ class Path(Protocol):
     def project(self, points: ArrayLike, u_ref: ArrayLike | None = None,
                 **kwargs: Any) -> Any:
         """Signed minimum distance of ``points`` to the path and the foot points
-        (:class:`optimizer.projection.Projection`)."""
+        (:class:`optimizer.geometry.projection.Projection`)."""
         ...
 
 

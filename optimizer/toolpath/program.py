@@ -1,6 +1,6 @@
 """A toolpath program: the cutting segments and the non-cutting moves between them.
 
-Every reader in :mod:`optimizer.formats` returns a :class:`Program`. Its
+Every reader in :mod:`optimizer.toolpath.formats` returns a :class:`Program`. Its
 ``segments`` are the cutting moves, each one curve the feedrate optimizer
 plans from rest to rest; its ``rapids`` are everything else the machine does
 in between (``G0`` rapids and feed moves that do not move X or Y, such as
@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING
 from optimizer.errors import ToolpathError
 
 if TYPE_CHECKING:
-    from optimizer.nurbs import Nurbs
+    from optimizer.geometry.nurbs import Nurbs
 
 __all__ = ["MachineWord", "Program", "RapidMove", "Segment", "SEGMENT_KINDS", "MOVE_KINDS"]
 
@@ -220,7 +220,7 @@ class Program:
         """
         import numpy as np
 
-        from optimizer.nurbs import Nurbs
+        from optimizer.geometry.nurbs import Nurbs
 
         if not self.segments:
             raise ToolpathError("the program has no cutting segments to fit", file=self.source)

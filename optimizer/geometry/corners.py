@@ -111,7 +111,7 @@ def corner_arc_lengths(curve: Any, *, angle_deg: float = 2.0, step_mm: float = 0
 
     Parameters
     ----------
-    curve : optimizer.nurbs.Nurbs
+    curve : optimizer.geometry.nurbs.Nurbs
         Needs ``knots``, ``degree``, ``domain``, ``tangent``, ``geometry`` and
         ``arc_length``.
     angle_deg : float

@@ -8,7 +8,7 @@ a curvature jump that the per-sample jerk limit answers with a crawl. Here every
 each starting where the last ended) becomes one path:
 
 1. **Corners.** A turn sharper than ``corner_deg`` between two blocks (or a
-   tangent discontinuity inside a NURBS block, :func:`optimizer.corners.
+   tangent discontinuity inside a NURBS block, :func:`optimizer.geometry.corners.
    corner_arc_lengths`) is a real corner: the path is split there and the
    planner stops at it, as before.
 2. **Fit.** Each piece between corners is replaced by a cubic B-spline with
@@ -69,11 +69,11 @@ from scipy.interpolate import BSpline, make_lsq_spline
 from scipy.sparse.linalg import spsolve
 
 from optimizer.errors import ToolpathError
-from optimizer.nurbs import Nurbs
-from optimizer.profile import TimedProfile
-from optimizer.program import Program, RapidMove, Segment
-from optimizer.reports import PathTried
-from optimizer.result import PlannedPath, ResultStatus, SegmentResult
+from optimizer.geometry.nurbs import Nurbs
+from optimizer.planning.profile import TimedProfile
+from optimizer.planning.reports import PathTried
+from optimizer.planning.result import PlannedPath, ResultStatus, SegmentResult
+from optimizer.toolpath.program import Program, RapidMove, Segment
 
 __all__ = [
     "CORNER_DEG",
@@ -439,7 +439,7 @@ def _as_nurbs(pieces: list[BSpline]) -> Nurbs:
 
 
 def _corners_within(seg: Segment) -> np.ndarray:
-    from optimizer.corners import corner_arc_lengths
+    from optimizer.geometry.corners import corner_arc_lengths
 
     if seg.kind != "nurbs":
         return np.zeros(0)
@@ -611,7 +611,7 @@ def join_program(program: Program, target_mm: float, *, path_tolerance_mm: float
 
 
 def planned_path(curve: Nurbs, fit: PathFit) -> PlannedPath:
-    """The result's record of a joined run (:class:`optimizer.result.PlannedPath`)."""
+    """The result's record of a joined run (:class:`optimizer.planning.result.PlannedPath`)."""
     return PlannedPath(curve, (fit.first_segment, fit.stop_segment), fit.deviation_mm,
                        fit.delta_mm, fit.corners_mm)
 
@@ -635,7 +635,7 @@ def programmed_distance_mm(points: np.ndarray, u_ref: np.ndarray, segments: list
         hide an error).
 
     Lines are measured exactly (point to segment), arcs and NURBS by the curve's
-    certified projection (:meth:`optimizer.nurbs.Nurbs.project`).
+    certified projection (:meth:`optimizer.geometry.nurbs.Nurbs.project`).
     """
     pts = np.asarray(points, dtype=float)
     lengths = np.array([float(seg.curve.length) for seg in segments])
@@ -692,7 +692,7 @@ def twin_error_to_program(curve: Nurbs, profile: TimedProfile, segments: list[Se
     What every benchmark of a joined run reports: not the distance to the smoothed
     path, the distance to the chords, arcs and blocks the program has.
     """
-    from optimizer.contour import BRANCH_REACH, BRANCH_REACH_MM
+    from optimizer.planning.contour import BRANCH_REACH, BRANCH_REACH_MM
     from optimizer.verify import verify_on_twin
 
     check = verify_on_twin(curve, profile, machine, seed=seed)
@@ -722,7 +722,7 @@ def plan_joined(joined: JoinedProgram, index: int, tolerance_mm: float,
     """Plan run ``index`` of ``joined`` within ``tolerance_mm`` minus its path deviation.
 
     ``plan(curve, tolerance, time_limit_s)`` is the planner of one segment
-    (:func:`optimizer.pipeline.optimize_segment` with the program's settings). Unless
+    (:func:`optimizer.planning.pipeline.optimize_segment` with the program's settings). Unless
     the path share was ``chosen`` by the user, a fitted run is planned again on other
     fits, and the fastest of the plans that are ``ok`` is kept, so that the share goes
     where it buys the most feed: a chord chain fitted by plain least squares is also
