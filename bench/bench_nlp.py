@@ -142,7 +142,7 @@ def _arcs(tols: list[float], limits: MachineLimits, model: object, solver: str) 
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     import chain_programs as cp
 
-    from optimizer.chains import source_segments_of, twin_error_to_program
+    from optimizer.planning.chains import source_segments_of, twin_error_to_program
 
     folder = Path(tempfile.mkdtemp(prefix="arcs_"))
     cp.write_all(folder, [])
