@@ -112,6 +112,8 @@ END_FRACTION = 0.9
 #: Distance (mm) from the path end within which an ordinary window's node counts as
 #: arrived: that window is solved again as the last one.
 END_REACH_MM = 1e-3
+#: Distance (mm) from the path end within which the motion counts as at rest there.
+END_ARRIVED_MM = 1e-6
 #: Last windows (arriving at rest at the path end) that may be solved as ordinary windows
 #: when no stop fits: each commits its first stages and the stop is planned again.
 MAX_END_FALLBACKS = 3
@@ -777,7 +779,7 @@ def plan_ocp(
     prev: tuple[np.ndarray, float, np.ndarray] | None = None  # solution, origin, scales
     lam: tuple[Any, Any] | None = None
     sd_scale = max(float(feed.f.max()), 1.0)
-    done = False
+    done = whole = False
     shifted = 0
     n_shifted = 0
     end_fallbacks = 0  # last windows solved as ordinary ones
@@ -949,14 +951,18 @@ def plan_ocp(
                 v = np.array([w[ws.z_slice(k).start + 1] for k in range(N + 1)]) * scale[1]
                 w0 = w
                 continue
-            n_keep = n_end if end_mode else C
+            # an ordinary window that arrives at rest at the end, whose re-solve as the
+            # last window failed, is the last window as it is (all its stages)
+            whole = (promoted is not None and promoted[0] is None and not end_mode
+                     and bool(s_nodes[-1] >= L - END_ARRIVED_MM))
+            n_keep = n_end if end_mode else (N if whole else C)
             assert n_keep is not None
             # the committed stages and (not at the end) one more: the next window cannot
             # change its first stage's error, which the committed motion carries into it
-            n_look = n_keep if end_mode else n_keep + 1
+            n_look = n_keep if end_mode or whole else n_keep + 1
             s_look, _ = _samples(ws, w, n_look, s_lo, zsc, T)
             s_new, state_new = _samples(ws, w, n_keep, s_lo, zsc, T)
-            if end_mode:
+            if end_mode or whole:
                 s_new[-1] = L
                 s_look = s_new
             run = np.r_[np.asarray(s_run[-HISTORY:]), s_look]
@@ -1016,10 +1022,14 @@ def plan_ocp(
         logger.debug("window at %.3f mm: %d it, %d tighten, %d recentre, %.3f s CPU", s0,
                      windows[-1].iterations, tries, recentres, windows[-1].cpu_s)
         prev = (w, s_lo, zsc)
-        done = end_mode
+        done = end_mode or whole
     # progress never runs backwards: the triple integrator between nodes can dip by
     # rounding (1e-9 mm) where the solver leaves s_dot at its bound 0
     s_all = np.clip(np.maximum.accumulate(np.asarray(s_run[HISTORY:])), 0.0, L)
+    # samples at rest at the end (a last window kept whole) are not motion
+    moving = np.flatnonzero(s_all < L - END_ARRIVED_MM)
+    if whole and moving.size:
+        s_all = s_all[:moving[-1] + 2]
     s_all[-1] = L
     profile = TimedProfile(T, np.r_[s_all, L])
     return OcpResult(OcpStatus.OK, profile, ws.key.solver, iters, time.process_time() - cpu0,
