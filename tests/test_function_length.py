@@ -19,7 +19,6 @@ MAX_LINES = 120
 #: fails on a stale entry), and nothing may be added: the list only shrinks.
 KNOWN_LONG: dict[str, str] = {
     "optimizer/planning/ocp.py::plan_ocp": "NLP",
-    "optimizer/planning/ocp.py::WindowSolver.__init__": "NLP",
     "optimizer/export.py::export_gcode": "planning",
 }
 

@@ -304,8 +304,23 @@ class WindowSolver:
             off += n
         self.n_p = off
         self._T = 250e-6
-        T = self._T
-        # -- stage function (SX, physical units)
+        n_mono = self._build_stage(steps)
+        nlp = self._build_nlp(n_mono)
+        self.solver = ca.nlpsol("window", key.solver, nlp,
+                                _solver_options(key, self.lbg, self.ubg))
+        self._idx_z = [k * (nz + 2) for k in range(N + 1)]
+
+    def _build_stage(self, steps: tuple[Any, Any]) -> int:
+        """The stage function ``stage(z, j, slack, geo, glob) -> (z_next, g)`` (SX, physical
+        units): the exact triple integrator over the stage's ``M`` samples at constant jerk
+        ``j``, the NARX recurrences of both axes rolled over them (``steps``), and the rows
+        ``g``: progress non-decreasing at every sample, the axis acceleration and jerk
+        (backward differences) at every sample and the axis velocity at two, the contour
+        estimate against the bound with the elastic ``slack`` at ``contour_samples``, and
+        the feed. Sets ``stage``, ``n_rows``, ``contour_samples``; returns the number of
+        monotonicity rows (the first rows of ``g``)."""
+        M, Q, T, nz, n_state = self.M, self.Q, self._T, self.nz, self.n_state
+        n_coef = Q * (DEGREE + 1)
         zs = ca.SX.sym("z", nz)
         us = ca.SX.sym("j")
         pgeo = ca.SX.sym("geo", self.n_geo)
@@ -365,7 +380,17 @@ class WindowSolver:
                                  [z_next, ca.vertcat(*rows)],
                                  ["z", "j", "slack", "geo", "glob"], ["z_next", "g"])
         self.n_rows = len(rows)
-        # -- the NLP
+        return n_mono
+
+    def _build_nlp(self, n_mono: int) -> dict[str, Any]:
+        """The window NLP over ``w = [z_0, j_0, slack_0, ..., z_N]`` (scaled): the stage
+        function chained over ``N`` stages (equality rows ``z_{k+1} = stage(z_k, j_k)``),
+        the terminal set ``sd_N <= v_ref(s_N)``, ``sdd_N <= a_ref(s_N)`` (tables
+        piecewise linear over the span), and the objective
+        ``-s_N - PROGRESS_WEIGHT mean_k s_k + SLACK_WEIGHT sum_k slack_k +
+        JERK_SMOOTHING sum_k (j_k - j_{k-1})^2``. Sets ``w``, ``n_w``, ``lbg``, ``ubg``;
+        returns the ``nlpsol`` problem."""
+        N, nz = self.N, self.nz
         p = ca.SX.sym("p", self.n_p)
         geo_all = p[self._p_off["geo"]]
         glob = ca.vertcat(p[self._p_off["lim"]], p[self._p_off["bound"]])
@@ -430,27 +455,7 @@ class WindowSolver:
         self.lbg[i0:i0 + 2 * n_c] = -np.inf
         self.ubg[i0:i0 + 2 * n_c] = np.inf
         nlp = {"x": self.w, "p": p, "f": f, "g": ca.vertcat(*g_parts)}
-        if key.solver == "ipopt":
-            sopts: dict[str, Any] = {
-                "ipopt": {"print_level": 0, "sb": "yes", "linear_solver": "mumps",
-                          "mu_strategy": "adaptive", "max_iter": key.max_iter,
-                          "tol": key.tol, "acceptable_tol": 1e-3, "acceptable_iter": 2,
-                          "acceptable_constr_viol_tol": 1e-6, "constr_viol_tol": 1e-8,
-                          "warm_start_init_point": "yes",
-                          "warm_start_bound_push": 1e-6, "warm_start_mult_bound_push": 1e-6,
-                          "mu_init": 1e-3, "nlp_scaling_method": "none"},
-                "print_time": False}
-        else:
-            sopts = {"structure_detection": "auto", "print_time": False, "debug": False,
-                     "equality": [bool(lo == hi) for lo, hi in zip(self.lbg, self.ubg,
-                                                                  strict=True)],
-                     "fatrop": {"print_level": 0, "max_iter": key.max_iter, "tol": key.tol,
-                                "mu_init": 1e-2}}
-        if key.jit:
-            sopts.update({"jit": True, "compiler": "shell",
-                          "jit_options": {"flags": ["-O1"], "verbose": False}})
-        self.solver = ca.nlpsol("window", key.solver, nlp, sopts)
-        self._idx_z = [k * (nz + 2) for k in range(N + 1)]
+        return nlp
 
     def _narx_scale(self, a: int) -> np.ndarray:
         nx, du = self.n_state[a], self.n_u[a]
@@ -470,6 +475,31 @@ class WindowSolver:
 
     def slack_index(self, k: int) -> int:
         return self._idx_z[k] + self.nz + 1
+
+
+def _solver_options(key: _Key, lbg: np.ndarray, ubg: np.ndarray) -> dict[str, Any]:
+    """``nlpsol`` options for ``key.solver`` (IPOPT: adaptive barrier, warm start from the
+    shifted solution and its multipliers, no scaling; fatrop: the structure detected and
+    its equality rows marked), with ``jit`` compilation if asked for."""
+    if key.solver == "ipopt":
+        sopts: dict[str, Any] = {
+            "ipopt": {"print_level": 0, "sb": "yes", "linear_solver": "mumps",
+                      "mu_strategy": "adaptive", "max_iter": key.max_iter,
+                      "tol": key.tol, "acceptable_tol": 1e-3, "acceptable_iter": 2,
+                      "acceptable_constr_viol_tol": 1e-6, "constr_viol_tol": 1e-8,
+                      "warm_start_init_point": "yes",
+                      "warm_start_bound_push": 1e-6, "warm_start_mult_bound_push": 1e-6,
+                      "mu_init": 1e-3, "nlp_scaling_method": "none"},
+            "print_time": False}
+    else:
+        sopts = {"structure_detection": "auto", "print_time": False, "debug": False,
+                 "equality": [bool(lo == hi) for lo, hi in zip(lbg, ubg, strict=True)],
+                 "fatrop": {"print_level": 0, "max_iter": key.max_iter, "tol": key.tol,
+                            "mu_init": 1e-2}}
+    if key.jit:
+        sopts.update({"jit": True, "compiler": "shell",
+                      "jit_options": {"flags": ["-O1"], "verbose": False}})
+    return sopts
 
 
 def _local_poly(coef: Any, s: Any, starts: Any, lens: Any, Q: int) -> tuple[Any, Any, Any]:
