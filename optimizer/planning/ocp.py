@@ -698,6 +698,19 @@ class _Feed:
         return float(self.duration_s - np.interp(s_mm, self.s, self.t))
 
 
+def _terminal(feed: _Feed, s_lo: float, span: float, n: int, L: float
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """The terminal table (:meth:`_Feed.terminal`) at ``n`` points over ``[s_lo, s_lo +
+    span]``, with feed and acceleration 0 at the path end ``L`` (the warm start is at rest
+    there; its sampled feed table is not: the last sample's step)."""
+    grid = s_lo + np.linspace(0.0, span, n)
+    v, a = feed.terminal(grid)
+    end = grid >= L - END_ARRIVED_MM
+    v[end] = 0.0
+    a[end] = 0.0
+    return v, a
+
+
 def _true_ratios(curve: Any, s_mm: np.ndarray, T: float, inv_lim: np.ndarray) -> np.ndarray:
     """Per-sample ``|value| * inv_lim`` of the backward-difference setpoints of a run,
     columns ``vx vy ax ay jx jy``, for samples ``3..`` of ``s_mm`` (its first three
@@ -838,7 +851,7 @@ def plan_ocp(
         zsc = np.r_[scale, ws._narx_scale(0), ws._narx_scale(1)]
         z0 = np.r_[s0 - s_lo, state[1:4], narx_state[0], narx_state[1]] / zsc
         w0 = None
-        vterm, aterm = feed.terminal(s_lo + np.linspace(0.0, span, ws.N_TERM))
+        vterm, aterm = _terminal(feed, s_lo, span, ws.N_TERM, L)
         if end_mode:
             aterm = np.zeros_like(aterm)  # the stop is held by bounds
         cpu_w = time.process_time()
@@ -934,7 +947,7 @@ def plan_ocp(
                 # tail followable; the stop is planned again from its committed state
                 end_mode = False
                 end_fallbacks += 1
-                vterm, aterm = feed.terminal(s_lo + np.linspace(0.0, span, ws.N_TERM))
+                vterm, aterm = _terminal(feed, s_lo, span, ws.N_TERM, L)
                 recentres, narrow, fixed, last_good, w0 = 0, False, None, None, None
                 tighten = np.ones(7)
                 bound_factor = 1.0
@@ -983,9 +996,12 @@ def plan_ocp(
                 continue
             # an ordinary window that arrives at rest at the end, whose re-solve as the
             # last window failed, is the last window as it is (all its stages)
+            # (up to the node where it is at the end: the stage after it stands still, so
+            # the motion is at rest there)
+            at_end = np.flatnonzero(s_nodes[1:N] >= L - END_ARRIVED_MM) + 1
             whole = (promoted is not None and promoted[0] is None and not end_mode
-                     and bool(s_nodes[-1] >= L - END_ARRIVED_MM))
-            n_keep = n_end if end_mode else (N if whole else C)
+                     and at_end.size > 0)
+            n_keep = n_end if end_mode else (int(at_end[0]) if whole else C)
             assert n_keep is not None
             # the committed stages and (not at the end) one more: the next window cannot
             # change its first stage's error, which the committed motion carries into it
@@ -1056,10 +1072,6 @@ def plan_ocp(
     # progress never runs backwards: the triple integrator between nodes can dip by
     # rounding (1e-9 mm) where the solver leaves s_dot at its bound 0
     s_all = np.clip(np.maximum.accumulate(np.asarray(s_run[HISTORY:])), 0.0, L)
-    # samples at rest at the end (a last window kept whole) are not motion
-    moving = np.flatnonzero(s_all < L - END_ARRIVED_MM)
-    if whole and moving.size:
-        s_all = s_all[:moving[-1] + 2]
     s_all[-1] = L
     profile = TimedProfile(T, np.r_[s_all, L])
     return OcpResult(OcpStatus.OK, profile, ws.key.solver, iters, time.process_time() - cpu0,
