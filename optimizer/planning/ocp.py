@@ -998,9 +998,16 @@ def plan_ocp(
             # last window failed, is the last window as it is (all its stages)
             # (up to the node where it is at the end: the stage after it stands still, so
             # the motion is at rest there)
-            at_end = np.flatnonzero(s_nodes[1:N] >= L - END_ARRIVED_MM) + 1
+            at_end = np.flatnonzero(s_nodes[1:] >= L - END_ARRIVED_MM) + 1
             whole = (promoted is not None and promoted[0] is None and not end_mode
                      and at_end.size > 0)
+            if whole and at_end[0] == N:
+                # arriving at the horizon's last node: at rest only if standing still
+                # after it keeps every limit
+                s_stop, _ = _samples(ws, w, N, s_lo, zsc, T)
+                s_stop[-1] = L
+                stop = np.r_[np.asarray(s_run[-HISTORY:]), s_stop, np.full(HISTORY, L)]
+                whole = bool(_true_ratios(curve, stop, T, inv_lim).max() <= 1.0)
             n_keep = n_end if end_mode else (int(at_end[0]) if whole else C)
             assert n_keep is not None
             # the committed stages and (not at the end) one more: the next window cannot
