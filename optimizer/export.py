@@ -459,6 +459,124 @@ def _planned_curves(segments: list[dict[str, Any]]) -> list[Any] | None:
     return [PlannedPath.from_dict(seg["path"]) for seg in segments]
 
 
+def _export_header(data: dict[str, Any], program: Program | None, *, nurbs: bool,
+                   chord_tolerance_mm: float, inverse_time: bool) -> list[str]:
+    """The comment lines and the modal line that open an export (:func:`export_gcode`)."""
+    segments = data["segments"]
+    lines = [f"({line})" for line in _warning_lines(data)]
+    cycle = sum(float(seg.get("cycle_time_s", 0.0)) for seg in segments)
+    if nurbs:
+        lines.append(f"(contourfeed: {len(segments)} cutting segments as G5.2 NURBS blocks, "
+                     f"cutting time {cycle:.4f} s)")
+    else:
+        lines.append(f"(contourfeed: {len(segments)} cutting segments, chord tolerance "
+                     f"{chord_tolerance_mm} mm, cutting time {cycle:.4f} s)")
+    if program is None:
+        lines.append("(no toolpath given: no retracts, plunges or rapids between the "
+                     "segments, each starts with a G0 at the current Z)")
+    else:
+        name = str(program.source or "the toolpath").replace("(", "[").replace(")", "]")
+        lines.append(f"(non-cutting moves of {name} kept: "
+                     f"{len(program.rapids)} G0 rapids and G1 Z moves, and its "
+                     f"{len(program.words)} lines of M, S and T words - spindle, coolant, "
+                     "tool changes - in place; not reproduced: dwells, work and tool "
+                     "length offsets: add them before running)")
+    if nurbs:
+        lines.append("(each G5.2 block is one polynomial piece of the planned path, its F the "
+                     "plan's mean feed over it; blocks of a run join with the same tangent - "
+                     "curvature-continuous inside a fitted run - so blending has nothing to "
+                     "round there; a stop of the plan is a block end where the tangent turns)")
+        lines.append(f"(set path blending to G64 P{chord_tolerance_mm:g} or tighter: it bounds "
+                     "how far the controller's own NURBS approximation and its blending at "
+                     "the plan's stops may leave the planned path - wider cuts into the "
+                     "contour budget; G61 exact stop would stop at every block end)")
+    else:
+        lines.append(f"(set path blending to G64 P{chord_tolerance_mm:g} or tighter: the G1 "
+                     "pieces are the planned path within that; wider blending cuts into the "
+                     "contour budget and changes the timing)")
+    if inverse_time:
+        lines.append("(G93 inverse time: each cutting piece's F is 1 / its minutes in the plan)")
+    lines.append(f"G21 G90 G17 G94 G64 P{chord_tolerance_mm:g}")
+    return lines
+
+
+def _curve_pieces(curve: Any, timed: TimedProfile, nurbs: bool, chord_tolerance_mm: float,
+                  max_piece_mm: float) -> tuple[np.ndarray, np.ndarray, Any]:
+    """Piece ends, feeds (mm/min) and, for ``G5.2``, the Bézier pieces of one planned curve."""
+    if nurbs:
+        pieces, _, feeds = nurbs_blocks(curve, timed)
+        return np.array([pc[0][0] for pc in pieces] + [pieces[-1][0][-1]]), feeds, pieces
+    ends, feeds = _cut_pieces(curve, timed, chord_tolerance_mm, max_piece_mm)
+    return ends, feeds, None
+
+
+def _segment_lines(writer: _GcodeWriter, i: int, seg: dict[str, Any], program: Program | None,
+                   planned: Any, *, nurbs: bool, inverse_time: bool, chord_tolerance_mm: float,
+                   max_piece_mm: float) -> list[str]:
+    """Lines of cutting segment (or joined run) ``i``: the moves before it, then its pieces."""
+    out: list[str] = []
+    prof = seg["profile"]
+    check_full_profile(prof, f"segments[{i}].profile")
+    if planned is not None and program is not None:
+        curve = planned[i].curve
+        first = planned[i].source_segments[0]
+        timed = TimedProfile.from_dict(prof, source=f"segments[{i}].profile", strict=False)
+        ends, feeds, pieces = _curve_pieces(curve, timed, nurbs, chord_tolerance_mm,
+                                            max_piece_mm)
+        out.extend(writer.moves_before(program.rapids_before(first), first=i == 0,
+                                         start=(float(ends[0, 0]), float(ends[0, 1])),
+                                         words=program.words_before(first),
+                                         rapid_offset=_rapids_until(program, first)))
+        out.append(f"(cutting run {i}: segments {first}..{planned[i].source_segments[1] - 1}"
+                     f" as one path, {len(ends) - 1} {'blocks' if nurbs else 'pieces'}, "
+                     f"{float(seg.get('cycle_time_s', timed.duration_s)):.4f} s)")
+        start = writer.move("G0", (float(ends[0, 0]), float(ends[0, 1]), None))
+        if start:
+            out.append(start)
+    elif program is None:
+        pts = np.column_stack([prof["x_mm"], prof["y_mm"]]).astype(float)
+        T = float(prof["sample_period_s"])
+        moving = np.concatenate([[True], np.hypot(*np.diff(pts, axis=0).T) > 1e-9])
+        idx_all = np.flatnonzero(moving)
+        if idx_all[-1] != len(pts) - 1:
+            idx_all = np.append(idx_all, len(pts) - 1)
+        kept = idx_all[_polyline_breaks(pts[idx_all], chord_tolerance_mm, max_piece_mm)]
+        ends = pts[kept]
+        lengths = np.hypot(*np.diff(ends, axis=0).T)
+        feeds = np.maximum(lengths / np.maximum(np.diff(kept) * T, 1e-9) * 60.0, 1e-3)
+        out.append(f"(segment {seg.get('index', i)}: {len(kept) - 1} pieces)")
+        out.append(writer.move("G0", (float(ends[0, 0]), float(ends[0, 1]), None)))
+    else:
+        curve = program.segments[i].curve
+        timed = TimedProfile.from_dict(prof, source=f"segments[{i}].profile", strict=False)
+        ends, feeds, pieces = _curve_pieces(curve, timed, nurbs, chord_tolerance_mm,
+                                            max_piece_mm)
+        out.extend(writer.moves_before(program.rapids_before(i), first=i == 0,
+                                         start=(float(ends[0, 0]), float(ends[0, 1])),
+                                         words=program.words_before(i),
+                                         rapid_offset=_rapids_until(program, i)))
+        out.append(f"(segment {seg.get('index', i)}: {len(ends) - 1} pieces, "
+                     f"{float(seg.get('cycle_time_s', timed.duration_s)):.4f} s)")
+        start = writer.move("G0", (float(ends[0, 0]), float(ends[0, 1]), None))
+        if start:
+            out.append(start)
+    if nurbs:
+        out.extend(_g5_lines(writer, pieces, feeds))
+    elif inverse_time and program is not None:
+        cut_curve = curve if planned is not None else program.segments[i].curve
+        minutes = _piece_minutes(cut_curve, timed, chord_tolerance_mm, max_piece_mm)
+        out.append("G93")
+        for p, m in zip(ends[1:], minutes, strict=True):
+            out.append(writer.move("G1", (float(p[0]), float(p[1]), None),
+                                     inverse_per_min=1.0 / m, always=True))
+        out.append("G94")
+    else:
+        for p, f in zip(ends[1:], feeds, strict=True):
+            out.append(writer.move("G1", (float(p[0]), float(p[1]), None),
+                                     feed_mm_min=f, always=True))
+    return out
+
+
 def export_gcode(result: Any, program: Program | None = None, *,
                  chord_tolerance_mm: float = CHORD_TOLERANCE_MM,
                  max_piece_mm: float = MAX_PIECE_MM, decimals: int = 5,
@@ -532,106 +650,13 @@ def export_gcode(result: Any, program: Program | None = None, *,
         raise ValueError(f"the result's planned paths stand for more segments than the "
                          f"toolpath's {len(program.segments)}")
     writer = _GcodeWriter(decimals)
-    lines = [f"({line})" for line in _warning_lines(data)]
-    cycle = sum(float(seg.get("cycle_time_s", 0.0)) for seg in segments)
-    if nurbs:
-        lines.append(f"(contourfeed: {len(segments)} cutting segments as G5.2 NURBS blocks, "
-                     f"cutting time {cycle:.4f} s)")
-    else:
-        lines.append(f"(contourfeed: {len(segments)} cutting segments, chord tolerance "
-                     f"{chord_tolerance_mm} mm, cutting time {cycle:.4f} s)")
-    if program is None:
-        lines.append("(no toolpath given: no retracts, plunges or rapids between the "
-                     "segments, each starts with a G0 at the current Z)")
-    else:
-        name = str(program.source or "the toolpath").replace("(", "[").replace(")", "]")
-        lines.append(f"(non-cutting moves of {name} kept: "
-                     f"{len(program.rapids)} G0 rapids and G1 Z moves, and its "
-                     f"{len(program.words)} lines of M, S and T words - spindle, coolant, "
-                     "tool changes - in place; not reproduced: dwells, work and tool "
-                     "length offsets: add them before running)")
-    if nurbs:
-        lines.append("(each G5.2 block is one polynomial piece of the planned path, its F the "
-                     "plan's mean feed over it; blocks of a run join with the same tangent - "
-                     "curvature-continuous inside a fitted run - so blending has nothing to "
-                     "round there; a stop of the plan is a block end where the tangent turns)")
-        lines.append(f"(set path blending to G64 P{chord_tolerance_mm:g} or tighter: it bounds "
-                     "how far the controller's own NURBS approximation and its blending at "
-                     "the plan's stops may leave the planned path - wider cuts into the "
-                     "contour budget; G61 exact stop would stop at every block end)")
-    else:
-        lines.append(f"(set path blending to G64 P{chord_tolerance_mm:g} or tighter: the G1 "
-                     "pieces are the planned path within that; wider blending cuts into the "
-                     "contour budget and changes the timing)")
-    if inverse_time:
-        lines.append("(G93 inverse time: each cutting piece's F is 1 / its minutes in the plan)")
-    lines.append(f"G21 G90 G17 G94 G64 P{chord_tolerance_mm:g}")
+    lines = _export_header(data, program, nurbs=nurbs, chord_tolerance_mm=chord_tolerance_mm,
+                           inverse_time=inverse_time)
     for i, seg in enumerate(segments):
-        prof = seg["profile"]
-        check_full_profile(prof, f"segments[{i}].profile")
-        if planned is not None and program is not None:
-            curve = planned[i].curve
-            first = planned[i].source_segments[0]
-            timed = TimedProfile.from_dict(prof, source=f"segments[{i}].profile", strict=False)
-            if nurbs:
-                pieces, _, feeds = nurbs_blocks(curve, timed)
-                ends = np.array([pc[0][0] for pc in pieces] + [pieces[-1][0][-1]])
-            else:
-                ends, feeds = _cut_pieces(curve, timed, chord_tolerance_mm, max_piece_mm)
-            lines.extend(writer.moves_before(program.rapids_before(first), first=i == 0,
-                                             start=(float(ends[0, 0]), float(ends[0, 1])),
-                                             words=program.words_before(first),
-                                             rapid_offset=_rapids_until(program, first)))
-            lines.append(f"(cutting run {i}: segments {first}..{planned[i].source_segments[1] - 1}"
-                         f" as one path, {len(ends) - 1} {'blocks' if nurbs else 'pieces'}, "
-                         f"{float(seg.get('cycle_time_s', timed.duration_s)):.4f} s)")
-            start = writer.move("G0", (float(ends[0, 0]), float(ends[0, 1]), None))
-            if start:
-                lines.append(start)
-        elif program is None:
-            pts = np.column_stack([prof["x_mm"], prof["y_mm"]]).astype(float)
-            T = float(prof["sample_period_s"])
-            moving = np.concatenate([[True], np.hypot(*np.diff(pts, axis=0).T) > 1e-9])
-            idx_all = np.flatnonzero(moving)
-            if idx_all[-1] != len(pts) - 1:
-                idx_all = np.append(idx_all, len(pts) - 1)
-            kept = idx_all[_polyline_breaks(pts[idx_all], chord_tolerance_mm, max_piece_mm)]
-            ends = pts[kept]
-            lengths = np.hypot(*np.diff(ends, axis=0).T)
-            feeds = np.maximum(lengths / np.maximum(np.diff(kept) * T, 1e-9) * 60.0, 1e-3)
-            lines.append(f"(segment {seg.get('index', i)}: {len(kept) - 1} pieces)")
-            lines.append(writer.move("G0", (float(ends[0, 0]), float(ends[0, 1]), None)))
-        else:
-            curve = program.segments[i].curve
-            timed = TimedProfile.from_dict(prof, source=f"segments[{i}].profile", strict=False)
-            if nurbs:
-                pieces, _, feeds = nurbs_blocks(curve, timed)
-                ends = np.array([pc[0][0] for pc in pieces] + [pieces[-1][0][-1]])
-            else:
-                ends, feeds = _cut_pieces(curve, timed, chord_tolerance_mm, max_piece_mm)
-            lines.extend(writer.moves_before(program.rapids_before(i), first=i == 0,
-                                             start=(float(ends[0, 0]), float(ends[0, 1])),
-                                             words=program.words_before(i),
-                                             rapid_offset=_rapids_until(program, i)))
-            lines.append(f"(segment {seg.get('index', i)}: {len(ends) - 1} pieces, "
-                         f"{float(seg.get('cycle_time_s', timed.duration_s)):.4f} s)")
-            start = writer.move("G0", (float(ends[0, 0]), float(ends[0, 1]), None))
-            if start:
-                lines.append(start)
-        if nurbs:
-            lines.extend(_g5_lines(writer, pieces, feeds))
-        elif inverse_time and program is not None:
-            cut_curve = curve if planned is not None else program.segments[i].curve
-            minutes = _piece_minutes(cut_curve, timed, chord_tolerance_mm, max_piece_mm)
-            lines.append("G93")
-            for p, m in zip(ends[1:], minutes, strict=True):
-                lines.append(writer.move("G1", (float(p[0]), float(p[1]), None),
-                                         inverse_per_min=1.0 / m, always=True))
-            lines.append("G94")
-        else:
-            for p, f in zip(ends[1:], feeds, strict=True):
-                lines.append(writer.move("G1", (float(p[0]), float(p[1]), None),
-                                         feed_mm_min=f, always=True))
+        lines.extend(_segment_lines(writer, i, seg, program, planned, nurbs=nurbs,
+                                    inverse_time=inverse_time,
+                                    chord_tolerance_mm=chord_tolerance_mm,
+                                    max_piece_mm=max_piece_mm))
     if program is not None:
         end = program.n_segments
         lines.extend(writer.moves_before(program.rapids_before(end), first=False, start=None,

@@ -20,7 +20,6 @@ MAX_LINES = 120
 KNOWN_LONG: dict[str, str] = {
     "optimizer/planning/ocp.py::plan_ocp": "NLP",
     "optimizer/planning/ocp.py::WindowSolver.__init__": "NLP",
-    "optimizer/export.py::export_gcode": "planning",
 }
 
 
