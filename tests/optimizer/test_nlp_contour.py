@@ -1,14 +1,15 @@
-"""The contour block of a window NLP: the symbolic estimate equals the numpy one, and
-the NARX roll equals the free run (the OCP's contour bound is tested in test_nlp_ocp)."""
+"""The OCP's symbolic contour estimate equals the numpy one, and the CasADi NARX step
+rolled sample by sample equals the free run (the OCP's bound: test_nlp_ocp)."""
 
 from __future__ import annotations
 
 import casadi as ca
 import numpy as np
 
+from models.casadi_export import narx_step_function, state_size
 from models.narx import NarxRegressor
 from optimizer.planning.contour import contour_error_estimate
-from optimizer.planning.nlp_contour import contour_estimate_sx, contour_spec_for
+from optimizer.planning.nlp_contour import contour_estimate_sx
 
 
 class _Model:
@@ -54,14 +55,13 @@ def test_symbolic_estimate_equals_numpy():
 
 
 def test_block_roll_equals_free_run():
-    # the window's NARX, rolled block by block from the node states, is the free run
+    # the CasADi step the OCP rolls over a stage's samples is the free run
     reg = lag_regressor(pole=0.9)
-    spec = contour_spec_for(_Model(reg, reg), 8, 8)
     rng = np.random.default_rng(5)
     u = np.r_[0.0, np.cumsum(rng.normal(size=63)) * 50.0]
     ref = reg.simulate(u)
-    step = spec.steps[0]
-    x = np.zeros(spec.n_state[0])
+    step = narx_step_function(reg)
+    x = np.zeros(state_size(reg))
     out = []
     for uk in u:
         y, x = step(uk, x)
