@@ -168,3 +168,25 @@ def test_the_window_guess_from_rest_follows_the_warm_starts_launch():
         assert zs[k + 1, 1] == pytest.approx(v0 + a0 * h + js[k] * h**2 / 2, abs=1e-9)
         assert zs[k + 1, 0] == pytest.approx(s0 + v0 * h + a0 * h**2 / 2 + js[k] * h**3 / 6,
                                              abs=1e-9)
+
+
+def test_the_terminal_table_is_at_rest_at_the_path_end():
+    """The warm start's sampled feed is not 0 at the end (its last step to ``L``); the
+    terminal table the OCP uses is, in feed and acceleration, and elsewhere unchanged."""
+    from optimizer.planning.ocp import _Feed, _terminal
+    from optimizer.planning.profile import TimedProfile
+
+    T, L = 250e-6, 5.0
+    t = np.arange(0, 0.2, T)
+    # a cosine stop: feed 0 at both ends of 0.1 s, then at rest
+    tt = np.minimum(t, 0.1)
+    s = L * (0.5 - 0.5 * np.cos(np.pi * tt / 0.1))
+    s[-1] = L
+    feed = _Feed(TimedProfile(T, s))
+    grid = np.linspace(L - 1.0, L, 9)
+    v_raw, a_raw = feed.terminal(grid)
+    assert v_raw[-1] > 0.0  # the sampled table's last step
+    v, a = _terminal(feed, L - 1.0, 1.0, 9, L)
+    assert v[-1] == 0.0 and a[-1] == 0.0
+    np.testing.assert_array_equal(v[:-1], v_raw[:-1])
+    np.testing.assert_array_equal(a[:-1], a_raw[:-1])
