@@ -31,7 +31,7 @@ from optimizer.planning.pipeline import load_default_model, optimize_program
 from optimizer.toolpath.formats import load_toolpath
 
 LINUXCNC = Path(__file__).resolve().parents[1] / "tests" / "data" / "linuxcnc"
-TIMINGS = {"toppra_solve_time_s", "cpu_s", "build_cpu_s"}
+TIMINGS = {"toppra_solve_time_s", "cpu_s", "build_cpu_s", "solver_cpu_s"}
 
 
 def masked(obj: Any) -> Any:
