@@ -17,9 +17,7 @@ MAX_LINES = 120
 #: Functions over the limit today in files other work is rewriting, with the owner
 #: of the file. An entry must go as soon as its function is short enough (the test
 #: fails on a stale entry), and nothing may be added: the list only shrinks.
-KNOWN_LONG: dict[str, str] = {
-    "optimizer/planning/ocp.py::plan_ocp": "NLP",
-}
+KNOWN_LONG: dict[str, str] = {}
 
 
 def long_functions(root: Path, packages: tuple[str, ...] = PACKAGES,

@@ -765,6 +765,113 @@ def _solved(ws: WindowSolver, stats: dict[str, Any]) -> bool:
     return bool(stats.get("success"))
 
 
+@dataclass
+class _Run:
+    """State of one planning run that the windows share.
+
+    The constants (curve, limits, solver, feed table) are set once; the committed
+    motion (``s_run``: global arc length per sample, mm, with ``HISTORY`` samples at
+    rest before the start; ``state``: ``(s, s_dot, s_ddot, jerk_prev)`` at the
+    committed end; the NARX states) and the counters grow window by window.
+    """
+
+    curve: Any
+    opt: OcpOptions
+    ws: WindowSolver
+    build: float
+    cpu0: float
+    target_mm: float
+    T: float
+    L: float
+    feed: _Feed
+    narx: _Narx
+    knots: np.ndarray
+    lims: np.ndarray
+    inv_lim: np.ndarray
+    a_ref: float
+    j_ref: float
+    stage_t: float
+    sd_scale: float
+    s_run: list[float]
+    state: np.ndarray
+    narx_state: list[np.ndarray]
+    windows: list[WindowStats] = field(default_factory=list)
+    iters: int = 0
+    max_du: float = 0.0
+    max_pr: float = 0.0
+    converged: bool = True
+    prev: tuple[np.ndarray, float, np.ndarray] | None = None  # solution, origin, scales
+    lam: tuple[Any, Any] | None = None
+    shifted: int = 0
+    n_shifted: int = 0
+    end_fallbacks: int = 0  # last windows solved as ordinary ones
+    split: dict[str, float] = field(default_factory=dict)  # solver CPU time by part
+
+    def fail(self, status: OcpStatus, message: str) -> OcpResult:
+        """The run's result when planning stops with ``status``."""
+        return _fail(status, message, self.ws, self.iters, self.cpu0, self.build,
+                     self.windows, self.split)
+
+
+@dataclass
+class _Window:
+    """Locals of one receding-horizon window, shared by its solve / check steps.
+
+    ``c``, ``v`` are the node guesses (global ``s`` in mm, ``s_dot`` in mm/s) the trust
+    regions are centred on; ``s_lo`` the window's origin and ``scale`` / ``zsc`` the
+    scaling of its state; ``tighten`` and ``bound_factor`` scale the limits and the
+    contour bound after a check on the true curve fails.
+    """
+
+    s0: float
+    end_mode: bool
+    kin: np.ndarray
+    jerks: np.ndarray
+    c: np.ndarray
+    v: np.ndarray
+    s_lo: float
+    span: float
+    scale: np.ndarray
+    zsc: np.ndarray
+    z0: np.ndarray
+    vterm: np.ndarray
+    aterm: np.ndarray
+    cpu_w: float
+    warm_prev: tuple[np.ndarray, float, np.ndarray] | None
+    w0: np.ndarray | None = None
+    tighten: np.ndarray = field(default_factory=lambda: np.ones(7))
+    bound_factor: float = 1.0
+    tries: int = 0
+    recentres: int = 0
+    narrow: bool = False
+    bis: int = 0
+    n_end: int | None = None
+    w_shift: np.ndarray | None = None
+    last_good: tuple[dict[str, Any], dict[str, Any], int, np.ndarray, np.ndarray] | None = None
+    # trust regions of the last solve that succeeded, once a re-solve failed: the
+    # tightened re-solves keep those (the failed regions would fail again)
+    fixed: tuple[int, np.ndarray, np.ndarray] | None = None
+    cold: bool = False
+    # an ordinary window's accepted solution that arrives at the end (then solved again
+    # as the last window), and the stage of its arrival
+    promoted: tuple[Any, Any] | None = None
+    n_reach: int | None = None
+    # the current solve
+    widen: int = 0
+    trust: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+    sol: dict[str, Any] | None = None
+    st: dict[str, Any] = field(default_factory=dict)
+    ok: bool = False
+    w: np.ndarray | None = None
+    s_nodes: np.ndarray | None = None
+    # the motion the accepted solution commits
+    whole: bool = False
+    n_keep: int | None = None
+    s_new: np.ndarray | None = None
+    state_new: np.ndarray | None = None
+    nxt_look: list[np.ndarray] | None = None
+
+
 def plan_ocp(
     curve: Any,
     limits: MachineLimits,
@@ -776,6 +883,10 @@ def plan_ocp(
     deadline: float | None = None,
 ) -> OcpResult:
     """Plan ``s(t)`` along ``curve`` rest to rest by the receding-horizon OCP.
+
+    Each window is solved (:func:`_solve_window`: trust regions recentred on the
+    solution, a recovery chain when a solve fails, the check on the true curve) and
+    its first stages committed (:func:`_commit`) until the last window stops at the end.
 
     Parameters
     ----------
@@ -796,295 +907,400 @@ def plan_ocp(
     opt = options or OcpOptions()
     cpu0 = time.process_time()
     ws, build = window_solver(model, opt)
-    N, M, C = ws.N, ws.M, opt.commit_stages
     T = float(warm_start.sample_period_s)
     if abs(T - ws._T) > 1e-12:
         raise ValueError(f"the OCP is built for a {ws._T} s sample period, got {T}")
-    L = float(curve.length)
     feed = _Feed(warm_start)
-    narx = _Narx(model)
-    knots = knot_arc_lengths(curve)
     lims = np.array([limits.x.v_max_mm_s, limits.y.v_max_mm_s, limits.x.a_max_mm_s2,
                      limits.y.a_max_mm_s2, limits.x.jerk_max_mm_s3, limits.y.jerk_max_mm_s3,
                      limits.feed_max_mm_s or math.inf])
-    inv_lim = 1.0 / lims
-    a_ref = float(max(lims[2:4]))
-    j_ref = float(max(lims[4:6]))
-    stage_t = M * T
-    s_run: list[float] = [0.0] * (HISTORY + 1)  # committed samples, rest before the start
-    state = np.zeros(4)  # s, sd, sdd, j_prev (global s)
-    narx_state = [np.zeros(ws.n_state[0]), np.zeros(ws.n_state[1])]
-    windows: list[WindowStats] = []
-    iters = 0
-    max_du = 0.0
-    max_pr = 0.0
-    converged = True
-    prev: tuple[np.ndarray, float, np.ndarray] | None = None  # solution, origin, scales
-    lam: tuple[Any, Any] | None = None
-    sd_scale = max(float(feed.f.max()), 1.0)
-    done = whole = False
-    shifted = 0
-    n_shifted = 0
-    end_fallbacks = 0  # last windows solved as ordinary ones
-    split: dict[str, float] = {}  # solver CPU time by part, summed over the solves
+    pl = _Run(curve=curve, opt=opt, ws=ws, build=build, cpu0=cpu0, target_mm=target_mm,
+              T=T, L=float(curve.length), feed=feed, narx=_Narx(model),
+              knots=knot_arc_lengths(curve), lims=lims, inv_lim=1.0 / lims,
+              a_ref=float(max(lims[2:4])), j_ref=float(max(lims[4:6])), stage_t=ws.M * T,
+              sd_scale=max(float(feed.f.max()), 1.0), s_run=[0.0] * (HISTORY + 1),
+              state=np.zeros(4),
+              narx_state=[np.zeros(ws.n_state[0]), np.zeros(ws.n_state[1])])
+    done = False
     while not done:
         if deadline is not None and time.perf_counter() > deadline:
-            return _fail(OcpStatus.TIME_LIMIT, "time limit", ws, iters, cpu0, build, windows, split)
-        s0 = float(state[0])
-        end_mode = feed.time_left(s0) <= END_FRACTION * N * stage_t
-        # node guesses (global s, feed) of the window: the last solution shifted, then the
-        # warm start's motion
-        k0 = 0 if prev is None else N - C
-        if prev is None:
-            start = state
-        else:
-            zp = prev[0][prev[0].size - ws.nz:] * prev[2]
-            start = np.r_[prev[1] + zp[0], zp[1:4]]
-        kin, jerks = _track(start, feed, N - k0, stage_t, j_ref, L)
-        c, v = _node_guess(ws, prev, state, feed, C, stage_t, L)
-        c[k0:] = kin[:, 0]
-        v[k0:] = kin[:, 1]
-        c = np.minimum(np.maximum.accumulate(c), L)
-        s_lo = max(0.0, s0 - 4.0 * T * max(state[1], 1.0) - 1e-6)
-        span = max(float(min(L, c[-1] + 1.0 + 0.2 * (c[-1] - s0))) - s_lo, 1e-6)
-        scale = np.array([max(span, 1e-3), sd_scale, a_ref, j_ref])
-        zsc = np.r_[scale, ws._narx_scale(0), ws._narx_scale(1)]
-        z0 = np.r_[s0 - s_lo, state[1:4], narx_state[0], narx_state[1]] / zsc
-        w0 = None
-        vterm, aterm = _terminal(feed, s_lo, span, ws.N_TERM, L)
-        if end_mode:
-            aterm = np.zeros_like(aterm)  # the stop is held by bounds
-        cpu_w = time.process_time()
-        tighten = np.ones(7)
-        bound_factor = 1.0
-        tries = 0
-        recentres = 0
-        narrow = False
-        bis = 0
-        n_end: int | None = None
-        w_shift: np.ndarray | None = None
-        last_good: tuple[dict[str, Any], dict[str, Any], int, np.ndarray, np.ndarray] | None = None
-        # trust regions of the last solve that succeeded, once a re-solve failed: the
-        # tightened re-solves keep those (the failed regions would fail again)
-        fixed: tuple[int, np.ndarray, np.ndarray] | None = None
-        cold = False
-        warm_prev = prev
-        # an ordinary window's accepted solution that arrives at the end (then solved again
-        # as the last window), and the stage of its arrival
-        promoted: tuple[Any, Any] | None = None
-        n_reach: int | None = None
-        while True:
-            widen = NARROW if narrow else recentres
-            if fixed is not None:
-                widen, c, v = fixed
-            trust = _trust(c, v, s0, T, L, widen)
-            if end_mode and promoted is None:
-                # the last window may stop anywhere up to the end: the regions reach it
-                # (not when it starts from an ordinary window's arrival: regions around
-                # that solution keep the geometry pieces short)
-                trust = (trust[0], np.where(np.arange(N + 1) > 0, L, trust[1]), trust[2])
-            geo = stage_geometry(curve, trust[0][:-1] - trust[2][:-1], trust[1][1:],
-                                 ws.Q, s_lo, knots)
-            glob = np.r_[tighten / (lims * (1.0 - opt.limit_margin)),
-                         target_mm * (1.0 - opt.contour_margin) * bound_factor]
-            p = ws.pack({"geo": geo, "lim": glob[:7], "bound": glob[7], "vterm": vterm,
-                         "aterm": aterm, "span": span, "scale": scale})
-            lbx = np.full(ws.n_w, -np.inf)
-            ubx = np.full(ws.n_w, np.inf)
-            lbx[ws.z_slice(0)] = ubx[ws.z_slice(0)] = z0
-            for k in range(1, N + 1):
-                i = ws.z_slice(k).start
-                lbx[i] = (max(trust[0][k], s0) - s_lo) / scale[0]
-                ubx[i] = (min(trust[1][k], L) - s_lo) / scale[0]
-                lbx[i + 1] = 0.0
-            for k in range(N):
-                lbx[ws.u_index(k)], ubx[ws.u_index(k)] = -2.0, 2.0
-                lbx[ws.slack_index(k)] = 0.0
-            ubx[ws.z_slice(N).start + 2] = 0.0  # the terminal set: not accelerating
-            if w0 is None:
-                w0 = _warm(ws, warm_prev, z0, zsc, kin, jerks, s_lo, C, geo, glob)
-            w0 = np.clip(w0, lbx, ubx)
-            if w_shift is None:
-                w_shift = w0.copy()
-            if end_mode:
-                sol, n_end, it, st, b = _end_bisection(ws, w0, p, lbx, ubx, s_lo, L,
-                                                       scale[0], feed, s0, stage_t, lam,
-                                                       split, n_reach)
-                bis += b
-                iters += it
-                ok = sol is not None
-            else:
-                kw = {} if lam is None else {"lam_x0": lam[0], "lam_g0": lam[1]}
-                sol, st = _call(ws, split, x0=w0, p=p, lbx=lbx, ubx=ubx, lbg=ws.lbg,
-                                ubg=ws.ubg, **kw)
-                iters += int(st.get("iter_count", 0))
-                ok = _solved(ws, st) or _feasible(ws, sol, lbx, ubx)
-            logger.debug("window at %.3f mm: end %s, ok %s, %s, %d it, recentres %d, "
-                         "narrow %s, cold %s", s0, end_mode, ok, st.get("return_status"),
-                         int(st.get("iter_count", 0)), recentres, narrow, cold)
-            if not ok and last_good is not None:
-                # a re-solve (wider or narrower regions, tighter bounds) that fails: the
-                # last solution that succeeded stands, checked like any other
-                sol, st = last_good[0], last_good[1]
-                fixed = last_good[2:]
-                last_good = None
-                narrow = True
-                recentres = max(recentres, opt.recentres)
-                ok = True
-            elif ok:
-                last_good = (sol, st, widen, c.copy(), v.copy())
-            if not ok and end_mode and promoted is not None and promoted[0] is not None:
-                # the stop from the ordinary window's arrival fails: that window stands
-                sol, st = promoted
-                promoted = (None, st)
-                end_mode = False
-                narrow = True
-                ok = True
-            if not ok and end_mode and end_fallbacks < MAX_END_FALLBACKS:
-                # no stop at the end fits the horizon from here (or the solver does not
-                # find one): an ordinary window, whose terminal set (no faster than the
-                # warm start at s_N, decelerating at least as hard) keeps its braking
-                # tail followable; the stop is planned again from its committed state
-                end_mode = False
-                end_fallbacks += 1
-                vterm, aterm = _terminal(feed, s_lo, span, ws.N_TERM, L)
-                recentres, narrow, fixed, last_good, w0 = 0, False, None, None, None
-                tighten = np.ones(7)
-                bound_factor = 1.0
-                continue
-            if not ok and not cold and prev is not None and recentres < 99:
-                # once per window: a fresh start that follows the warm start from the
-                # committed state (no shifted plan, no multipliers)
-                cold = True
-                kin, jerks = _track(state, feed, N, stage_t, j_ref, L)
-                c, v = kin[:, 0].copy(), kin[:, 1].copy()
-                recentres, narrow, fixed, lam, warm_prev, w0 = 0, False, None, None, None, None
-                tighten = np.ones(7)
-                bound_factor = 1.0
-                continue
-            if not ok and prev is not None and recentres < 99 and shifted < (N - C) // C:
-                # the previous window's plan goes on for C more stages: commit those (in
-                # the last window too: the stop is planned again from there)
-                shifted += 1
-                n_shifted += 1
-                sol = {"x": w_shift, "lam_x": None, "lam_g": None}
-                recentres = 99
-                end_mode = False
-                ok = True
-            if not ok:
-                status = str(st.get("return_status", st.get("success")))
-                return _fail(OcpStatus.FAILED,
-                             f"window at s = {s0:.3f} mm: {ws.key.solver} {status}", ws, iters,
-                             cpu0, build, windows, split)
-            assert sol is not None
-            w = np.asarray(sol["x"]).ravel()
-            lam = None if sol["lam_x"] is None else (sol["lam_x"], sol["lam_g"])
-            # a trust region that binds: centre the pieces on the solution and solve again
-            s_nodes = np.array([w[ws.z_slice(k).start] for k in range(N + 1)]) * scale[0] + s_lo
-            active = _trust_active(s_nodes, trust, s0, L)
-            if recentres < 99 and not narrow and (active and recentres < opt.recentres
-                                                  or not end_mode):
-                # wide regions while the solution moves, then once narrow ones around it
-                # (accurate pieces: the sampled jerk is the pieces' third derivative)
-                if active and recentres < opt.recentres:
-                    recentres += 1
-                else:
-                    narrow = True
-                c = s_nodes
-                v = np.array([w[ws.z_slice(k).start + 1] for k in range(N + 1)]) * scale[1]
-                w0 = w
-                continue
-            # an ordinary window that arrives at rest at the end, whose re-solve as the
-            # last window failed, is the last window as it is (all its stages)
-            # (up to the node where it is at the end: the stage after it stands still, so
-            # the motion is at rest there)
-            at_end = np.flatnonzero(s_nodes[1:] >= L - END_ARRIVED_MM) + 1
-            whole = (promoted is not None and promoted[0] is None and not end_mode
-                     and at_end.size > 0)
-            if whole and at_end[0] == N:
-                # arriving at the horizon's last node: at rest only if standing still
-                # after it keeps every limit
-                s_stop, _ = _samples(ws, w, N, s_lo, zsc, T)
-                s_stop[-1] = L
-                stop = np.r_[np.asarray(s_run[-HISTORY:]), s_stop, np.full(HISTORY, L)]
-                whole = bool(_true_ratios(curve, stop, T, inv_lim).max() <= 1.0)
-            n_keep = n_end if end_mode else (int(at_end[0]) if whole else C)
-            assert n_keep is not None
-            # the committed stages and (not at the end) one more: the next window cannot
-            # change its first stage's error, which the committed motion carries into it
-            n_look = n_keep if end_mode or whole else n_keep + 1
-            s_look, _ = _samples(ws, w, n_look, s_lo, zsc, T)
-            s_new, state_new = _samples(ws, w, n_keep, s_lo, zsc, T)
-            if end_mode or whole:
-                s_new[-1] = L
-                s_look = s_new
-            run = np.r_[np.asarray(s_run[-HISTORY:]), s_look]
-            r = _true_ratios(curve, run, T, inv_lim)
-            worst = r.max(axis=0) if r.size else np.zeros(6)
-            u_dem = _demands(curve, np.r_[s_run[-1], s_look], T)
-            nxt_look, e = narx.run(narx_state, u_dem)
-            eps = np.abs(_contour(curve, s_look, e))
-            over_lim = worst.max() > 1.0 + 1e-9
-            over_eps = eps.size > 0 and eps.max() > target_mm * (1 + 1e-9)
-            if not (over_lim or over_eps):
-                reach = np.flatnonzero(s_nodes >= L - END_REACH_MM)
-                if end_mode or promoted is not None or recentres >= 99 or not reach.size:
-                    break
-                # the ordinary window arrives at rest at the end: it becomes the last
-                # window, warm-started from this solution (its stages from the arrival on
-                # are those the bisection holds at rest)
-                promoted = (sol, st)
-                n_reach = int(max(reach[0], 1))
-                end_mode = True
-                aterm = np.zeros_like(aterm)
-                recentres, narrow, fixed, last_good = 0, False, None, None
-                c = s_nodes
-                v = np.array([w[ws.z_slice(k).start + 1] for k in range(N + 1)]) * scale[1]
-                w0 = w
-                continue
-            if logger.isEnabledFor(logging.DEBUG):
-                kk, cc = np.unravel_index(int(np.argmax(r)), r.shape)
-                logger.debug("window at %.3f mm: sample %d (s %.4f mm) column %d ratio %.5f; "
-                             "contour %.4g", s0, kk, float(run[kk + HISTORY]), cc,
-                             float(r.max()), float(eps.max()))
-            if tries >= opt.retries:
-                return _fail(OcpStatus.FAILED,
-                             f"window at s = {s0:.3f} mm breaks a bound between nodes after "
-                             f"{tries} tightenings (limit ratio {worst.max():.4f}, contour "
-                             f"{eps.max():.4g} mm)", ws, iters, cpu0, build, windows, split)
-            tries += 1
-            tighten = tighten.copy()
-            tighten[:6] *= np.maximum(worst * (1 + 2e-3), 1.0)
-            if over_eps:
-                bound_factor *= min((target_mm / eps.max()) ** 2 * 0.995, 0.995)
-            w0 = w
-        it_stats = st.get("iterations") if isinstance(st.get("iterations"), dict) else None
-        if it_stats:
-            max_du = max(max_du, float(it_stats.get("inf_du", [0.0])[-1]))
-            max_pr = max(max_pr, float(it_stats.get("inf_pr", [0.0])[-1]))
-        if recentres < 99:
-            shifted = 0
-        converged = converged and _solved(ws, st) and recentres < 99
-        s_run.extend(s_new.tolist())
-        narx_state = nxt_look if end_mode else narx.run(
-            narx_state, _demands(curve, np.r_[s_run[-s_new.size - 1:]], T))[0]
-        state = state_new
-        windows.append(WindowStats(s0, n_keep, int(st.get("iter_count", 0)),
-                                   time.process_time() - cpu_w,
-                                   str(st.get("return_status", st.get("success"))), tries, bis))
-        logger.debug("window at %.3f mm: %d it, %d tighten, %d recentre, %.3f s CPU", s0,
-                     windows[-1].iterations, tries, recentres, windows[-1].cpu_s)
-        prev = (w, s_lo, zsc)
-        done = end_mode or whole
+            return pl.fail(OcpStatus.TIME_LIMIT, "time limit")
+        win = _open_window(pl)
+        failed = _solve_window(pl, win)
+        if failed is not None:
+            return failed
+        done = _commit(pl, win)
+    L = pl.L
     # progress never runs backwards: the triple integrator between nodes can dip by
     # rounding (1e-9 mm) where the solver leaves s_dot at its bound 0
-    s_all = np.clip(np.maximum.accumulate(np.asarray(s_run[HISTORY:])), 0.0, L)
+    s_all = np.clip(np.maximum.accumulate(np.asarray(pl.s_run[HISTORY:])), 0.0, L)
     s_all[-1] = L
     profile = TimedProfile(T, np.r_[s_all, L])
-    return OcpResult(OcpStatus.OK, profile, ws.key.solver, iters, time.process_time() - cpu0,
-                     build, tuple(windows), max_du, max_pr, converged,
+    n_shifted = pl.n_shifted
+    return OcpResult(OcpStatus.OK, profile, ws.key.solver, pl.iters,
+                     time.process_time() - cpu0, build, tuple(pl.windows), pl.max_du,
+                     pl.max_pr, pl.converged,
                      f"{n_shifted} window(s) kept the previous window's plan" if n_shifted
-                     else "", {"shifted_windows": n_shifted, "solver_cpu_s": split})
+                     else "", {"shifted_windows": n_shifted, "solver_cpu_s": pl.split})
+
+
+def _open_window(pl: _Run) -> _Window:
+    """The next window from the committed state: node guesses, origin, scales, terminal set.
+
+    The node guesses (global ``s``, feed) are the last solution shifted by ``C`` stages,
+    then the warm start's motion tracked from where it ends. The window's origin
+    ``s_lo`` sits a few samples behind the committed ``s`` and its span reaches past
+    the last guess; the last window (``END_FRACTION`` of a horizon from the end) holds
+    its stop by bounds, with no terminal deceleration.
+    """
+    ws, state, feed, prev = pl.ws, pl.state, pl.feed, pl.prev
+    N, C, T, L = ws.N, pl.opt.commit_stages, pl.T, pl.L
+    s0 = float(state[0])
+    end_mode = feed.time_left(s0) <= END_FRACTION * N * pl.stage_t
+    k0 = 0 if prev is None else N - C
+    if prev is None:
+        start = state
+    else:
+        zp = prev[0][prev[0].size - ws.nz:] * prev[2]
+        start = np.r_[prev[1] + zp[0], zp[1:4]]
+    kin, jerks = _track(start, feed, N - k0, pl.stage_t, pl.j_ref, L)
+    c, v = _node_guess(ws, prev, state, feed, C, pl.stage_t, L)
+    c[k0:] = kin[:, 0]
+    v[k0:] = kin[:, 1]
+    c = np.minimum(np.maximum.accumulate(c), L)
+    s_lo = max(0.0, s0 - 4.0 * T * max(state[1], 1.0) - 1e-6)
+    span = max(float(min(L, c[-1] + 1.0 + 0.2 * (c[-1] - s0))) - s_lo, 1e-6)
+    scale = np.array([max(span, 1e-3), pl.sd_scale, pl.a_ref, pl.j_ref])
+    zsc = np.r_[scale, ws._narx_scale(0), ws._narx_scale(1)]
+    z0 = np.r_[s0 - s_lo, state[1:4], pl.narx_state[0], pl.narx_state[1]] / zsc
+    vterm, aterm = _terminal(feed, s_lo, span, ws.N_TERM, L)
+    if end_mode:
+        aterm = np.zeros_like(aterm)  # the stop is held by bounds
+    return _Window(s0=s0, end_mode=end_mode, kin=kin, jerks=jerks, c=c, v=v, s_lo=s_lo,
+                   span=span, scale=scale, zsc=zsc, z0=z0, vterm=vterm, aterm=aterm,
+                   cpu_w=time.process_time(), warm_prev=prev)
+
+
+def _solve_window(pl: _Run, win: _Window) -> OcpResult | None:
+    """Solve one window until its solution passes the check on the true curve.
+
+    One pass: solve in the trust regions (:func:`_solve_once`); on failure the recovery
+    chain (:func:`_recover`); recentre the regions on the solution while they bind,
+    then once narrow around it (:func:`_recentre`); check the committed motion with
+    the true curve and the NARX model (:func:`_check`), tightening the limits and the
+    contour bound when it fails. Returns the run's failure, or None once ``win``
+    holds the motion to commit.
+    """
+    ws = pl.ws
+    while True:
+        _solve_once(pl, win)
+        if _recover(pl, win):
+            continue
+        if not win.ok:
+            status = str(win.st.get("return_status", win.st.get("success")))
+            return pl.fail(OcpStatus.FAILED,
+                           f"window at s = {win.s0:.3f} mm: {ws.key.solver} {status}")
+        if _recentre(pl, win):
+            continue
+        worst, eps, r, s_hist = _check(pl, win)
+        over_lim = worst.max() > 1.0 + 1e-9
+        over_eps = eps.size > 0 and eps.max() > pl.target_mm * (1 + 1e-9)
+        if not (over_lim or over_eps):
+            if _promote(pl, win):
+                continue
+            return None
+        if logger.isEnabledFor(logging.DEBUG):
+            kk, cc = np.unravel_index(int(np.argmax(r)), r.shape)
+            logger.debug("window at %.3f mm: sample %d (s %.4f mm) column %d ratio %.5f; "
+                         "contour %.4g", win.s0, kk, float(s_hist[kk + HISTORY]), cc,
+                         float(r.max()), float(eps.max()))
+        if win.tries >= pl.opt.retries:
+            return pl.fail(OcpStatus.FAILED,
+                           f"window at s = {win.s0:.3f} mm breaks a bound between nodes "
+                           f"after {win.tries} tightenings (limit ratio {worst.max():.4f}, "
+                           f"contour {eps.max():.4g} mm)")
+        win.tries += 1
+        win.tighten = win.tighten.copy()
+        win.tighten[:6] *= np.maximum(worst * (1 + 2e-3), 1.0)
+        if over_eps:
+            win.bound_factor *= min((pl.target_mm / eps.max()) ** 2 * 0.995, 0.995)
+        win.w0 = win.w
+
+
+def _solve_once(pl: _Run, win: _Window) -> None:
+    """Solve the window once in its trust regions; sets ``win.sol``, ``win.st``, ``win.ok``.
+
+    The regions are centred on ``win.c``, ``win.v`` (``NARROW`` once narrow, else as
+    wide as the recentres so far); the last window's reach the end. The node ``s`` is
+    bounded by its region, ``s_dot >= 0``, the jerk inputs by ``[-2, 2]`` (scaled), the
+    slacks by 0 and the terminal acceleration by 0. The last window is solved by
+    :func:`_end_bisection` on its stopping stage, an ordinary one by one solve that
+    counts as solved when the solver succeeds or its point is feasible.
+    """
+    ws, opt, L, N = pl.ws, pl.opt, pl.L, pl.ws.N
+    win.widen = NARROW if win.narrow else win.recentres
+    if win.fixed is not None:
+        win.widen, win.c, win.v = win.fixed
+    trust = _trust(win.c, win.v, win.s0, pl.T, L, win.widen)
+    if win.end_mode and win.promoted is None:
+        # the last window may stop anywhere up to the end: the regions reach it
+        # (not when it starts from an ordinary window's arrival: regions around
+        # that solution keep the geometry pieces short)
+        trust = (trust[0], np.where(np.arange(N + 1) > 0, L, trust[1]), trust[2])
+    win.trust = trust
+    geo = stage_geometry(pl.curve, trust[0][:-1] - trust[2][:-1], trust[1][1:],
+                         ws.Q, win.s_lo, pl.knots)
+    glob = np.r_[win.tighten / (pl.lims * (1.0 - opt.limit_margin)),
+                 pl.target_mm * (1.0 - opt.contour_margin) * win.bound_factor]
+    scale = win.scale
+    p = ws.pack({"geo": geo, "lim": glob[:7], "bound": glob[7], "vterm": win.vterm,
+                 "aterm": win.aterm, "span": win.span, "scale": scale})
+    lbx = np.full(ws.n_w, -np.inf)
+    ubx = np.full(ws.n_w, np.inf)
+    lbx[ws.z_slice(0)] = ubx[ws.z_slice(0)] = win.z0
+    for k in range(1, N + 1):
+        i = ws.z_slice(k).start
+        lbx[i] = (max(trust[0][k], win.s0) - win.s_lo) / scale[0]
+        ubx[i] = (min(trust[1][k], L) - win.s_lo) / scale[0]
+        lbx[i + 1] = 0.0
+    for k in range(N):
+        lbx[ws.u_index(k)], ubx[ws.u_index(k)] = -2.0, 2.0
+        lbx[ws.slack_index(k)] = 0.0
+    ubx[ws.z_slice(N).start + 2] = 0.0  # the terminal set: not accelerating
+    if win.w0 is None:
+        win.w0 = _warm(ws, win.warm_prev, win.z0, win.zsc, win.kin, win.jerks, win.s_lo,
+                       opt.commit_stages, geo, glob)
+    win.w0 = np.clip(win.w0, lbx, ubx)
+    if win.w_shift is None:
+        win.w_shift = win.w0.copy()
+    if win.end_mode:
+        sol, win.n_end, it, st, b = _end_bisection(ws, win.w0, p, lbx, ubx, win.s_lo, L,
+                                                   scale[0], pl.feed, win.s0, pl.stage_t,
+                                                   pl.lam, pl.split, win.n_reach)
+        win.bis += b
+        pl.iters += it
+        ok = sol is not None
+    else:
+        lam = pl.lam
+        kw = {} if lam is None else {"lam_x0": lam[0], "lam_g0": lam[1]}
+        sol, st = _call(ws, pl.split, x0=win.w0, p=p, lbx=lbx, ubx=ubx, lbg=ws.lbg,
+                        ubg=ws.ubg, **kw)
+        pl.iters += int(st.get("iter_count", 0))
+        ok = _solved(ws, st) or _feasible(ws, sol, lbx, ubx)
+    win.sol, win.st, win.ok = sol, st, ok
+    logger.debug("window at %.3f mm: end %s, ok %s, %s, %d it, recentres %d, "
+                 "narrow %s, cold %s", win.s0, win.end_mode, ok, st.get("return_status"),
+                 int(st.get("iter_count", 0)), win.recentres, win.narrow, win.cold)
+
+
+def _recover(pl: _Run, win: _Window) -> bool:
+    """The recovery chain after a solve; True when the window is to be solved again.
+
+    In order: a failed re-solve falls back on the last solve that succeeded (its
+    regions then fixed); a failed stop from an ordinary window's arrival falls back on
+    that window; a failed last window is solved as an ordinary one (at most
+    ``MAX_END_FALLBACKS`` per run); once per window a cold start from the committed
+    state; else the previous window's plan is committed for ``C`` more stages.
+    ``win.ok`` stays False when nothing recovers.
+    """
+    ws, opt, N, C = pl.ws, pl.opt, pl.ws.N, pl.opt.commit_stages
+    if not win.ok and win.last_good is not None:
+        # a re-solve (wider or narrower regions, tighter bounds) that fails: the
+        # last solution that succeeded stands, checked like any other
+        win.sol, win.st = win.last_good[0], win.last_good[1]
+        win.fixed = win.last_good[2:]
+        win.last_good = None
+        win.narrow = True
+        win.recentres = max(win.recentres, opt.recentres)
+        win.ok = True
+    elif win.ok:
+        assert win.sol is not None
+        win.last_good = (win.sol, win.st, win.widen, win.c.copy(), win.v.copy())
+    if not win.ok and win.end_mode and win.promoted is not None \
+            and win.promoted[0] is not None:
+        # the stop from the ordinary window's arrival fails: that window stands
+        win.sol, win.st = win.promoted
+        win.promoted = (None, win.st)
+        win.end_mode = False
+        win.narrow = True
+        win.ok = True
+    if not win.ok and win.end_mode and pl.end_fallbacks < MAX_END_FALLBACKS:
+        # no stop at the end fits the horizon from here (or the solver does not
+        # find one): an ordinary window, whose terminal set (no faster than the
+        # warm start at s_N, decelerating at least as hard) keeps its braking
+        # tail followable; the stop is planned again from its committed state
+        win.end_mode = False
+        pl.end_fallbacks += 1
+        win.vterm, win.aterm = _terminal(pl.feed, win.s_lo, win.span, ws.N_TERM, pl.L)
+        win.recentres, win.narrow, win.fixed, win.last_good, win.w0 = 0, False, None, None, None
+        win.tighten = np.ones(7)
+        win.bound_factor = 1.0
+        return True
+    if not win.ok and not win.cold and pl.prev is not None and win.recentres < 99:
+        # once per window: a fresh start that follows the warm start from the
+        # committed state (no shifted plan, no multipliers)
+        win.cold = True
+        win.kin, win.jerks = _track(pl.state, pl.feed, N, pl.stage_t, pl.j_ref, pl.L)
+        win.c, win.v = win.kin[:, 0].copy(), win.kin[:, 1].copy()
+        win.recentres, win.narrow, win.fixed = 0, False, None
+        pl.lam, win.warm_prev, win.w0 = None, None, None
+        win.tighten = np.ones(7)
+        win.bound_factor = 1.0
+        return True
+    if not win.ok and pl.prev is not None and win.recentres < 99 \
+            and pl.shifted < (N - C) // C:
+        # the previous window's plan goes on for C more stages: commit those (in
+        # the last window too: the stop is planned again from there)
+        pl.shifted += 1
+        pl.n_shifted += 1
+        win.sol = {"x": win.w_shift, "lam_x": None, "lam_g": None}
+        win.recentres = 99
+        win.end_mode = False
+        win.ok = True
+    return False
+
+
+def _recentre(pl: _Run, win: _Window) -> bool:
+    """Take the solution; True when the regions are recentred on it to solve again.
+
+    Wide regions while a trust region binds (up to ``opt.recentres`` times), then once
+    narrow ones around the solution (accurate pieces: the sampled jerk is the pieces'
+    third derivative); the last window is not narrowed when no region binds.
+    """
+    ws, N = pl.ws, pl.ws.N
+    sol = win.sol
+    assert sol is not None and win.trust is not None
+    w = np.asarray(sol["x"]).ravel()
+    win.w = w
+    pl.lam = None if sol["lam_x"] is None else (sol["lam_x"], sol["lam_g"])
+    scale = win.scale
+    s_nodes = np.array([w[ws.z_slice(k).start] for k in range(N + 1)]) * scale[0] + win.s_lo
+    win.s_nodes = s_nodes
+    active = _trust_active(s_nodes, win.trust, win.s0, pl.L)
+    if win.recentres < 99 and not win.narrow and (active and win.recentres < pl.opt.recentres
+                                                  or not win.end_mode):
+        if active and win.recentres < pl.opt.recentres:
+            win.recentres += 1
+        else:
+            win.narrow = True
+        win.c = s_nodes
+        win.v = np.array([w[ws.z_slice(k).start + 1] for k in range(N + 1)]) * scale[1]
+        win.w0 = w
+        return True
+    return False
+
+
+def _check(pl: _Run, win: _Window) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The motion to commit and its check on the true curve.
+
+    Sets the committed stages (``n_keep``: ``C``, the last window's stop, or an ordinary
+    window that arrives at rest at the end after its re-solve as the last window failed:
+    up to its arrival node), their samples and end state, and the NARX states after
+    them. The checked samples are the committed ones and (not at the end) one more
+    stage: the next window cannot change its first stage's error.
+
+    Returns
+    -------
+    worst : ndarray, shape (6,)
+        Largest ratio of each axis' velocity, acceleration and jerk to its limit.
+    eps : ndarray
+        |contour error| predicted by the NARX model at the checked samples, mm.
+    r : ndarray, shape (n, 6)
+        The ratios per sample.
+    s_hist : ndarray
+        ``HISTORY`` committed samples, then the checked ones (global s, mm).
+    """
+    ws, L, T, N = pl.ws, pl.L, pl.T, pl.ws.N
+    w, s_nodes = win.w, win.s_nodes
+    assert w is not None and s_nodes is not None
+    at_end = np.flatnonzero(s_nodes[1:] >= L - END_ARRIVED_MM) + 1
+    whole = (win.promoted is not None and win.promoted[0] is None and not win.end_mode
+             and at_end.size > 0)
+    if whole and at_end[0] == N:
+        # arriving at the horizon's last node: at rest only if standing still
+        # after it keeps every limit
+        s_stop, _ = _samples(ws, w, N, win.s_lo, win.zsc, T)
+        s_stop[-1] = L
+        stop = np.r_[np.asarray(pl.s_run[-HISTORY:]), s_stop, np.full(HISTORY, L)]
+        whole = bool(_true_ratios(pl.curve, stop, T, pl.inv_lim).max() <= 1.0)
+    win.whole = whole
+    n_keep = win.n_end if win.end_mode else (int(at_end[0]) if whole else
+                                             pl.opt.commit_stages)
+    assert n_keep is not None
+    win.n_keep = n_keep
+    n_look = n_keep if win.end_mode or whole else n_keep + 1
+    s_look, _ = _samples(ws, w, n_look, win.s_lo, win.zsc, T)
+    s_new, win.state_new = _samples(ws, w, n_keep, win.s_lo, win.zsc, T)
+    if win.end_mode or whole:
+        s_new[-1] = L
+        s_look = s_new
+    win.s_new = s_new
+    s_hist = np.r_[np.asarray(pl.s_run[-HISTORY:]), s_look]
+    r = _true_ratios(pl.curve, s_hist, T, pl.inv_lim)
+    worst = r.max(axis=0) if r.size else np.zeros(6)
+    u_dem = _demands(pl.curve, np.r_[pl.s_run[-1], s_look], T)
+    win.nxt_look, e = pl.narx.run(pl.narx_state, u_dem)
+    eps = np.abs(_contour(pl.curve, s_look, e))
+    return worst, eps, r, s_hist
+
+
+def _promote(pl: _Run, win: _Window) -> bool:
+    """An accepted ordinary window that arrives at rest at the end becomes the last one.
+
+    True when it is to be solved again as the last window, warm-started from this
+    solution (its stages from the arrival on are those the bisection holds at rest);
+    False when the accepted solution is committed as it is.
+    """
+    ws, N = pl.ws, pl.ws.N
+    s_nodes, w = win.s_nodes, win.w
+    assert s_nodes is not None and w is not None
+    reach = np.flatnonzero(s_nodes >= pl.L - END_REACH_MM)
+    if win.end_mode or win.promoted is not None or win.recentres >= 99 or not reach.size:
+        return False
+    win.promoted = (win.sol, win.st)
+    win.n_reach = int(max(reach[0], 1))
+    win.end_mode = True
+    win.aterm = np.zeros_like(win.aterm)
+    win.recentres, win.narrow, win.fixed, win.last_good = 0, False, None, None
+    win.c = s_nodes
+    win.v = np.array([w[ws.z_slice(k).start + 1] for k in range(N + 1)]) * win.scale[1]
+    win.w0 = w
+    return True
+
+
+def _commit(pl: _Run, win: _Window) -> bool:
+    """Commit the window's checked stages to the run; True after the last window.
+
+    Appends the samples, advances the state and the NARX states (those of the check
+    at the end, else run over the committed samples only), records the window's
+    statistics and keeps its solution as the next window's warm start.
+    """
+    st, s_new = win.st, win.s_new
+    assert s_new is not None and win.state_new is not None and win.n_keep is not None
+    it_stats = st.get("iterations") if isinstance(st.get("iterations"), dict) else None
+    if it_stats:
+        pl.max_du = max(pl.max_du, float(it_stats.get("inf_du", [0.0])[-1]))
+        pl.max_pr = max(pl.max_pr, float(it_stats.get("inf_pr", [0.0])[-1]))
+    if win.recentres < 99:
+        pl.shifted = 0
+    pl.converged = pl.converged and _solved(pl.ws, st) and win.recentres < 99
+    pl.s_run.extend(s_new.tolist())
+    if win.end_mode:
+        assert win.nxt_look is not None
+        pl.narx_state = win.nxt_look
+    else:
+        pl.narx_state = pl.narx.run(
+            pl.narx_state, _demands(pl.curve, np.r_[pl.s_run[-s_new.size - 1:]], pl.T))[0]
+    pl.state = win.state_new
+    pl.windows.append(WindowStats(win.s0, win.n_keep, int(st.get("iter_count", 0)),
+                                  time.process_time() - win.cpu_w,
+                                  str(st.get("return_status", st.get("success"))), win.tries,
+                                  win.bis))
+    logger.debug("window at %.3f mm: %d it, %d tighten, %d recentre, %.3f s CPU", win.s0,
+                 pl.windows[-1].iterations, win.tries, win.recentres, pl.windows[-1].cpu_s)
+    assert win.w is not None
+    pl.prev = (win.w, win.s_lo, win.zsc)
+    return win.end_mode or win.whole
 
 
 def _node_guess(ws: WindowSolver, prev: tuple[np.ndarray, float, np.ndarray] | None,
