@@ -517,23 +517,28 @@ def _segment_lines(writer: _GcodeWriter, i: int, seg: dict[str, Any], program: P
     out: list[str] = []
     prof = seg["profile"]
     check_full_profile(prof, f"segments[{i}].profile")
-    if planned is not None and program is not None:
-        curve = planned[i].curve
-        first = planned[i].source_segments[0]
+    if program is not None:
+        if planned is not None:
+            curve, first, stop = planned[i].curve, *planned[i].source_segments
+            what = f"cutting run {i}: segments {first}..{stop - 1} as one path"
+            unit = "blocks" if nurbs else "pieces"
+        else:
+            curve, first = program.segments[i].curve, i
+            what, unit = f"segment {seg.get('index', i)}", "pieces"
         timed = TimedProfile.from_dict(prof, source=f"segments[{i}].profile", strict=False)
         ends, feeds, pieces = _curve_pieces(curve, timed, nurbs, chord_tolerance_mm,
                                             max_piece_mm)
         out.extend(writer.moves_before(program.rapids_before(first), first=i == 0,
-                                         start=(float(ends[0, 0]), float(ends[0, 1])),
-                                         words=program.words_before(first),
-                                         rapid_offset=_rapids_until(program, first)))
-        out.append(f"(cutting run {i}: segments {first}..{planned[i].source_segments[1] - 1}"
-                     f" as one path, {len(ends) - 1} {'blocks' if nurbs else 'pieces'}, "
-                     f"{float(seg.get('cycle_time_s', timed.duration_s)):.4f} s)")
+                                       start=(float(ends[0, 0]), float(ends[0, 1])),
+                                       words=program.words_before(first),
+                                       rapid_offset=_rapids_until(program, first)))
+        sep = ", " if planned is not None else ": "
+        out.append(f"({what}{sep}{len(ends) - 1} {unit}, "
+                   f"{float(seg.get('cycle_time_s', timed.duration_s)):.4f} s)")
         start = writer.move("G0", (float(ends[0, 0]), float(ends[0, 1]), None))
         if start:
             out.append(start)
-    elif program is None:
+    else:
         pts = np.column_stack([prof["x_mm"], prof["y_mm"]]).astype(float)
         T = float(prof["sample_period_s"])
         moving = np.concatenate([[True], np.hypot(*np.diff(pts, axis=0).T) > 1e-9])
@@ -546,34 +551,19 @@ def _segment_lines(writer: _GcodeWriter, i: int, seg: dict[str, Any], program: P
         feeds = np.maximum(lengths / np.maximum(np.diff(kept) * T, 1e-9) * 60.0, 1e-3)
         out.append(f"(segment {seg.get('index', i)}: {len(kept) - 1} pieces)")
         out.append(writer.move("G0", (float(ends[0, 0]), float(ends[0, 1]), None)))
-    else:
-        curve = program.segments[i].curve
-        timed = TimedProfile.from_dict(prof, source=f"segments[{i}].profile", strict=False)
-        ends, feeds, pieces = _curve_pieces(curve, timed, nurbs, chord_tolerance_mm,
-                                            max_piece_mm)
-        out.extend(writer.moves_before(program.rapids_before(i), first=i == 0,
-                                         start=(float(ends[0, 0]), float(ends[0, 1])),
-                                         words=program.words_before(i),
-                                         rapid_offset=_rapids_until(program, i)))
-        out.append(f"(segment {seg.get('index', i)}: {len(ends) - 1} pieces, "
-                     f"{float(seg.get('cycle_time_s', timed.duration_s)):.4f} s)")
-        start = writer.move("G0", (float(ends[0, 0]), float(ends[0, 1]), None))
-        if start:
-            out.append(start)
     if nurbs:
         out.extend(_g5_lines(writer, pieces, feeds))
     elif inverse_time and program is not None:
-        cut_curve = curve if planned is not None else program.segments[i].curve
-        minutes = _piece_minutes(cut_curve, timed, chord_tolerance_mm, max_piece_mm)
+        minutes = _piece_minutes(curve, timed, chord_tolerance_mm, max_piece_mm)
         out.append("G93")
         for p, m in zip(ends[1:], minutes, strict=True):
             out.append(writer.move("G1", (float(p[0]), float(p[1]), None),
-                                     inverse_per_min=1.0 / m, always=True))
+                                   inverse_per_min=1.0 / m, always=True))
         out.append("G94")
     else:
         for p, f in zip(ends[1:], feeds, strict=True):
             out.append(writer.move("G1", (float(p[0]), float(p[1]), None),
-                                     feed_mm_min=f, always=True))
+                                   feed_mm_min=f, always=True))
     return out
 
 
