@@ -547,7 +547,7 @@ def stage_geometry(curve: Any, a_mm: np.ndarray, b_mm: np.ndarray, Q: int,
     """Per-stage geometry parameters: ``Q`` quintic Hermite pieces over ``[a_k, b_k]``.
 
     Position, unit tangent and ``kappa n`` are exact at the breakpoints (C2 across
-    pieces, as :func:`optimizer.planning.nlp_geometry.fit_window_geometry`). The breakpoints
+    pieces; :mod:`optimizer.planning.nlp_geometry`). The breakpoints
     are uniform, but an interior breakpoint moves onto a knot of the curve
     (``knots_mm``) near it, so that the jump of the third derivative there (a real
     jerk jump of the sampled setpoints) is the pieces' too. Returns shape
