@@ -12,6 +12,7 @@ converged, and the twin's actual max contour error of the NLP planner's answer.
     .venv/bin/python bench/bench_nlp.py --scaled --tolerances 0.02 0.05 0.1   # 1000 mm table
     .venv/bin/python bench/bench_nlp.py --butterfly 1 2 4 --tolerances 0.05   # scaling
     .venv/bin/python bench/bench_nlp.py --files ... --solver fatrop
+    .venv/bin/python bench/bench_nlp.py --files ... --hessian limited-memory   # L-BFGS
     .venv/bin/python bench/bench_nlp.py --arcs --tolerances 0.05   # slot, rounded rectangle
 
 ``--arcs``: the lines-and-arcs programs of ``bench/chain_programs.py`` (a slot, a rounded
@@ -80,6 +81,10 @@ def main() -> None:
     ap.add_argument("--butterfly", nargs="*", type=int, default=None,
                     help="butterfly paths with these numbers of turns (no programs)")
     ap.add_argument("--solver", default="ipopt", choices=("ipopt", "fatrop"))
+    ap.add_argument("--hessian", default="exact", choices=("exact", "limited-memory"),
+                    help="IPOPT's Hessian of the Lagrangian (OcpOptions.hessian)")
+    ap.add_argument("--lbfgs-history", type=int, default=6,
+                    help="L-BFGS pairs with --hessian limited-memory")
     ap.add_argument("--no-twin", action="store_true")
     ap.add_argument("--arcs", action="store_true",
                     help="the slot and the rounded rectangle, joined (no other paths)")
@@ -102,7 +107,16 @@ def main() -> None:
             if args.scaled:
                 prog = prog.fitted(1000.0, (600.0, 600.0))
             cases.append((path.stem, prog))
-    print(f"solver {args.solver}; CPU times (time.process_time), shared machine")
+    ocp_options = None
+    if args.hessian != "exact":
+        from optimizer.planning.ocp import OcpOptions
+
+        ocp_options = OcpOptions(solver=args.solver, hessian=args.hessian,
+                                 lbfgs_history=args.lbfgs_history)
+    hess = (args.hessian if ocp_options is None
+            else f"{args.hessian} ({args.lbfgs_history} pairs)")
+    print(f"solver {args.solver}, Hessian {hess}; CPU times (time.process_time), "
+          "shared machine")
     print("| path | tol mm | heuristic s | nlp s | nlp/heuristic | planned | nlp CPU s | RTF "
           "| iterations | converged | twin mm | solver CPU s | of it Hessian / Jacobian / g "
           "| ms per iteration | reason |")
@@ -112,7 +126,8 @@ def main() -> None:
         for tol in args.tolerances:
             heur = optimize_program(prog, tol, limits, model, planner="heuristic")
             c0 = time.process_time()
-            nlp = optimize_program(prog, tol, limits, model, planner="nlp", solver=args.solver)
+            nlp = optimize_program(prog, tol, limits, model, planner="nlp", solver=args.solver,
+                                   ocp_options=ocp_options)
             cpu_all = time.process_time() - c0
             who, why, cpu, iters, conv, split = _planners(nlp)
             twin = float("nan")

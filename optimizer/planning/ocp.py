@@ -98,6 +98,7 @@ logger = logging.getLogger(__name__)
 
 #: Solvers the OCP can be built for (``nlpsol`` plugin names).
 SOLVERS = ("ipopt", "fatrop")
+HESSIANS = ("exact", "limited-memory")
 #: Samples before a stage that the third backward difference reaches.
 HISTORY = 3
 #: Scale of the NARX demand states (mm/s) and error states (mm) in the decision vector.
@@ -172,6 +173,14 @@ class OcpOptions:
         Solver tolerance (IPOPT ``tol``, fatrop ``tol``).
     jit : bool
         Compile the stage function with gcc (CasADi ``jit``).
+    hessian : str
+        ``"exact"`` (default): the Hessian of the Lagrangian, the NARX network rolled
+        through every stage; ``"limited-memory"``: IPOPT's L-BFGS approximation of it
+        (``hessian_approximation``, ``limited_memory_max_history`` pairs), which skips
+        the second derivatives of the network (IPOPT only).
+    lbfgs_history : int
+        Correction pairs kept by ``"limited-memory"`` (IPOPT
+        ``limited_memory_max_history``).
     recentres : int
         Re-solves of a window whose solution ends on its geometry trust region
         (the pieces are centred on that solution and widened 2x each time).
@@ -190,12 +199,21 @@ class OcpOptions:
     max_iter: int = 80
     tol: float = 1e-6
     jit: bool = False
+    hessian: str = "exact"
+    lbfgs_history: int = 6
     retries: int = 3
     recentres: int = 4
 
     def __post_init__(self) -> None:
         if self.solver not in SOLVERS:
             raise ValueError(f"solver must be one of {SOLVERS}, got {self.solver!r}")
+        if self.hessian not in HESSIANS:
+            raise ValueError(f"hessian must be one of {HESSIANS}, got {self.hessian!r}")
+        if self.hessian != "exact" and self.solver != "ipopt":
+            raise ValueError(f"hessian {self.hessian!r} needs solver 'ipopt' "
+                             f"(fatrop uses the exact Hessian), got {self.solver!r}")
+        if self.lbfgs_history < 1:
+            raise ValueError(f"lbfgs_history must be >= 1, got {self.lbfgs_history}")
         if not 0 < self.commit_stages < self.horizon_stages:
             raise ValueError("need 0 < commit_stages < horizon_stages")
         if self.stage_samples < 4 or self.stage_samples % 2:
@@ -269,6 +287,8 @@ class _Key:
     model_key: str
     max_iter: int
     tol: float
+    hessian: str = "exact"
+    lbfgs_history: int = 0
 
 
 class WindowSolver:
@@ -491,6 +511,9 @@ def _solver_options(key: _Key, lbg: np.ndarray, ubg: np.ndarray) -> dict[str, An
                       "warm_start_bound_push": 1e-6, "warm_start_mult_bound_push": 1e-6,
                       "mu_init": 1e-3, "nlp_scaling_method": "none"},
             "print_time": False}
+        if key.hessian == "limited-memory":
+            sopts["ipopt"].update({"hessian_approximation": "limited-memory",
+                                   "limited_memory_max_history": key.lbfgs_history})
     else:
         sopts = {"structure_detection": "auto", "print_time": False, "debug": False,
                  "equality": [bool(lo == hi) for lo, hi in zip(lbg, ubg, strict=True)],
@@ -620,6 +643,15 @@ def _model_key(model: Any) -> str:
     return h.hexdigest()[:16]
 
 
+def _key(options: OcpOptions, model_key: str) -> _Key:
+    """The cache key of ``options`` for the model hashed to ``model_key``: every field the
+    built solver depends on."""
+    lbfgs = options.lbfgs_history if options.hessian == "limited-memory" else 0
+    return _Key(options.horizon_stages, options.stage_samples,
+                options.geometry_pieces_per_stage, options.solver, options.jit, model_key,
+                options.max_iter, options.tol, options.hessian, lbfgs)
+
+
 def window_solver(model: Any, options: OcpOptions) -> tuple[WindowSolver, float]:
     """The cached :class:`WindowSolver` of ``model`` and ``options`` and the CPU time built.
 
@@ -635,9 +667,7 @@ def window_solver(model: Any, options: OcpOptions) -> tuple[WindowSolver, float]
             model._ocp_key = mkey
         except AttributeError:  # pragma: no cover - frozen model objects
             pass
-    key = _Key(options.horizon_stages, options.stage_samples,
-               options.geometry_pieces_per_stage, options.solver,
-               options.jit, mkey, options.max_iter, options.tol)
+    key = _key(options, mkey)
     with _LOCK:
         hit = _CACHE.get(key)
         if hit is not None:

@@ -1004,6 +1004,7 @@ def _optimize_span(
     curve: Path, bound: ContourBound, limits: MachineLimits, model: Any,
     deadline: float | None, planner: str = PLANNER_DEFAULT,
     solver: str = "ipopt", settings: PlannerSettings = DEFAULT_SETTINGS,
+    ocp_options: Any = None,
 ) -> _SpanOutcome:
     """One rest-to-rest piece: the heuristic (:func:`_heuristic_span`), then with
     planner ``"nlp"`` the OCP from its profile (:func:`_ocp_span`)."""
@@ -1013,7 +1014,8 @@ def _optimize_span(
     if out.status is not ResultStatus.OK:
         return _with_planner(out, PlannerReport(
             PlannerCode.NO_WARM_START, f"no warm start: the heuristic ended {out.status}"))
-    return _ocp_span(curve, bound, limits, model, out, deadline, solver, settings)
+    return _ocp_span(curve, bound, limits, model, out, deadline, solver, settings,
+                     ocp_options)
 
 
 def _with_planner(out: _SpanOutcome, report: PlannerReport, **changes: Any) -> _SpanOutcome:
@@ -1024,8 +1026,12 @@ def _with_planner(out: _SpanOutcome, report: PlannerReport, **changes: Any) -> _
 
 def _ocp_span(curve: Path, bound: ContourBound, limits: MachineLimits, model: Any,
               out: _SpanOutcome, deadline: float | None, solver: str,
-              settings: PlannerSettings = DEFAULT_SETTINGS) -> _SpanOutcome:
+              settings: PlannerSettings = DEFAULT_SETTINGS,
+              ocp_options: Any = None) -> _SpanOutcome:
     """The heuristic's outcome, or the OCP's profile where it is shorter and holds.
+
+    ``ocp_options`` (an :class:`~optimizer.planning.ocp.OcpOptions`; default
+    ``OcpOptions(solver=solver)``) must name the same solver as ``solver``.
 
     The piece's :class:`~optimizer.planning.reports.PlannerReport` says what planned it
     (:class:`~optimizer.planning.reports.PlannerCode`, with the reason), the solver, its
@@ -1034,6 +1040,11 @@ def _ocp_span(curve: Path, bound: ContourBound, limits: MachineLimits, model: An
     """
     from optimizer.planning.ocp import OcpOptions, OcpStatus, plan_ocp
 
+    if ocp_options is None:
+        ocp_options = OcpOptions(solver=solver)
+    elif ocp_options.solver != solver:
+        raise ProfileError(f"ocp_options.solver {ocp_options.solver!r} differs from solver "
+                           f"{solver!r}", field="ocp_options")
     heuristic_s = out.profile.duration_s
     if not all(hasattr(reg, "module_") for reg in (model.x, model.y)):
         return _with_planner(out, PlannerReport(
@@ -1041,7 +1052,7 @@ def _ocp_span(curve: Path, bound: ContourBound, limits: MachineLimits, model: An
             "the NLP needs NARX networks with a CasADi export (model.x/y have no module_)",
             heuristic_cycle_time_s=heuristic_s))
     res = plan_ocp(curve, limits, model, bound.target_mm, out.profile,
-                   options=OcpOptions(solver=solver), deadline=deadline)
+                   options=ocp_options, deadline=deadline)
     ran = PlannerReport(PlannerCode.NLP, None, heuristic_s, solver=res.solver,
                         iterations=res.iterations, converged=res.converged,
                         max_dual_infeasibility=res.max_dual_infeasibility,
@@ -1404,6 +1415,7 @@ def optimize_segment(
     planner: str = PLANNER_DEFAULT,
     solver: str = "ipopt",
     settings: PlannerSettings = DEFAULT_SETTINGS,
+    ocp_options: Any = None,
 ) -> SegmentResult:
     """Fastest profile along one segment (rest to rest) within the contour tolerance.
 
@@ -1432,6 +1444,9 @@ def optimize_segment(
     solver : {"ipopt", "fatrop"}
         The NLP's solver.
     settings : PlannerSettings
+    ocp_options : optimizer.planning.ocp.OcpOptions, optional
+        The OCP's shape and solver settings (default ``OcpOptions(solver=solver)``); its
+        ``solver`` must be ``solver``.
     """
     if planner not in PLANNERS:
         raise ProfileError(f"must be one of {PLANNERS}, got {planner!r}", field="planner")
@@ -1446,7 +1461,7 @@ def optimize_segment(
     target = bound.target_mm
     corners = corner_arc_lengths(curve)
     outcomes = [(s0, _optimize_span(span, bound, limits, model, deadline, planner, solver,
-                                    settings))
+                                    settings, ocp_options))
                 for s0, span in _pieces(curve, corners)]
     T = outcomes[0][1].profile.sample_period_s
     dwell = int(round(settings.corner_dwell_s / T))
@@ -1509,6 +1524,7 @@ def optimize_program(
     planner: str = PLANNER_DEFAULT,
     solver: str = "ipopt",
     settings: PlannerSettings = DEFAULT_SETTINGS,
+    ocp_options: Any = None,
 ) -> ProgramResult:
     """Optimize every cutting segment of ``program`` (rest to rest) within ``tolerance_mm``.
 
@@ -1544,6 +1560,8 @@ def optimize_program(
         See :func:`optimize_segment`.
     settings : PlannerSettings
         The planner's tuning constants.
+    ocp_options : optimizer.planning.ocp.OcpOptions, optional
+        See :func:`optimize_segment`.
     """
     t0 = time.perf_counter()
     model = load_default_model() if model is None else model
@@ -1580,7 +1598,8 @@ def optimize_program(
                  line: int | None = seg.source_line) -> SegmentResult:
             return optimize_segment(curve, tol, seg_limits, model, margin_mm=margin_mm,
                                     time_limit_s=budget, index=i, source_line=line,
-                                    planner=planner, solver=solver, settings=settings)
+                                    planner=planner, solver=solver, settings=settings,
+                                    ocp_options=ocp_options)
 
         if fit is None:
             result = plan(seg.curve, tolerance_mm)

@@ -190,3 +190,24 @@ def test_the_terminal_table_is_at_rest_at_the_path_end():
     assert v[-1] == 0.0 and a[-1] == 0.0
     np.testing.assert_array_equal(v[:-1], v_raw[:-1])
     np.testing.assert_array_equal(a[:-1], a_raw[:-1])
+
+
+def test_the_hessian_option_is_checked_and_keys_the_solver():
+    from optimizer.planning.ocp import OcpOptions, _key, _solver_options
+
+    with pytest.raises(ValueError, match="hessian must be one of"):
+        OcpOptions(hessian="bfgs")
+    with pytest.raises(ValueError, match="needs solver 'ipopt'"):
+        OcpOptions(solver="fatrop", hessian="limited-memory")
+    with pytest.raises(ValueError, match="lbfgs_history"):
+        OcpOptions(hessian="limited-memory", lbfgs_history=0)
+    exact = _key(OcpOptions(), "m")
+    lbfgs = _key(OcpOptions(hessian="limited-memory"), "m")
+    assert exact != lbfgs
+    assert lbfgs != _key(OcpOptions(hessian="limited-memory", lbfgs_history=20), "m")
+    assert exact == _key(OcpOptions(lbfgs_history=20), "m")  # unused with the exact one
+    bounds = np.zeros(1), np.zeros(1)
+    assert "hessian_approximation" not in _solver_options(exact, *bounds)["ipopt"]
+    ipopt = _solver_options(lbfgs, *bounds)["ipopt"]
+    assert ipopt["hessian_approximation"] == "limited-memory"
+    assert ipopt["limited_memory_max_history"] == 6
