@@ -91,6 +91,8 @@ def main() -> None:
     args = ap.parse_args()
     model = load_default_model()
     limits = MachineLimits()
+    if args.arcs and args.hessian != "exact":
+        ap.error("--arcs plans with the exact Hessian (--hessian is not passed to it)")
     if args.arcs:
         _arcs(args.tolerances, limits, model, args.solver)
         return
