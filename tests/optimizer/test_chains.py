@@ -109,19 +109,29 @@ def test_distance_to_the_program_as_written_is_exact_on_chords_and_arcs():
     np.testing.assert_allclose(d, [0.3, 0.0, 1.0], atol=1e-9)
 
 
-def test_export_of_a_joined_result_rereads_as_the_planned_path_and_feed(tmp_path):
+@pytest.fixture(scope="module")
+def joined_rounded_rectangle(tmp_path_factory):
+    """A rounded rectangle of lines and tangent G3 arcs between a plunge and a retract, as a
+    file, and its joined plan at 0.1 mm (planned once for the export tests)."""
+    from optimizer.planning.pipeline import optimize_program
+    from optimizer.toolpath.formats import load_toolpath
+
+    src = tmp_path_factory.mktemp("rr") / "rr.ngc"
+    src.write_text("G21 G90 G17\nG0 Z5\nG0 X-12 Y-10\nG1 Z-1 F300\nF3000\nG1 X12 Y-10\n"
+                   "G3 X20 Y-2 I0 J8\nG1 X20 Y2\nG3 X12 Y10 I-8 J0\nG1 X-12 Y10\nG0 Z5\nM2\n")
+    program = load_toolpath(src)
+    return program, optimize_program(program, 0.1, join=True)
+
+
+def test_export_of_a_joined_result_rereads_as_the_planned_path_and_feed(
+        tmp_path, joined_rounded_rectangle):
     """G93 and G94 exports read back by the project's reader: every piece end within 1 um
     (plus the 5-decimal rounding) of the planned path, every piece's feed the plan's mean
     feed over it; the rapids and plunges of the source kept, Z included."""
     from optimizer.export import export_gcode
-    from optimizer.planning.pipeline import optimize_program
     from optimizer.toolpath.formats import load_toolpath
 
-    src = tmp_path / "rr.ngc"
-    src.write_text("G21 G90 G17\nG0 Z5\nG0 X-12 Y-10\nG1 Z-1 F300\nF3000\nG1 X12 Y-10\n"
-                   "G3 X20 Y-2 I0 J8\nG1 X20 Y2\nG3 X12 Y10 I-8 J0\nG1 X-12 Y10\nG0 Z5\nM2\n")
-    program = load_toolpath(src)
-    result = optimize_program(program, 0.1, join=True)
+    program, result = joined_rounded_rectangle
     assert result.status.value == "ok" and len(result.segments) == 1
     seg = result.segments[0]
     assert seg.path is not None and seg.path.source_segments == (0, 5)
@@ -191,20 +201,16 @@ def _dense_distance_mm(a: np.ndarray, b: np.ndarray) -> float:
     return float(best.max())
 
 
-def test_g52_export_of_a_joined_result_rereads_as_the_planned_path_and_feed(tmp_path):
+def test_g52_export_of_a_joined_result_rereads_as_the_planned_path_and_feed(
+        tmp_path, joined_rounded_rectangle):
     """G5.2 NURBS blocks read back by the project's reader: the blocks together are the
     planned path within 1 um both ways (dense samples of each against the other, point to
     polyline), each block's F the plan's mean feed over it (3 decimals), the rapids and
     plunges of the source kept; G93 with G5.2 is refused."""
     from optimizer.export import export_gcode
-    from optimizer.planning.pipeline import optimize_program
     from optimizer.toolpath.formats import load_toolpath
 
-    src = tmp_path / "rr.ngc"
-    src.write_text("G21 G90 G17\nG0 Z5\nG0 X-12 Y-10\nG1 Z-1 F300\nF3000\nG1 X12 Y-10\n"
-                   "G3 X20 Y-2 I0 J8\nG1 X20 Y2\nG3 X12 Y10 I-8 J0\nG1 X-12 Y10\nG0 Z5\nM2\n")
-    program = load_toolpath(src)
-    result = optimize_program(program, 0.1, join=True)
+    program, result = joined_rounded_rectangle
     assert result.status.value == "ok" and len(result.segments) == 1
     seg = result.segments[0]
     curve, prof = seg.path.curve, seg.profile.timed
