@@ -211,3 +211,63 @@ def test_the_hessian_option_is_checked_and_keys_the_solver():
     ipopt = _solver_options(lbfgs, *bounds)["ipopt"]
     assert ipopt["hessian_approximation"] == "limited-memory"
     assert ipopt["limited_memory_max_history"] == 6
+
+
+SLOT_GCODE = """G21 G90 G17
+G0 X-20 Y-10
+G1 Z-1 F300
+F3000
+G1 X20 Y-10
+G3 X20 Y10 I0 J10
+G1 X-20 Y10
+G3 X-20 Y-10 I0 J-10
+G0 Z5
+M2
+"""
+
+
+@pytest.fixture(scope="module")
+def joined_slot(tmp_path_factory):
+    """A slot 60 x 20 of lines and tangent G3 arcs, fitted into one C2 cubic (12 um)."""
+    from optimizer.planning.chains import join_run
+    from optimizer.toolpath.formats import load_toolpath
+
+    path = tmp_path_factory.mktemp("slot") / "slot.ngc"
+    path.write_text(SLOT_GCODE)
+    prog = load_toolpath(path)
+    curve, _, _ = join_run(list(prog.segments), 0.012)
+    return curve
+
+
+def test_stage_geometry_keeps_a_central_knot_against_one_at_the_regions_end(joined_slot):
+    """A knot near the region's end must not take the breakpoint of a knot nearer to it.
+
+    Otherwise the end piece is a sliver and its neighbour spans the central knot, where
+    the cubic's third derivative (the sampled jerk over v^3) jumps: here a 4.5 mm piece
+    0.42 um off the curve; with the breakpoint kept on the central knot, the end piece
+    spans the knot 0.06 mm before its end and stays within 0.04 um."""
+    from optimizer.planning.nlp_geometry import DEGREE
+    from optimizer.planning.ocp import knot_arc_lengths
+
+    curve = joined_slot
+    knots = knot_arc_lengths(curve)
+    Q = 4
+    i = int(np.searchsorted(knots, 30.0))
+    k1, k2 = knots[i], knots[i + 1]
+    h0 = (k2 - k1) / 1.053
+    a = np.array([k1 - 2.92 * h0])
+    b = a + 4 * h0  # k2 lies 0.027 h0 before the region's end
+    geo = stage_geometry(curve, a, b, Q, 0.0, knots)
+    n = Q * (DEGREE + 1)
+    starts, lens = geo[0, 2 * n:2 * n + Q], geo[0, 2 * n + Q:]
+    assert np.any(np.isclose(starts[1:], k1, atol=1e-12))
+    assert lens.min() > 0.5 * h0
+    s = np.linspace(a[0], b[0], 801)[:-1]
+    idx = np.searchsorted(starts, s, side="right") - 1
+    tau = (s - starts[idx]) / lens[idx]
+    ref = np.asarray(curve(curve.arc_length.u_of_s(s)))[:, :2]
+    ref -= np.asarray(curve(curve.arc_length.u_of_s(a)))[0, :2]
+    for axis in range(2):
+        c = geo[0, axis * n:(axis + 1) * n].reshape(Q, DEGREE + 1)[idx]
+        val = np.polynomial.polynomial.polyval(tau, c.T, tensor=False)
+        np.testing.assert_allclose(val, ref[:, axis], atol=1e-4)
