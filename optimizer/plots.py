@@ -1,7 +1,9 @@
 """PNG figures a person looks at, in the manner of the paper's figures 5, 6, 9, 10, 11, 13.
 
 Every function takes keyword arguments, writes one PNG into ``out_dir`` and
-returns its path. Matplotlib runs on the non-interactive Agg backend.
+returns its path. Figures are :class:`matplotlib.figure.Figure` objects of their own
+(not pyplot's global state), so they draw on any thread and this module leaves the
+process's Matplotlib backend alone.
 """
 
 from __future__ import annotations
@@ -11,25 +13,21 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import matplotlib
+import numpy as np
+from matplotlib.cm import ScalarMappable
+from matplotlib.collections import LineCollection
+from matplotlib.colors import Normalize
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.cm import ScalarMappable  # noqa: E402
-from matplotlib.collections import LineCollection  # noqa: E402
-from matplotlib.colors import Normalize  # noqa: E402
-from matplotlib.figure import Figure  # noqa: E402
-
-from models.twin.characterize import breakaway_current, cogging_map, friction_map  # noqa: E402
-from optimizer.planning.baseline import BaselineFailed, kinematic_baseline  # noqa: E402
-from optimizer.planning.pipeline import (  # noqa: E402
+from models.twin.characterize import breakaway_current, cogging_map, friction_map
+from optimizer.planning.baseline import BaselineFailed, kinematic_baseline
+from optimizer.planning.pipeline import (
     check_limits,
     corner_arc_lengths,
     jerk_limited_profile,
     jerk_limited_segment,
 )
-from optimizer.verify import verify_on_twin  # noqa: E402
+from optimizer.verify import verify_on_twin
 
 __all__ = ["PLOTTERS", "plot_optimization", "plot_prediction"]
 
@@ -40,13 +38,13 @@ def _save(fig: Any, out_dir: Path, name: str) -> Path:
     path = Path(out_dir) / name
     fig.tight_layout()
     fig.savefig(path, dpi=120)
-    plt.close(fig)
     return path
 
 
 def plot_friction(*, params: Any, out_dir: Path, **_: Any) -> Path:
     """Fig. 5: steady-state friction current vs velocity, both directions, log velocity axis."""
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), sharey=True)
+    fig = Figure(figsize=(11, 4.2))
+    axes = fig.subplots(1, 2, sharey=True)
     for ax, name in zip(axes, ("x", "y"), strict=True):
         axis_params = getattr(params, name)
         fm = friction_map(axis_params)
@@ -72,7 +70,8 @@ def plot_friction(*, params: Any, out_dir: Path, **_: Any) -> Path:
 
 def plot_cogging(*, params: Any, out_dir: Path, **_: Any) -> Path:
     """Fig. 6: motor current vs position at 5 mm/s (cogging, 12 mm period, and its residual)."""
-    fig, axes = plt.subplots(2, 1, figsize=(10, 5.5), sharex=False)
+    fig = Figure(figsize=(10, 5.5))
+    axes = fig.subplots(2, 1, sharex=False)
     for ax, name in zip(axes, ("x", "y"), strict=True):
         cm = cogging_map(getattr(params, name))
         ax.plot(cm.position_mm, cm.current_a, lw=0.7, label="motor current")
@@ -88,7 +87,8 @@ def plot_cogging(*, params: Any, out_dir: Path, **_: Any) -> Path:
 
 def plot_identification(*, trace: Any, out_dir: Path, **_: Any) -> Path:
     """Fig. 9: the identification path in the XY plane."""
-    fig, ax = plt.subplots(figsize=(6.5, 6.5))
+    fig = Figure(figsize=(6.5, 6.5))
+    ax = fig.subplots()
     ax.plot(trace.x_ref_mm, trace.y_ref_mm, lw=0.4)
     ax.set_xlim(0, 1200)
     ax.set_ylim(0, 1200)
@@ -102,7 +102,8 @@ def plot_identification(*, trace: Any, out_dir: Path, **_: Any) -> Path:
 
 def _two_axis_time_plot(trace: Any, series: tuple[np.ndarray, np.ndarray], ylabel: str,
                         title: str, out_dir: Path, name: str) -> Path:
-    fig, axes = plt.subplots(2, 1, figsize=(11, 5.5), sharex=True)
+    fig = Figure(figsize=(11, 5.5))
+    axes = fig.subplots(2, 1, sharex=True)
     for ax, values, axis in zip(axes, series, _AXES, strict=True):
         ax.plot(trace.t_s, values, lw=0.3)
         ax.set_ylabel(ylabel.format(axis=axis.lower()))
@@ -137,7 +138,8 @@ def plot_prediction(
 ) -> Path:
     """Fig. 13: predicted vs actual following errors (X, Y) and contour error."""
     keys = list(actual)
-    fig, axes = plt.subplots(len(keys), 1, figsize=(11, 2.4 * len(keys)), sharex=True)
+    fig = Figure(figsize=(11, 2.4 * len(keys)))
+    axes = fig.subplots(len(keys), 1, sharex=True)
     axes = np.atleast_1d(axes)
     for ax, key in zip(axes, keys, strict=True):
         ax.plot(t_s, actual[key] * 1e3, lw=0.6, label="actual (twin)")
