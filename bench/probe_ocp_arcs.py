@@ -14,6 +14,7 @@ error of pieces that span knots of the fitted cubic.
     .venv/bin/python bench/probe_ocp_arcs.py --program slot
     .venv/bin/python bench/probe_ocp_arcs.py --program rounded_rectangle
     .venv/bin/python bench/probe_ocp_arcs.py --program slot --geometry
+    .venv/bin/python bench/probe_ocp_arcs.py --program slot --pieces 8   # finer pieces
 """
 
 from __future__ import annotations
@@ -114,6 +115,8 @@ def main() -> None:
     ap.add_argument("--program", default="slot", choices=("slot", "rounded_rectangle"))
     ap.add_argument("--tolerance", type=float, default=0.05)
     ap.add_argument("--geometry", action="store_true")
+    ap.add_argument("--pieces", type=int, default=None,
+                    help="OcpOptions.geometry_pieces_per_stage (default: the default)")
     args = ap.parse_args()
     model = load_default_model()
     curve, target, warm = _captured(args.program, args.tolerance, model)
@@ -160,7 +163,9 @@ def main() -> None:
     ocp.stage_geometry = geometry  # type: ignore[assignment]
     ocp._solve_once = solve_once  # type: ignore[assignment]
     c0 = time.process_time()
-    res = ocp.plan_ocp(curve, limits, model, target, warm)
+    options = (ocp.OcpOptions() if args.pieces is None
+               else ocp.OcpOptions(geometry_pieces_per_stage=args.pieces))
+    res = ocp.plan_ocp(curve, limits, model, target, warm, options=options)
     print(f"OCP {res.status}: {res.message or '-'}; {time.process_time() - c0:.1f} CPU s; "
           f"cycle {res.profile.duration_s if res.profile is not None else float('nan'):.4f} s "
           f"(heuristic {warm.duration_s:.4f} s)")
