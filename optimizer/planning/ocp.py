@@ -571,12 +571,9 @@ def stage_geometry(curve: Any, a_mm: np.ndarray, b_mm: np.ndarray, Q: int,
 
     Position, unit tangent and ``kappa n`` are exact at the breakpoints (C2 across
     pieces; :mod:`optimizer.planning.nlp_geometry`). The breakpoints
-    are uniform, but an interior breakpoint moves onto the knot of the curve
-    (``knots_mm``) nearest to it within half a piece, so that the jump of the third
-    derivative there (a real jerk jump of the sampled setpoints) is the pieces' too; a
-    knot within half a piece of the region's ends stays inside the end piece (it never
-    takes the breakpoint of a knot nearer to it, which would leave a sliver at the end
-    and a piece across that knot). Returns shape
+    are uniform, but an interior breakpoint moves onto a knot of the curve
+    (``knots_mm``) near it, so that the jump of the third derivative there (a real
+    jerk jump of the sampled setpoints) is the pieces' too. Returns shape
     ``(K, 2 Q (DEGREE + 1) + 2 Q)``: x coefficients, y coefficients (piece-major,
     relative to the curve at ``a_k``), piece starts (relative to ``s_origin_mm``) and
     piece lengths, mm.
@@ -592,15 +589,8 @@ def stage_geometry(curve: Any, a_mm: np.ndarray, b_mm: np.ndarray, Q: int,
         lo = np.searchsorted(knots_mm, a, side="right")
         hi = np.searchsorted(knots_mm, b, side="left")
         for k in np.flatnonzero(hi > lo):
-            inner = knots_mm[lo[k]:hi[k]]
-            for j in range(1, Q):
-                # the knot nearest to breakpoint j within half a piece of it (each knot
-                # is nearest to one breakpoint at most; a knot within half a piece of
-                # the region's ends stays inside the end piece)
-                near = inner[np.abs(inner - sb[k, j]) < 0.5 * h0[k]]
-                if not near.size:
-                    continue
-                kn = float(near[np.argmin(np.abs(near - sb[k, j]))])
+            for kn in knots_mm[lo[k]:hi[k]]:
+                j = int(np.clip(round((kn - a[k]) / h0[k]), 1, Q - 1))
                 if sb[k, j - 1] + 0.02 * h0[k] < kn < sb[k, j + 1] - 0.02 * h0[k]:
                     sb[k, j] = kn
     h = np.diff(sb, axis=1)  # (K, Q)
