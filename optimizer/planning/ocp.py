@@ -120,6 +120,9 @@ END_ARRIVED_MM = 1e-6
 MAX_END_FALLBACKS = 3
 #: Half-width of the (scaled) bounds that hold the last window's final stages at rest.
 PIN = 1e-9
+#: Distance (mm) inside the curve at which a geometry piece takes the tangent and
+#: curvature of a breakpoint where the parametrisation's speed vanishes.
+FRAME_NUDGE_MM = 1e-4
 #: Trust-region exponent of the final solve of a window (regions 2**NARROW as wide).
 NARROW = -2
 #: Weight of the mean node progress beside the terminal progress: where the terminal set
@@ -250,8 +253,10 @@ class OcpResult:
     build_cpu_s : float
         CPU time spent building the cached solver in this call, s (0 when cached).
     windows : tuple of WindowStats
-    max_dual_infeasibility, max_constraint_violation : float
-        Largest final ``inf_du`` / ``inf_pr`` (scaled) of the committed solves.
+    max_dual_infeasibility, max_constraint_violation : float or None
+        Largest final ``inf_du`` / ``inf_pr`` (scaled) of the committed solves and, when
+        planning stops at a failed window, of that window's last solve; ``None`` when no
+        such solve reported them (the time limit before the first commit, fatrop).
     converged : bool
         Every committed solve ended ``Solve_Succeeded`` (or fatrop's success).
     message : str
@@ -267,8 +272,8 @@ class OcpResult:
     cpu_s: float
     build_cpu_s: float
     windows: tuple[WindowStats, ...] = ()
-    max_dual_infeasibility: float = 0.0
-    max_constraint_violation: float = 0.0
+    max_dual_infeasibility: float | None = None
+    max_constraint_violation: float | None = None
     converged: bool = False
     message: str = ""
     extra: dict[str, Any] = field(default_factory=dict)
@@ -598,17 +603,32 @@ def stage_geometry(curve: Any, a_mm: np.ndarray, b_mm: np.ndarray, Q: int,
     u = curve.arc_length.u_of_s(flat)
     pt = np.asarray(curve(u), dtype=float)[:, :2].reshape(K, Q + 1, 2)
 
+    # where the parametrisation's speed vanishes (repeated control points at an end:
+    # the curvature formula gives inf or nan) the frame is the limit from inside, taken
+    # FRAME_NUDGE_MM along the curve (its change there, kappa * FRAME_NUDGE_MM, is far
+    # below the pieces' error)
+    u_in = u.copy()
+    g0 = curve.geometry(u)
+    bad = ~(np.isfinite(np.asarray(g0.curvature_1_mm, dtype=float))
+            & np.isfinite(np.asarray(g0.tangent, dtype=float)[:, :2]).all(axis=1)
+            & np.isfinite(np.asarray(g0.normal, dtype=float)[:, :2]).all(axis=1))
+    if bad.any():
+        s_bad = flat[bad]
+        s_in = np.where(s_bad < 0.5 * length, s_bad + FRAME_NUDGE_MM, s_bad - FRAME_NUDGE_MM)
+        u_in[bad] = curve.arc_length.u_of_s(np.clip(s_in, 0.0, length))
+
     def frame(uu: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         g = curve.geometry(uu)
-        kap = np.nan_to_num(np.asarray(g.curvature_1_mm, dtype=float), nan=0.0)
-        tan = np.asarray(g.tangent, dtype=float)[:, :2]
-        kn = kap[:, None] * np.asarray(g.normal, dtype=float)[:, :2]
+        kap = np.nan_to_num(np.asarray(g.curvature_1_mm, dtype=float), nan=0.0,
+                            posinf=0.0, neginf=0.0)
+        tan = np.nan_to_num(np.asarray(g.tangent, dtype=float)[:, :2])
+        kn = kap[:, None] * np.nan_to_num(np.asarray(g.normal, dtype=float)[:, :2])
         return tan.reshape(K, Q + 1, 2), kn.reshape(K, Q + 1, 2)
 
     # one-sided frames (a knot where the curvature jumps: each piece takes its side's)
     du = 1e-9 * max(1.0, float(np.max(np.abs(u))))
-    t_l, kn_l = frame(u - du)
-    t_r, kn_r = frame(u + du)
+    t_l, kn_l = frame(np.where(bad, u_in, u - du))
+    t_r, kn_r = frame(np.where(bad, u_in, u + du))
     p = pt - pt[:, :1]
     v0, v1 = h[:, :, None] * t_r[:, :-1], h[:, :, None] * t_l[:, 1:]
     a0, a1 = (h**2)[:, :, None] * kn_r[:, :-1], (h**2)[:, :, None] * kn_l[:, 1:]
@@ -827,8 +847,8 @@ class _Run:
     narx_state: list[np.ndarray]
     windows: list[WindowStats] = field(default_factory=list)
     iters: int = 0
-    max_du: float = 0.0
-    max_pr: float = 0.0
+    max_du: float | None = None  # None until a solve reports its final inf_du
+    max_pr: float | None = None
     converged: bool = True
     prev: tuple[np.ndarray, float, np.ndarray] | None = None  # solution, origin, scales
     lam: tuple[Any, Any] | None = None
@@ -837,10 +857,27 @@ class _Run:
     end_fallbacks: int = 0  # last windows solved as ordinary ones
     split: dict[str, float] = field(default_factory=dict)  # solver CPU time by part
 
-    def fail(self, status: OcpStatus, message: str) -> OcpResult:
-        """The run's result when planning stops with ``status``."""
+    def fail(self, status: OcpStatus, message: str,
+             last: dict[str, Any] | None = None) -> OcpResult:
+        """The run's result when planning stops with ``status`` (``last``: the statistics
+        of the failed window's last solve, whose infeasibilities count too)."""
+        if last is not None:
+            self.record(last)
         return _fail(status, message, self.ws, self.iters, self.cpu0, self.build,
-                     self.windows, self.split)
+                     self.windows, self.split, (self.max_du, self.max_pr))
+
+    def record(self, st: dict[str, Any]) -> None:
+        """Take a solve's final ``inf_du`` and ``inf_pr`` into the run's largest."""
+        it = st.get("iterations")
+        if not isinstance(it, dict):
+            return
+        for key, attr in (("inf_du", "max_du"), ("inf_pr", "max_pr")):
+            seq = it.get(key)
+            if seq is None or not len(seq):
+                continue
+            old = getattr(self, attr)
+            val = float(seq[-1])
+            setattr(self, attr, val if old is None else max(old, val))
 
 
 @dataclass
@@ -1029,7 +1066,7 @@ def _solve_window(pl: _Run, win: _Window) -> OcpResult | None:
         if not win.ok:
             status = str(win.st.get("return_status", win.st.get("success")))
             return pl.fail(OcpStatus.FAILED,
-                           f"window at s = {win.s0:.3f} mm: {ws.key.solver} {status}")
+                           f"window at s = {win.s0:.3f} mm: {ws.key.solver} {status}", win.st)
         if _recentre(pl, win):
             continue
         worst, eps, r, s_hist = _check(pl, win)
@@ -1048,7 +1085,7 @@ def _solve_window(pl: _Run, win: _Window) -> OcpResult | None:
             return pl.fail(OcpStatus.FAILED,
                            f"window at s = {win.s0:.3f} mm breaks a bound between nodes "
                            f"after {win.tries} tightenings (limit ratio {worst.max():.4f}, "
-                           f"contour {eps.max():.4g} mm)")
+                           f"contour {eps.max():.4g} mm)", win.st)
         win.tries += 1
         win.tighten = win.tighten.copy()
         win.tighten[:6] *= np.maximum(worst * (1 + 2e-3), 1.0)
@@ -1078,13 +1115,27 @@ def _solve_once(pl: _Run, win: _Window) -> None:
         # that solution keep the geometry pieces short)
         trust = (trust[0], np.where(np.arange(N + 1) > 0, L, trust[1]), trust[2])
     win.trust = trust
-    geo = stage_geometry(pl.curve, trust[0][:-1] - trust[2][:-1], trust[1][1:],
-                         ws.Q, win.s_lo, pl.knots)
     glob = np.r_[win.tighten / (pl.lims * (1.0 - opt.limit_margin)),
                  pl.target_mm * (1.0 - opt.contour_margin) * win.bound_factor]
     scale = win.scale
-    p = ws.pack({"geo": geo, "lim": glob[:7], "bound": glob[7], "vterm": win.vterm,
-                 "aterm": win.aterm, "span": win.span, "scale": scale})
+
+    def params(n_rest: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Geometry and parameters; with ``n_rest``, node ``n_rest`` on is at rest at
+        ``L``: the regions of the stages into and after it end there (a stop before
+        the guess arrives is planned on pieces that reach ``L``, those after it on
+        pieces around ``L``; every other region stays short)."""
+        lo, hi = trust[0], trust[1]
+        if n_rest is not None:
+            lo, hi = lo.copy(), hi.copy()
+            hi[n_rest:] = L
+            lo[n_rest:] = L
+        g = stage_geometry(pl.curve, lo[:-1] - trust[2][:-1], hi[1:], ws.Q, win.s_lo,
+                           pl.knots)
+        return g, ws.pack({"geo": g, "lim": glob[:7], "bound": glob[7],
+                           "vterm": win.vterm, "aterm": win.aterm, "span": win.span,
+                           "scale": scale})
+
+    geo, p = params()
     lbx = np.full(ws.n_w, -np.inf)
     ubx = np.full(ws.n_w, np.inf)
     lbx[ws.z_slice(0)] = ubx[ws.z_slice(0)] = win.z0
@@ -1104,9 +1155,10 @@ def _solve_once(pl: _Run, win: _Window) -> None:
     if win.w_shift is None:
         win.w_shift = win.w0.copy()
     if win.end_mode:
-        sol, win.n_end, it, st, b = _end_bisection(ws, win.w0, p, lbx, ubx, win.s_lo, L,
-                                                   scale[0], pl.feed, win.s0, pl.stage_t,
-                                                   pl.lam, pl.split, win.n_reach)
+        sol, win.n_end, it, st, b = _end_bisection(ws, win.w0, lambda n: params(n)[1], lbx,
+                                                   ubx, win.s_lo, L, scale[0], pl.feed,
+                                                   win.s0, pl.stage_t, pl.lam, pl.split,
+                                                   win.n_reach)
         win.bis += b
         pl.iters += it
         ok = sol is not None
@@ -1307,10 +1359,7 @@ def _commit(pl: _Run, win: _Window) -> bool:
     """
     st, s_new = win.st, win.s_new
     assert s_new is not None and win.state_new is not None and win.n_keep is not None
-    it_stats = st.get("iterations") if isinstance(st.get("iterations"), dict) else None
-    if it_stats:
-        pl.max_du = max(pl.max_du, float(it_stats.get("inf_du", [0.0])[-1]))
-        pl.max_pr = max(pl.max_pr, float(it_stats.get("inf_pr", [0.0])[-1]))
+    pl.record(st)
     if win.recentres < 99:
         pl.shifted = 0
     pl.converged = pl.converged and _solved(pl.ws, st) and win.recentres < 99
@@ -1383,10 +1432,13 @@ def _trust_active(s: np.ndarray, trust: tuple[np.ndarray, np.ndarray, np.ndarray
 
 
 def _fail(status: OcpStatus, message: str, ws: WindowSolver, iters: int, cpu0: float,
-          build: float, windows: list[WindowStats], split: dict[str, float]) -> OcpResult:
+          build: float, windows: list[WindowStats], split: dict[str, float],
+          infeas: tuple[float | None, float | None] = (None, None)) -> OcpResult:
     logger.info("OCP: %s", message)
     return OcpResult(status, None, ws.key.solver, iters, time.process_time() - cpu0, build,
-                     tuple(windows), message=message, extra={"solver_cpu_s": dict(split)})
+                     tuple(windows), max_dual_infeasibility=infeas[0],
+                     max_constraint_violation=infeas[1], message=message,
+                     extra={"solver_cpu_s": dict(split)})
 
 
 def _call(ws: WindowSolver, split: dict[str, float], **kw: Any
@@ -1405,12 +1457,51 @@ def _call(ws: WindowSolver, split: dict[str, float], **kw: Any
     return sol, st
 
 
-def _feasible(ws: WindowSolver, sol: dict[str, Any], lbx: np.ndarray, ubx: np.ndarray) -> bool:
+def _feasible(ws: WindowSolver, sol: dict[str, Any], lbx: np.ndarray, ubx: np.ndarray,
+              lbg: np.ndarray | None = None, ubg: np.ndarray | None = None) -> bool:
+    """Whether the solver's point keeps every bound and row within 1e-7 (scaled)."""
+    lbg = ws.lbg if lbg is None else lbg
+    ubg = ws.ubg if ubg is None else ubg
     w = np.asarray(sol["x"]).ravel()
     g = np.asarray(sol["g"]).ravel()
-    viol = max(float(np.max(np.r_[ws.lbg - g, g - ws.ubg, 0.0])),
+    viol = max(float(np.max(np.r_[lbg - g, g - ubg, 0.0])),
                float(np.max(np.r_[lbx - w, w - ubx, 0.0])))
     return viol <= 1e-7
+
+
+def _arrival_bounds(ws: WindowSolver, n: int, s_end: float, lbx: np.ndarray,
+                    ubx: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Bounds and row bounds of the last window that arrives at rest at node ``n``.
+
+    Node ``n`` is held at ``(s, sd, sdd) = (s_end, 0, 0)`` (scaled ``s_end``) and the jerks
+    of stages ``n..N-1`` at 0, each by bounds of width ``PIN`` (not equal bounds: a
+    variable IPOPT takes out leaves its rows with fewer unknowns). The exact dynamics
+    then hold every node after ``n`` at rest, so those nodes keep no bounds of their own,
+    and the rows that rest makes identically active are dropped: the progress rows
+    ``s_i >= s_{i-1}`` and the feed row ``feed >= 0`` of stages ``n..N-1``, the terminal
+    set (implied by the rest at ``n``) and, for ``n < N``, the terminal ``sdd_N <= 0``.
+    Left in, those rows are a degenerate active set (many rows, gradients in the same
+    few directions) that interior-point steps do not resolve. The axis rows of stage
+    ``n`` (whose backward differences reach into the stop) and the contour rows after
+    arrival (the following error settles at rest) stay.
+    """
+    N, M, nz = ws.N, ws.M, ws.nz
+    lb, ub = lbx.copy(), ubx.copy()
+    lg, ug = ws.lbg.copy(), ws.ubg.copy()
+    sl = ws.z_slice(n)
+    lb[sl.start], ub[sl.start] = s_end - PIN, s_end
+    for i in (1, 2):
+        lb[sl.start + i], ub[sl.start + i] = -PIN, PIN
+    for k in range(n + 1, N + 1):
+        lb[ws.z_slice(k)], ub[ws.z_slice(k)] = -np.inf, np.inf
+    rows = nz + ws.n_rows
+    for k in range(n, N):
+        lb[ws.u_index(k)], ub[ws.u_index(k)] = -PIN, PIN
+        r0 = k * rows + nz
+        lg[r0:r0 + M] = -np.inf  # progress rows (the first M path rows of a stage)
+        lg[r0 + ws.n_rows - 1] = -np.inf  # the feed row (the last)
+    ug[-2:] = np.inf
+    return lb, ub, lg, ug
 
 
 def _demands(curve: Any, s_mm: np.ndarray, T: float) -> np.ndarray:
@@ -1517,7 +1608,7 @@ def _warm(ws: WindowSolver, prev: tuple[np.ndarray, float, np.ndarray] | None,
     return w
 
 
-def _end_bisection(ws: WindowSolver, w0: np.ndarray, p: np.ndarray, lbx: np.ndarray,
+def _end_bisection(ws: WindowSolver, w0: np.ndarray, p_of: Any, lbx: np.ndarray,
                    ubx: np.ndarray, s_lo: float, L: float, s_scale: float, feed: _Feed,
                    s0: float, stage_t: float, lam: tuple[Any, Any] | None,
                    split: dict[str, float], n_first: int | None = None
@@ -1525,7 +1616,8 @@ def _end_bisection(ws: WindowSolver, w0: np.ndarray, p: np.ndarray, lbx: np.ndar
     """Least number of stages ``n`` that reaches rest at ``L``: stages ``n..N`` held there.
 
     The first try is ``n_first`` (the stage where the warm start ``w0`` arrives at the
-    end), else the warm start's remaining time; then ``N``.
+    end), else the warm start's remaining time; then ``N``. ``p_of(n)`` is the parameter
+    vector of the window that stops at node ``n`` (its geometry reaches ``L`` there).
 
     Returns ``(solution, n, iterations, stats, solves)``; ``solution`` is ``None`` when
     not even ``N`` stages reach the end.
@@ -1535,22 +1627,12 @@ def _end_bisection(ws: WindowSolver, w0: np.ndarray, p: np.ndarray, lbx: np.ndar
 
     def solve(n: int, x0: np.ndarray, lam0: tuple[Any, Any] | None
               ) -> tuple[dict[str, Any], dict[str, Any], bool]:
-        lb, ub = lbx.copy(), ubx.copy()
-        # held at rest by bounds of width PIN (not equal bounds: IPOPT would take the
-        # variables out and count more equalities than variables)
-        for k in range(n, N + 1):
-            sl = ws.z_slice(k)
-            lb[sl.start], ub[sl.start] = L_loc - PIN, L_loc
-            for i in (1, 2):
-                lb[sl.start + i], ub[sl.start + i] = -PIN, PIN
-            if k > n:
-                lb[sl.start + 3], ub[sl.start + 3] = -PIN, PIN
-            if k < N:
-                lb[ws.u_index(k)], ub[ws.u_index(k)] = -PIN, PIN
+        lb, ub, lg, ug = _arrival_bounds(ws, n, L_loc, lbx, ubx)
         x0 = np.clip(x0, lb, ub)
         kw = {} if lam0 is None else {"lam_x0": lam0[0], "lam_g0": lam0[1]}
-        sol, st = _call(ws, split, x0=x0, p=p, lbx=lb, ubx=ub, lbg=ws.lbg, ubg=ws.ubg, **kw)
-        return sol, st, _solved(ws, st) or _feasible(ws, sol, lb, ub)
+        sol, st = _call(ws, split, x0=x0, p=p_of(n), lbx=lb, ubx=ub, lbg=lg, ubg=ug, **kw)
+        ok = _solved(ws, st) or _feasible(ws, sol, lb, ub, lg, ug)
+        return sol, st, ok
 
     # upper guess: the warm start's time left, then every stage
     n_hi = min(N, max(2, int(math.ceil(feed.time_left(s0) / stage_t)) + 1))

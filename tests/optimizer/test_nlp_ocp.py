@@ -211,3 +211,43 @@ def test_the_hessian_option_is_checked_and_keys_the_solver():
     ipopt = _solver_options(lbfgs, *bounds)["ipopt"]
     assert ipopt["hessian_approximation"] == "limited-memory"
     assert ipopt["limited_memory_max_history"] == 6
+
+
+def test_stage_geometry_is_finite_where_the_parametrisation_stops():
+    """A doubled control point at the start: the speed |C'| vanishes there and the curve's
+    curvature is infinite at u = 0. The pieces take the frame from just inside and still
+    follow the curve."""
+    from optimizer.geometry.nurbs import Nurbs
+    from optimizer.planning.nlp_geometry import DEGREE
+
+    curve = Nurbs(np.array([[0.0, 0.0], [0.0, 0.0], [1.0, 2.0], [3.0, 3.0], [5.0, 3.0]]), 3)
+    assert not np.isfinite(curve.geometry(np.array([0.0])).curvature_1_mm[0])
+    Q = 4
+    a, b = np.array([0.0]), np.array([0.1])
+    geo = stage_geometry(curve, a, b, Q, 0.0, None)
+    assert np.isfinite(geo).all()
+    n = Q * (DEGREE + 1)
+    starts, lens = geo[0, 2 * n:2 * n + Q], geo[0, 2 * n + Q:]
+    s = np.linspace(0.0, 0.1, 41)[:-1]
+    idx = np.searchsorted(starts, s, side="right") - 1
+    tau = (s - starts[idx]) / lens[idx]
+    ref = np.asarray(curve(curve.arc_length.u_of_s(s)))[:, :2]
+    ref -= ref[0]
+    for axis in range(2):
+        c = geo[0, axis * n:(axis + 1) * n].reshape(Q, DEGREE + 1)[idx]
+        val = np.polynomial.polynomial.polyval(tau, c.T, tensor=False)
+        np.testing.assert_allclose(val, ref[:, axis], atol=1e-4)
+
+
+def test_a_plan_stopped_by_its_deadline_reports_no_infeasibility_figures(narx):
+    """Stopped before any window committed, the OCP has no solver figures to report: None,
+    not 0.0 (which would read as converged)."""
+    import time
+
+    from optimizer.planning.ocp import OcpStatus, plan_ocp
+
+    curve = line_nurbs((0.0, 0.0), (5.0, 0.0))
+    warm = optimize_segment(curve, 0.05, LIMITS, narx, planner="heuristic").profile.timed
+    res = plan_ocp(curve, LIMITS, narx, 0.04, warm, deadline=time.perf_counter() - 1.0)
+    assert res.status is OcpStatus.TIME_LIMIT and res.profile is None
+    assert res.max_dual_infeasibility is None and res.max_constraint_violation is None
