@@ -44,10 +44,12 @@ window adds beyond the previous window's plan follow the warm start in time
 ``C`` stages are committed; the next window starts from the committed state
 (its NARX states run on the true curve's demands).
 
-The last window is minimum time exactly: the stages from ``n`` on are held at
-rest at the path end (``s = L``, ``sd = sdd = j = 0``, by bounds: the same
-solver), and the least feasible ``n`` is found by bisection, each solve warm
-started from the last feasible one.
+The last window is minimum time exactly: node ``n`` is held at rest at the path
+end (``s = L``, ``sd = sdd = 0``, and the jerks from ``n`` on 0, by bounds: the
+same solver; the exact dynamics hold the later nodes there, and the rows that
+rest makes identically active are dropped, :func:`_arrival_bounds`), and the
+least feasible ``n`` is found by bisection, each solve warm started from the
+last feasible one.
 
 Acceptance
 ----------
@@ -118,7 +120,7 @@ END_ARRIVED_MM = 1e-6
 #: Last windows (arriving at rest at the path end) that may be solved as ordinary windows
 #: when no stop fits: each commits its first stages and the stop is planned again.
 MAX_END_FALLBACKS = 3
-#: Half-width of the (scaled) bounds that hold the last window's final stages at rest.
+#: Width of the (scaled) bounds that hold the last window's arrival node at rest.
 PIN = 1e-9
 #: Distance (mm) inside the curve at which a geometry piece takes the tangent and
 #: curvature of a breakpoint where the parametrisation's speed vanishes.
