@@ -258,7 +258,7 @@ class OcpResult:
     max_dual_infeasibility, max_constraint_violation : float or None
         Largest final ``inf_du`` / ``inf_pr`` (scaled) of the committed solves and, when
         planning stops at a failed window, of that window's last solve; ``None`` when no
-        such solve reported them (the time limit before the first commit, fatrop).
+        such solve reported them (the time limit before the first commit).
     converged : bool
         Every committed solve ended ``Solve_Succeeded`` (or fatrop's success).
     message : str
