@@ -251,3 +251,35 @@ def test_a_plan_stopped_by_its_deadline_reports_no_infeasibility_figures(narx):
     res = plan_ocp(curve, LIMITS, narx, 0.04, warm, deadline=time.perf_counter() - 1.0)
     assert res.status is OcpStatus.TIME_LIMIT and res.profile is None
     assert res.max_dual_infeasibility is None and res.max_constraint_violation is None
+
+
+def test_the_last_windows_arrival_holds_one_node_and_frees_the_rest(narx):
+    """Node n at (L, 0, 0), the jerks from n on at 0; the later nodes unbounded (the
+    dynamics keep them at rest); the rows rest makes active dropped from stage n on, the
+    stage into the stop and every contour row kept."""
+    from optimizer.planning.ocp import PIN, OcpOptions, _arrival_bounds, window_solver
+
+    ws, _ = window_solver(narx, OcpOptions())
+    N, M, nz, rows = ws.N, ws.M, ws.nz, ws.nz + ws.n_rows
+    lbx, ubx = np.full(ws.n_w, -5.0), np.full(ws.n_w, 5.0)
+    n, s_end = 25, 0.7
+    lb, ub, lg, ug = _arrival_bounds(ws, n, s_end, lbx, ubx)
+    i = ws.z_slice(n).start
+    assert (lb[i], ub[i]) == (s_end - PIN, s_end)
+    assert np.all(lb[i + 1:i + 3] == -PIN) and np.all(ub[i + 1:i + 3] == PIN)
+    np.testing.assert_array_equal(lb[i + 3:i + nz], lbx[i + 3:i + nz])  # j_prev, NARX
+    for k in range(n + 1, N + 1):
+        assert np.all(np.isinf(lb[ws.z_slice(k)])) and np.all(np.isinf(ub[ws.z_slice(k)]))
+    for k in range(N):
+        held = k >= n
+        assert bool(lb[ws.u_index(k)] == -PIN) == held == bool(ub[ws.u_index(k)] == PIN)
+        r0 = k * rows + nz
+        np.testing.assert_array_equal(np.isinf(lg[r0:r0 + M]), np.full(M, held)
+                                      | np.isinf(ws.lbg[r0:r0 + M]))
+        assert bool(np.isinf(lg[r0 + ws.n_rows - 1])) == held  # feed >= 0
+        # the axis and contour rows between them untouched
+        np.testing.assert_array_equal(lg[r0 + M:r0 + ws.n_rows - 1],
+                                      ws.lbg[r0 + M:r0 + ws.n_rows - 1])
+        np.testing.assert_array_equal(ug[r0:r0 + ws.n_rows], ws.ubg[r0:r0 + ws.n_rows])
+    assert np.all(np.isinf(ug[-2:]))
+    np.testing.assert_array_equal(lg[:n * rows], ws.lbg[:n * rows])
