@@ -143,6 +143,16 @@ def main() -> None:
     def record(ws_: Any, split: dict[str, float], **kw_: Any) -> Any:
         sol, st = real(ws_, split, **kw_)
         lb = kw_["lbx"]
+        try:
+            g0 = np.asarray(ws_.solver.get_function("nlp_g")(kw_["x0"], kw_["p"])).ravel()
+            viol = np.maximum(kw_["lbg"] - g0, g0 - kw_["ubg"])
+            worst = int(np.argmax(viol))
+            rows = ws_.nz + ws_.n_rows
+            print(f"  initial point: worst row {worst} (stage {worst // rows}, row "
+                  f"{worst % rows} of {rows}: nz {ws_.nz}), violation {viol[worst]:.3g}; "
+                  f"bounds {float(np.max(np.r_[lb - kw_['x0'], kw_['x0'] - kw_['ubx']])):.3g}")
+        except Exception as exc:  # noqa: BLE001
+            print("  (no nlp_g:", exc, ")")
         held = [k for k in range(N + 1)
                 if abs(lb[ws.z_slice(k).start + 1] + ocp.PIN) < 1e-15]
         solves.append({"rest": held[0] if held else None, **st})
