@@ -298,13 +298,14 @@ class WindowSolver:
     parameters: per stage its geometry (``Q`` quintic pieces of both axes over the
     stage's trust region ``[a_k, a_k + Q h_k]``, relative to the curve at ``a_k``),
     then the inverse limits, the contour bound, the terminal feed table, the span
-    and the scales.
+    and the scales. ``solver_options`` replaces the ``nlpsol`` options of
+    :func:`_solver_options` (e.g. tighter tolerances).
     """
 
     N_TERM = 33  # points of the terminal feed table over the window's span
 
     def __init__(self, key: _Key, steps: tuple[Any, Any], n_state: tuple[int, int],
-                 n_u: tuple[int, int]) -> None:
+                 n_u: tuple[int, int], solver_options: dict[str, Any] | None = None) -> None:
         self.key = key
         N, M, Q = key.n, key.m, key.pieces
         self.N, self.M, self.Q = N, M, Q
@@ -326,8 +327,8 @@ class WindowSolver:
         self._T = 250e-6
         n_mono = self._build_stage(steps)
         nlp = self._build_nlp(n_mono)
-        self.solver = ca.nlpsol("window", key.solver, nlp,
-                                _solver_options(key, self.lbg, self.ubg))
+        self.solver = ca.nlpsol("window", key.solver, nlp, solver_options if solver_options
+                                is not None else _solver_options(key, self.lbg, self.ubg))
         self._idx_z = [k * (nz + 2) for k in range(N + 1)]
 
     def _build_stage(self, steps: tuple[Any, Any]) -> int:
