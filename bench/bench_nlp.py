@@ -14,6 +14,10 @@ converged, and the twin's actual max contour error of the NLP planner's answer.
     .venv/bin/python bench/bench_nlp.py --files ... --solver fatrop
     .venv/bin/python bench/bench_nlp.py --files ... --hessian limited-memory   # L-BFGS
     .venv/bin/python bench/bench_nlp.py --arcs --tolerances 0.05   # slot, rounded rectangle
+    .venv/bin/python bench/bench_nlp.py --files ... --passes 3   # OcpOptions.passes
+
+``--passes K``: up to K OCP passes per piece, each from the last one's answer; the
+"passes" column lists each piece's passes as cycle time (s) and outcome.
 
 ``--arcs``: the lines-and-arcs programs of ``bench/chain_programs.py`` (a slot, a rounded
 rectangle) joined into one path per cutting run, with the heuristic block by block from
@@ -63,6 +67,24 @@ def _planners(result: object) -> tuple[str, str, float, int, bool, dict[str, flo
     return f"nlp {n_nlp}/{len(who)}", "; ".join(sorted(reasons)), cpu, iters, conv, split
 
 
+def _passes(result: object) -> str:
+    """Each piece's OCP passes: cycle time (s, ``-`` without a profile) and outcome."""
+    rows = []
+    for seg in result.segments:  # type: ignore[attr-defined]
+        reports = seg.stages.get("pieces")
+        reports = [r.get("planner", {}) for r in reports] if reports else [
+            seg.stages.get("planner", {})]
+        for rep in reports:
+            ps = rep.get("passes")
+            if ps:
+                rows.append(", ".join(
+                    ("-" if p["cycle_time_s"] is None else f"{p['cycle_time_s']:.5f}")
+                    + f" {p['outcome']} ({p['cpu_s']:.1f} CPU s"
+                    + (f": {p['reason'][:120]}" if p.get("reason") else "") + ")"
+                    for p in ps))
+    return "; ".join(rows) or "-"
+
+
 def _split(split: dict[str, float]) -> str:
     """The solver's CPU time and the shares of the Hessian, the constraint Jacobian and the
     constraints in it."""
@@ -85,6 +107,8 @@ def main() -> None:
                     help="IPOPT's Hessian of the Lagrangian (OcpOptions.hessian)")
     ap.add_argument("--lbfgs-history", type=int, default=6,
                     help="L-BFGS pairs with --hessian limited-memory")
+    ap.add_argument("--passes", type=int, default=1,
+                    help="OCP passes per piece (OcpOptions.passes)")
     ap.add_argument("--no-twin", action="store_true")
     ap.add_argument("--arcs", action="store_true",
                     help="the slot and the rounded rectangle, joined (no other paths)")
@@ -110,19 +134,19 @@ def main() -> None:
                 prog = prog.fitted(1000.0, (600.0, 600.0))
             cases.append((path.stem, prog))
     ocp_options = None
-    if args.hessian != "exact":
+    if args.hessian != "exact" or args.passes != 1:
         from optimizer.planning.ocp import OcpOptions
 
         ocp_options = OcpOptions(solver=args.solver, hessian=args.hessian,
-                                 lbfgs_history=args.lbfgs_history)
-    hess = (args.hessian if ocp_options is None
+                                 lbfgs_history=args.lbfgs_history, passes=args.passes)
+    hess = (args.hessian if args.hessian == "exact"
             else f"{args.hessian} ({args.lbfgs_history} pairs)")
-    print(f"solver {args.solver}, Hessian {hess}; CPU times (time.process_time), "
-          "shared machine")
+    print(f"solver {args.solver}, Hessian {hess}, passes {args.passes}; CPU times "
+          "(time.process_time), shared machine")
     print("| path | tol mm | heuristic s | nlp s | nlp/heuristic | planned | nlp CPU s | RTF "
           "| iterations | converged | twin mm | solver CPU s | of it Hessian / Jacobian / g "
-          "| ms per iteration | reason |")
-    print("|---" * 15 + "|")
+          "| ms per iteration | passes | reason |")
+    print("|---" * 16 + "|")
     ratios = []
     for name, prog in cases:
         for tol in args.tolerances:
@@ -143,7 +167,7 @@ def main() -> None:
                   f"{r:.4f} | {who} | {cpu:.2f} ({cpu_all:.2f}) | "
                   f"{cpu / nlp.cycle_time_s:.2f} | {iters} | {conv} | {twin:.5f} | "
                   f"{_split(split)} | {1e3 * split.get('total', 0.0) / max(iters, 1):.1f} | "
-                  f"{why} |",
+                  f"{_passes(nlp)} | {why} |",
                   flush=True)
     if ratios:
         print(f"geometric mean nlp/heuristic: {math.exp(np.mean(np.log(ratios))):.4f} "

@@ -192,6 +192,20 @@ class OcpOptions:
     retries : int
         Re-solves of a window whose committed samples break a limit or the contour
         bound between nodes (each tightens the broken bound by the excess).
+    passes : int
+        Runs of the whole receding-horizon plan over a piece (the pipeline's
+        :func:`~optimizer.planning.pipeline.optimize_segment`, not :func:`plan_ocp`
+        itself). Pass 1 starts from the heuristic; pass ``k + 1`` starts from pass
+        ``k``'s profile when that holds the pipeline's check and is shorter than its
+        own warm start. The warm start is also the terminal feed table of every
+        window (``sd_N <= v_ref(s_N)``, ``sdd_N <= min(0, a_ref(s_N))``), so a faster
+        feasible warm start loosens the terminal set where the heuristic's profile
+        held the horizon back. A pass that fails, breaks the check or is not shorter
+        leaves the previous answer; every pass counts against the deadline.
+    pass_gain : float
+        Relative shortening below which no further pass is run: after a pass with
+        ``1 - T_k / T_{k-1} <= pass_gain`` (``T_0`` the heuristic's cycle time) the
+        passes stop.
     """
 
     stage_samples: int = 8
@@ -208,8 +222,14 @@ class OcpOptions:
     lbfgs_history: int = 6
     retries: int = 3
     recentres: int = 4
+    passes: int = 1
+    pass_gain: float = 5e-3
 
     def __post_init__(self) -> None:
+        if self.passes < 1:
+            raise ValueError(f"passes must be >= 1, got {self.passes}")
+        if not 0.0 <= self.pass_gain < 1.0:
+            raise ValueError(f"pass_gain must be in [0, 1), got {self.pass_gain}")
         if self.solver not in SOLVERS:
             raise ValueError(f"solver must be one of {SOLVERS}, got {self.solver!r}")
         if self.hessian not in HESSIANS:

@@ -107,6 +107,7 @@ from optimizer.planning.profile import TimedProfile, axis_setpoints, profile_fro
 from optimizer.planning.reports import (
     CreepReport,
     JoinedPlannerReport,
+    PassReport,
     PieceReport,
     PlannerCode,
     PlannerReport,
@@ -1033,12 +1034,20 @@ def _ocp_span(curve: Path, bound: ContourBound, limits: MachineLimits, model: An
     ``ocp_options`` (an :class:`~optimizer.planning.ocp.OcpOptions`; default
     ``OcpOptions(solver=solver)``) must name the same solver as ``solver``.
 
+    The OCP runs up to ``ocp_options.passes`` times: pass 1 from the heuristic's
+    profile ``P_0``, pass ``k + 1`` from pass ``k``'s profile ``P_k`` (warm start and
+    terminal feed table of :func:`~optimizer.planning.ocp.plan_ocp`) while ``P_k``
+    holds the check, ``T(P_k) < T(P_{k-1})`` and ``1 - T(P_k) / T(P_{k-1})`` exceeds
+    ``ocp_options.pass_gain``. The answer is the last ``P_k`` that held and was
+    shorter (``P_0`` when none was).
+
     The piece's :class:`~optimizer.planning.reports.PlannerReport` says what planned it
     (:class:`~optimizer.planning.reports.PlannerCode`, with the reason), the solver, its
     iterations, whether it converged, the largest dual infeasibility and constraint
-    violation, the CPU time and the heuristic's cycle time.
+    violation, the CPU time and the heuristic's cycle time, and with more than one
+    pass allowed each pass (:class:`~optimizer.planning.reports.PassReport`).
     """
-    from optimizer.planning.ocp import OcpOptions, OcpStatus, plan_ocp
+    from optimizer.planning.ocp import OcpOptions
 
     if ocp_options is None:
         ocp_options = OcpOptions(solver=solver)
@@ -1051,9 +1060,58 @@ def _ocp_span(curve: Path, bound: ContourBound, limits: MachineLimits, model: An
             PlannerCode.NO_CASADI_EXPORT,
             "the NLP needs NARX networks with a CasADi export (model.x/y have no module_)",
             heuristic_cycle_time_s=heuristic_s))
-    res = plan_ocp(curve, limits, model, bound.target_mm, out.profile,
+    kept: tuple[PlannerReport, TimedProfile] | None = None
+    runs: list[PlannerReport] = []
+    passes: list[PassReport] = []
+    warm = out.profile
+    for k in range(ocp_options.passes):
+        if k and _past(deadline):
+            break
+        ran, prof, outcome, out = _ocp_pass(curve, bound, limits, model, out, warm,
+                                            deadline, solver, settings, ocp_options)
+        runs.append(ran)
+        passes.append(PassReport(None if prof is None else prof.duration_s, outcome,
+                                 float(ran.cpu_s or 0.0), int(ran.iterations or 0),
+                                 ran.reason))
+        if outcome != "shorter" or prof is None:
+            break
+        kept = (ran, prof)
+        gain = 1.0 - prof.duration_s / warm.duration_s
+        warm = prof
+        if gain <= ocp_options.pass_gain:
+            break
+    base = runs[0] if kept is None else kept[0]
+    report = base
+    if len(runs) > 1:
+        split: dict[str, float] = {}
+        for r in runs:
+            for part, v in (r.solver_cpu_s or {}).items():
+                split[part] = split.get(part, 0.0) + v
+        report = dataclasses.replace(
+            base, iterations=sum(r.iterations or 0 for r in runs),
+            cpu_s=sum(r.cpu_s or 0.0 for r in runs),
+            build_cpu_s=sum(r.build_cpu_s or 0.0 for r in runs),
+            windows=sum(r.windows or 0 for r in runs), solver_cpu_s=split or None)
+    if ocp_options.passes > 1:
+        report = dataclasses.replace(report, passes=tuple(passes))
+    if kept is None:
+        return _with_planner(out, report)
+    return _with_planner(out, report, profile=kept[1], unretimed=None)
+
+
+def _ocp_pass(curve: Path, bound: ContourBound, limits: MachineLimits, model: Any,
+              out: _SpanOutcome, warm: TimedProfile, deadline: float | None, solver: str,
+              settings: PlannerSettings, ocp_options: Any,
+              ) -> tuple[PlannerReport, TimedProfile | None, str, _SpanOutcome]:
+    """One OCP pass from ``warm``: its planner report (``code`` :attr:`PlannerCode.NLP`
+    when its profile holds the check and is shorter than ``warm``), the profile (``None``
+    when the OCP returned none), the :class:`~optimizer.planning.reports.PassReport`
+    outcome, and ``out`` with the checked samples counted."""
+    from optimizer.planning.ocp import OcpStatus, plan_ocp
+
+    res = plan_ocp(curve, limits, model, bound.target_mm, warm,
                    options=ocp_options, deadline=deadline)
-    ran = PlannerReport(PlannerCode.NLP, None, heuristic_s, solver=res.solver,
+    ran = PlannerReport(PlannerCode.NLP, None, out.profile.duration_s, solver=res.solver,
                         iterations=res.iterations, converged=res.converged,
                         max_dual_infeasibility=res.max_dual_infeasibility,
                         max_constraint_violation=res.max_constraint_violation,
@@ -1061,20 +1119,23 @@ def _ocp_span(curve: Path, bound: ContourBound, limits: MachineLimits, model: An
                         windows=len(res.windows),
                         solver_cpu_s=res.extra.get("solver_cpu_s"))
     if res.status is not OcpStatus.OK or res.profile is None:
-        return _with_planner(out, dataclasses.replace(
-            ran, code=PlannerCode.NLP_FAILED, reason=f"the NLP {res.status}: {res.message}"))
+        return dataclasses.replace(
+            ran, code=PlannerCode.NLP_FAILED, reason=f"the NLP {res.status}: {res.message}"
+        ), None, "failed", out
     check = check_profile(curve, res.profile, limits, model)
     out = dataclasses.replace(out, report=dataclasses.replace(
         out.report, samples_checked=(out.report.samples_checked or 0) + res.profile.s_mm.size))
     ran = dataclasses.replace(ran, nlp_cycle_time_s=res.profile.duration_s)
     if not _holds(check, bound, settings):
-        return _with_planner(out, dataclasses.replace(ran, code=PlannerCode.CHECK_FAILED, reason=(
+        return dataclasses.replace(ran, code=PlannerCode.CHECK_FAILED, reason=(
             f"the NLP's profile fails the check (limit ratio {check.worst:.4f}, "
-            f"predicted {check.max_contour_error_mm:.4g} mm)")))
-    if res.profile.duration_s >= out.profile.duration_s:
-        return _with_planner(out, dataclasses.replace(
-            ran, code=PlannerCode.NOT_FASTER, reason="the NLP did not beat its warm start"))
-    return _with_planner(out, ran, profile=res.profile, unretimed=None)
+            f"predicted {check.max_contour_error_mm:.4g} mm)")), res.profile, \
+            "check failed", out
+    if res.profile.duration_s >= warm.duration_s:
+        return dataclasses.replace(
+            ran, code=PlannerCode.NOT_FASTER, reason="the NLP did not beat its warm start"
+        ), res.profile, "not faster", out
+    return ran, res.profile, "shorter", out
 
 
 def _heuristic_span(

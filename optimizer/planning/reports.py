@@ -19,7 +19,8 @@ JSON keys of one piece (all optional)::
     jerk_limited_predicted_max_mm, contour_constraint, creep_restart:
     {contour_repairs, crept_cycle_time_s, cycle_time_s}, contour_pass_iterations,
     first_pass_iterations, jerk_window_fraction, uniform_override,
-    first_pass_cycle_time_s, planner: {planner, reason, solver, iterations, ...}
+    first_pass_cycle_time_s, planner: {planner, reason, solver, iterations, ...,
+    passes: [{cycle_time_s, outcome, cpu_s, iterations, reason}, ...]}
 
 and of the segment: the piece's keys (one piece) or ``pieces: [...]`` with an
 aggregated ``planner: {planner, pieces_nlp, reason}``; then ``samples_checked`` (the
@@ -37,6 +38,8 @@ from typing import Any
 __all__ = [
     "CreepReport",
     "JoinedPlannerReport",
+    "PASS_OUTCOMES",
+    "PassReport",
     "PathTried",
     "PieceReport",
     "PlannerCode",
@@ -83,6 +86,44 @@ def _drop_none(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
 
 
 @dataclass(frozen=True)
+class PassReport:
+    """One pass of the OCP over a piece.
+
+    ``cycle_time_s`` is the pass's profile's (``None`` when the OCP returned none);
+    ``outcome`` one of :data:`PASS_OUTCOMES`: ``"shorter"`` (it holds the check and is
+    shorter than its warm start: the next pass starts from it), ``"failed"`` (no
+    profile: solver failure or time limit), ``"check failed"`` (the pipeline's check
+    refused it), ``"not faster"`` (it holds but is not shorter); ``cpu_s`` the CPU time
+    of its solves, s; ``iterations`` the solver's over its windows; ``reason`` why it
+    was refused (``None`` for ``"shorter"``).
+    """
+
+    cycle_time_s: float | None
+    outcome: str
+    cpu_s: float
+    iterations: int
+    reason: str | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        out = {"cycle_time_s": self.cycle_time_s, "outcome": self.outcome,
+               "cpu_s": self.cpu_s, "iterations": self.iterations}
+        if self.reason is not None:
+            out["reason"] = self.reason
+        return out
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> PassReport:
+        ct, why = data.get("cycle_time_s"), data.get("reason")
+        return cls(None if ct is None else float(ct), str(data["outcome"]),
+                   float(data["cpu_s"]), int(data["iterations"]),
+                   None if why is None else str(why))
+
+
+#: Outcomes of one OCP pass (:attr:`PassReport.outcome`).
+PASS_OUTCOMES = ("shorter", "failed", "check failed", "not faster")
+
+
+@dataclass(frozen=True)
 class PlannerReport:
     """What planned one piece.
 
@@ -94,6 +135,13 @@ class PlannerReport:
     time; ``heuristic_cycle_time_s`` is the warm start's; ``solver_cpu_s`` the solver's
     CPU time, s, ``total`` and by part (``nlp_hess_l``, ``nlp_jac_g``, ``nlp_g``, ...),
     summed over the solves.
+
+    When the OCP ran more than once (``OcpOptions.passes``; each pass warm-started from
+    the last pass that held and was shorter), ``passes`` lists every pass
+    (:class:`PassReport`); ``iterations``, ``cpu_s``, ``build_cpu_s``, ``windows`` and
+    ``solver_cpu_s`` are then summed over the passes, while ``converged``, the
+    infeasibility figures and ``nlp_cycle_time_s`` are those of the pass whose profile
+    is the answer (the first pass's when none is).
     """
 
     code: PlannerCode
@@ -109,6 +157,7 @@ class PlannerReport:
     windows: int | None = None
     nlp_cycle_time_s: float | None = None
     solver_cpu_s: dict[str, float] | None = None
+    passes: tuple[PassReport, ...] | None = None
 
     @property
     def planner(self) -> str:
@@ -127,6 +176,8 @@ class PlannerReport:
                 out["solver_cpu_s"] = dict(self.solver_cpu_s)
         if self.nlp_cycle_time_s is not None:
             out["nlp_cycle_time_s"] = self.nlp_cycle_time_s
+        if self.passes is not None:
+            out["passes"] = [p.to_dict() for p in self.passes]
         out["planner"] = self.planner
         if self.code is not PlannerCode.NLP:
             out["reason"] = self.reason
@@ -134,8 +185,11 @@ class PlannerReport:
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> PlannerReport:
-        names = {f.name for f in fields(cls)} - {"code"}
+        names = {f.name for f in fields(cls)} - {"code", "passes"}
+        passes = data.get("passes")
         return cls(code=PlannerCode.of_reason(str(data.get("planner")), data.get("reason")),
+                   passes=None if passes is None else tuple(
+                       PassReport.from_dict(p) for p in passes),
                    **{k: v for k, v in data.items() if k in names})
 
 

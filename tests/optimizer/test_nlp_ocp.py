@@ -283,3 +283,48 @@ def test_the_last_windows_arrival_holds_one_node_and_frees_the_rest(narx):
         np.testing.assert_array_equal(ug[r0:r0 + ws.n_rows], ws.ubg[r0:r0 + ws.n_rows])
     assert np.all(np.isinf(ug[-2:]))
     np.testing.assert_array_equal(lg[:n * rows], ws.lbg[:n * rows])
+
+
+def test_a_second_pass_from_the_first_answer_is_not_longer_and_is_reported(narx):
+    """``OcpOptions.passes``: pass 2 starts from pass 1's answer (warm start and terminal
+    feed table); the answer is the last pass that held and was shorter, the report lists
+    every pass, and the cost figures are summed over them."""
+    from optimizer.planning.ocp import OcpOptions
+    from optimizer.planning.reports import PASS_OUTCOMES, PlannerReport
+
+    curve = line_nurbs((0.0, 0.0), (5.0, 3.0))
+    opts = OcpOptions(passes=3, pass_gain=0.0)
+    res = optimize_segment(curve, 0.05, LIMITS, narx, planner="nlp", ocp_options=opts)
+    rep = res.stages["planner"]
+    assert res.status is ResultStatus.OK and rep["planner"] == "nlp"
+    passes = rep["passes"]
+    assert 2 <= len(passes) <= 3 and passes[0]["outcome"] == "shorter"
+    assert all(p["outcome"] in PASS_OUTCOMES for p in passes)
+    shorter = [p["cycle_time_s"] for p in passes if p["outcome"] == "shorter"]
+    assert [p["outcome"] for p in passes[:len(shorter)]] == ["shorter"] * len(shorter)
+    assert all(b < a for a, b in zip(shorter, shorter[1:], strict=False))
+    assert shorter[0] < rep["heuristic_cycle_time_s"]
+    # the answer is the last shorter pass, never longer than the first
+    assert res.cycle_time_s == pytest.approx(shorter[-1])
+    assert res.cycle_time_s <= shorter[0]
+    assert rep["nlp_cycle_time_s"] == pytest.approx(res.cycle_time_s)
+    if len(passes) > len(shorter):  # the pass after the kept one was refused
+        assert passes[-1]["cycle_time_s"] is None or passes[-1]["cycle_time_s"] >= shorter[-1]
+    assert rep["cpu_s"] == pytest.approx(sum(p["cpu_s"] for p in passes))
+    assert rep["iterations"] == sum(p["iterations"] for p in passes)
+    prof = res.profile.timed
+    check = check_profile(curve, prof, LIMITS, narx)
+    assert check.worst <= 1.0 + 1e-6
+    assert check.max_contour_error_mm <= (0.05 - res.margin_mm) * (1 + 1e-9)
+    back = PlannerReport.from_dict(rep)
+    assert back.to_dict() == rep and len(back.passes) == len(passes)
+
+
+def test_the_passes_options_are_checked():
+    from optimizer.planning.ocp import OcpOptions
+
+    with pytest.raises(ValueError, match="passes"):
+        OcpOptions(passes=0)
+    with pytest.raises(ValueError, match="pass_gain"):
+        OcpOptions(pass_gain=1.0)
+    assert OcpOptions().passes == 1
