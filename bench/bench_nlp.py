@@ -109,6 +109,8 @@ def main() -> None:
                     help="L-BFGS pairs with --hessian limited-memory")
     ap.add_argument("--passes", type=int, default=1,
                     help="OCP passes per piece (OcpOptions.passes)")
+    ap.add_argument("--pass-speed", type=float, default=None,
+                    help="OcpOptions.pass_speed (default: the option's)")
     ap.add_argument("--no-twin", action="store_true")
     ap.add_argument("--arcs", action="store_true",
                     help="the slot and the rounded rectangle, joined (no other paths)")
@@ -134,11 +136,13 @@ def main() -> None:
                 prog = prog.fitted(1000.0, (600.0, 600.0))
             cases.append((path.stem, prog))
     ocp_options = None
-    if args.hessian != "exact" or args.passes != 1:
+    if args.hessian != "exact" or args.passes != 1 or args.pass_speed is not None:
         from optimizer.planning.ocp import OcpOptions
 
+        speed = {} if args.pass_speed is None else {"pass_speed": args.pass_speed}
         ocp_options = OcpOptions(solver=args.solver, hessian=args.hessian,
-                                 lbfgs_history=args.lbfgs_history, passes=args.passes)
+                                 lbfgs_history=args.lbfgs_history, passes=args.passes,
+                                 **speed)
     hess = (args.hessian if args.hessian == "exact"
             else f"{args.hessian} ({args.lbfgs_history} pairs)")
     print(f"solver {args.solver}, Hessian {hess}, passes {args.passes}; CPU times "

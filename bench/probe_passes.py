@@ -7,6 +7,7 @@ For every pass: the OCP's status and message, its cycle time, the pipeline's che
 (``time.process_time``) and the feed at the arc lengths given by ``--at``.
 
     .venv/bin/python bench/probe_passes.py --file g5_nurbs-xy.ngc --tolerance 0.05 --passes 3
+    .venv/bin/python bench/probe_passes.py ... --slow 0.97   # passes 2.. from a slowed answer
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from optimizer.planning.constraints import ContourBound
 from optimizer.planning.evaluation import check_profile
 from optimizer.planning.limits import MachineLimits
 from optimizer.planning.ocp import OcpOptions, OcpStatus, plan_ocp
-from optimizer.planning.pipeline import load_default_model, optimize_segment
+from optimizer.planning.pipeline import load_default_model, optimize_segment, time_scaled
 from optimizer.toolpath.formats import load_toolpath
 
 LINUXCNC = Path(__file__).resolve().parents[1] / "tests" / "data" / "linuxcnc"
@@ -40,6 +41,9 @@ def main() -> None:
     ap.add_argument("--passes", type=int, default=3)
     ap.add_argument("--at", nargs="*", type=float, default=[1.0, 2.0, 3.0],
                     help="arc lengths, mm, where the feed is printed")
+    ap.add_argument("--slow", type=float, default=1.0,
+                    help="warm start passes 2.. from the last answer run at this factor of "
+                         "its speed (time_scaled; < 1 is slower)")
     args = ap.parse_args()
     model, limits = load_default_model(), MachineLimits()
     curve = load_toolpath(LINUXCNC / args.file).segments[0].curve
@@ -64,7 +68,7 @@ def main() -> None:
               f"{_feed_at(res.profile, args.at)}", flush=True)
         if res.profile.duration_s >= warm.duration_s:
             break
-        warm = res.profile
+        warm = res.profile if args.slow == 1.0 else time_scaled(res.profile, args.slow)
 
 
 if __name__ == "__main__":

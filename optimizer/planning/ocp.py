@@ -196,12 +196,19 @@ class OcpOptions:
         Runs of the whole receding-horizon plan over a piece (the pipeline's
         :func:`~optimizer.planning.pipeline.optimize_segment`, not :func:`plan_ocp`
         itself). Pass 1 starts from the heuristic; pass ``k + 1`` starts from pass
-        ``k``'s profile when that holds the pipeline's check and is shorter than its
-        own warm start. The warm start is also the terminal feed table of every
-        window (``sd_N <= v_ref(s_N)``, ``sdd_N <= min(0, a_ref(s_N))``), so a faster
-        feasible warm start loosens the terminal set where the heuristic's profile
-        held the horizon back. A pass that fails, breaks the check or is not shorter
-        leaves the previous answer; every pass counts against the deadline.
+        ``k``'s profile (run at ``pass_speed``) when that holds the pipeline's check
+        and is shorter than the answer before it. The warm start is also the terminal
+        feed table of every window (``sd_N <= v_ref(s_N)``,
+        ``sdd_N <= min(0, a_ref(s_N))``), so a faster feasible warm start loosens the
+        terminal set where the heuristic's profile held the horizon back. A pass that
+        fails, breaks the check or is not shorter leaves the previous answer; every
+        pass counts against the deadline.
+    pass_speed : float
+        Passes 2.. start from the last answer run at this factor of its speed
+        (``s(pass_speed t)``, in (0, 1]; the answer itself where the slowed profile
+        breaks the check): the answer lies on the edge of its own terminal table
+        (the smallest feed and acceleration over each node's cell), the slowed one
+        inside it.
     pass_gain : float
         Relative shortening below which no further pass is run: after a pass with
         ``1 - T_k / T_{k-1} <= pass_gain`` (``T_0`` the heuristic's cycle time) the
@@ -224,12 +231,15 @@ class OcpOptions:
     recentres: int = 4
     passes: int = 1
     pass_gain: float = 5e-3
+    pass_speed: float = 0.97
 
     def __post_init__(self) -> None:
         if self.passes < 1:
             raise ValueError(f"passes must be >= 1, got {self.passes}")
         if not 0.0 <= self.pass_gain < 1.0:
             raise ValueError(f"pass_gain must be in [0, 1), got {self.pass_gain}")
+        if not 0.0 < self.pass_speed <= 1.0:
+            raise ValueError(f"pass_speed must be in (0, 1], got {self.pass_speed}")
         if self.solver not in SOLVERS:
             raise ValueError(f"solver must be one of {SOLVERS}, got {self.solver!r}")
         if self.hessian not in HESSIANS:

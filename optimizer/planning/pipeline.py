@@ -1035,8 +1035,9 @@ def _ocp_span(curve: Path, bound: ContourBound, limits: MachineLimits, model: An
     ``OcpOptions(solver=solver)``) must name the same solver as ``solver``.
 
     The OCP runs up to ``ocp_options.passes`` times: pass 1 from the heuristic's
-    profile ``P_0``, pass ``k + 1`` from pass ``k``'s profile ``P_k`` (warm start and
-    terminal feed table of :func:`~optimizer.planning.ocp.plan_ocp`) while ``P_k``
+    profile ``P_0``, pass ``k + 1`` from pass ``k``'s profile ``P_k`` run at
+    ``ocp_options.pass_speed`` times its speed (:func:`_next_warm_start`; warm start
+    and terminal feed table of :func:`~optimizer.planning.ocp.plan_ocp`) while ``P_k``
     holds the check, ``T(P_k) < T(P_{k-1})`` and ``1 - T(P_k) / T(P_{k-1})`` exceeds
     ``ocp_options.pass_gain``. The answer is the last ``P_k`` that held and was
     shorter (``P_0`` when none was).
@@ -1067,7 +1068,8 @@ def _ocp_span(curve: Path, bound: ContourBound, limits: MachineLimits, model: An
     for k in range(ocp_options.passes):
         if k and _past(deadline):
             break
-        ran, prof, outcome, out = _ocp_pass(curve, bound, limits, model, out, warm,
+        beat = out.profile.duration_s if kept is None else kept[1].duration_s
+        ran, prof, outcome, out = _ocp_pass(curve, bound, limits, model, out, warm, beat,
                                             deadline, solver, settings, ocp_options)
         runs.append(ran)
         passes.append(PassReport(None if prof is None else prof.duration_s, outcome,
@@ -1076,10 +1078,11 @@ def _ocp_span(curve: Path, bound: ContourBound, limits: MachineLimits, model: An
         if outcome != "shorter" or prof is None:
             break
         kept = (ran, prof)
-        gain = 1.0 - prof.duration_s / warm.duration_s
-        warm = prof
-        if gain <= ocp_options.pass_gain:
+        if 1.0 - prof.duration_s / beat <= ocp_options.pass_gain:
             break
+        if k + 1 < ocp_options.passes:
+            warm, out = _next_warm_start(curve, bound, limits, model, out, prof, settings,
+                                         ocp_options.pass_speed)
     base = runs[0] if kept is None else kept[0]
     report = base
     if len(runs) > 1:
@@ -1099,12 +1102,32 @@ def _ocp_span(curve: Path, bound: ContourBound, limits: MachineLimits, model: An
     return _with_planner(out, report, profile=kept[1], unretimed=None)
 
 
+def _next_warm_start(curve: Path, bound: ContourBound, limits: MachineLimits, model: Any,
+                     out: _SpanOutcome, prof: TimedProfile, settings: PlannerSettings,
+                     speed: float) -> tuple[TimedProfile, _SpanOutcome]:
+    """The warm start of the pass after the one that planned ``prof``: ``prof`` run at
+    ``speed`` times its speed (:func:`time_scaled`) where that holds the check, else
+    ``prof`` (and ``out`` with the checked samples counted).
+
+    The warm start is also the OCP's terminal feed table, the smallest feed and
+    ``min(0, acceleration)`` of the warm start over each terminal node's cell; an
+    answer of the OCP runs on that table's edge, and slowing it gives the windows'
+    terminal sets room around it."""
+    if speed == 1.0:
+        return prof, out
+    slowed = time_scaled(prof, speed)
+    check = check_profile(curve, slowed, limits, model)
+    out = dataclasses.replace(out, report=dataclasses.replace(
+        out.report, samples_checked=(out.report.samples_checked or 0) + slowed.s_mm.size))
+    return (slowed if _holds(check, bound, settings) else prof), out
+
+
 def _ocp_pass(curve: Path, bound: ContourBound, limits: MachineLimits, model: Any,
-              out: _SpanOutcome, warm: TimedProfile, deadline: float | None, solver: str,
-              settings: PlannerSettings, ocp_options: Any,
+              out: _SpanOutcome, warm: TimedProfile, beat: float, deadline: float | None,
+              solver: str, settings: PlannerSettings, ocp_options: Any,
               ) -> tuple[PlannerReport, TimedProfile | None, str, _SpanOutcome]:
     """One OCP pass from ``warm``: its planner report (``code`` :attr:`PlannerCode.NLP`
-    when its profile holds the check and is shorter than ``warm``), the profile (``None``
+    when its profile holds the check and is shorter than ``beat``, s), the profile (``None``
     when the OCP returned none), the :class:`~optimizer.planning.reports.PassReport`
     outcome, and ``out`` with the checked samples counted."""
     from optimizer.planning.ocp import OcpStatus, plan_ocp
@@ -1131,7 +1154,7 @@ def _ocp_pass(curve: Path, bound: ContourBound, limits: MachineLimits, model: An
             f"the NLP's profile fails the check (limit ratio {check.worst:.4f}, "
             f"predicted {check.max_contour_error_mm:.4g} mm)")), res.profile, \
             "check failed", out
-    if res.profile.duration_s >= warm.duration_s:
+    if res.profile.duration_s >= beat:
         return dataclasses.replace(
             ran, code=PlannerCode.NOT_FASTER, reason="the NLP did not beat its warm start"
         ), res.profile, "not faster", out

@@ -327,4 +327,6 @@ def test_the_passes_options_are_checked():
         OcpOptions(passes=0)
     with pytest.raises(ValueError, match="pass_gain"):
         OcpOptions(pass_gain=1.0)
+    with pytest.raises(ValueError, match="pass_speed"):
+        OcpOptions(pass_speed=0.0)
     assert OcpOptions().passes == 1
