@@ -205,8 +205,7 @@ class OcpOptions:
         pass counts against the deadline.
     pass_speed : float
         Passes 2.. start from the last answer run at this factor of its speed
-        (``s(pass_speed t)``, in (0, 1]; the answer itself where the slowed profile
-        breaks the check): the answer lies on the edge of its own terminal table
+        (``s(pass_speed t)``, in (0, 1]): the answer lies on the edge of its own terminal table
         (the smallest feed and acceleration over each node's cell), the slowed one
         inside it.
     pass_gain : float

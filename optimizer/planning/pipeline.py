@@ -1081,8 +1081,7 @@ def _ocp_span(curve: Path, bound: ContourBound, limits: MachineLimits, model: An
         if 1.0 - prof.duration_s / beat <= ocp_options.pass_gain:
             break
         if k + 1 < ocp_options.passes:
-            warm, out = _next_warm_start(curve, bound, limits, model, out, prof, settings,
-                                         ocp_options.pass_speed)
+            warm = _next_warm_start(prof, ocp_options.pass_speed)
     base = runs[0] if kept is None else kept[0]
     report = base
     if len(runs) > 1:
@@ -1102,24 +1101,17 @@ def _ocp_span(curve: Path, bound: ContourBound, limits: MachineLimits, model: An
     return _with_planner(out, report, profile=kept[1], unretimed=None)
 
 
-def _next_warm_start(curve: Path, bound: ContourBound, limits: MachineLimits, model: Any,
-                     out: _SpanOutcome, prof: TimedProfile, settings: PlannerSettings,
-                     speed: float) -> tuple[TimedProfile, _SpanOutcome]:
+def _next_warm_start(prof: TimedProfile, speed: float) -> TimedProfile:
     """The warm start of the pass after the one that planned ``prof``: ``prof`` run at
-    ``speed`` times its speed (:func:`time_scaled`) where that holds the check, else
-    ``prof`` (and ``out`` with the checked samples counted).
+    ``speed`` times its speed (:func:`time_scaled`).
 
     The warm start is also the OCP's terminal feed table, the smallest feed and
     ``min(0, acceleration)`` of the warm start over each terminal node's cell; an
     answer of the OCP runs on that table's edge, and slowing it gives the windows'
-    terminal sets room around it."""
-    if speed == 1.0:
-        return prof, out
-    slowed = time_scaled(prof, speed)
-    check = check_profile(curve, slowed, limits, model)
-    out = dataclasses.replace(out, report=dataclasses.replace(
-        out.report, samples_checked=(out.report.samples_checked or 0) + slowed.s_mm.size))
-    return (slowed if _holds(check, bound, settings) else prof), out
+    terminal sets room around it. The slowed profile is not checked: it only guides
+    the windows (the resampling of :func:`time_scaled` can put its jerk a little over
+    the answer's), and the pass's answer is checked as every pass's is."""
+    return prof if speed == 1.0 else time_scaled(prof, speed)
 
 
 def _ocp_pass(curve: Path, bound: ContourBound, limits: MachineLimits, model: Any,
