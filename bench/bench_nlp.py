@@ -13,6 +13,7 @@ converged, and the twin's actual max contour error of the NLP planner's answer.
     .venv/bin/python bench/bench_nlp.py --butterfly 1 2 4 --tolerances 0.05   # scaling
     .venv/bin/python bench/bench_nlp.py --files ... --solver fatrop
     .venv/bin/python bench/bench_nlp.py --files ... --hessian limited-memory   # L-BFGS
+    .venv/bin/python bench/bench_nlp.py --files ... --jit      # compiled stage functions
     .venv/bin/python bench/bench_nlp.py --arcs --tolerances 0.05   # slot, rounded rectangle
 
 ``--arcs``: the lines-and-arcs programs of ``bench/chain_programs.py`` (a slot, a rounded
@@ -26,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import time
 from pathlib import Path
 
@@ -43,7 +45,7 @@ LINUXCNC = Path(__file__).resolve().parents[1] / "tests" / "data" / "linuxcnc"
 
 def _planners(result: object) -> tuple[str, str, float, int, bool, dict[str, float]]:
     """Who planned the segments, the reasons, the OCP CPU time, iterations, converged, and
-    the solver's CPU time by part."""
+    the solver's CPU time by part (``build``: building the solver, with its compiler)."""
     who, reasons, cpu, iters, conv = [], set(), 0.0, 0, True
     split: dict[str, float] = {}
     for seg in result.segments:  # type: ignore[attr-defined]
@@ -59,6 +61,7 @@ def _planners(result: object) -> tuple[str, str, float, int, bool, dict[str, flo
             conv = conv and bool(rep.get("converged", False))
             for k, v in rep.get("solver_cpu_s", {}).items():
                 split[k] = split.get(k, 0.0) + v
+            split["build"] = split.get("build", 0.0) + float(rep.get("build_cpu_s", 0.0))
     n_nlp = sum(w == "nlp" for w in who)
     return f"nlp {n_nlp}/{len(who)}", "; ".join(sorted(reasons)), cpu, iters, conv, split
 
@@ -73,6 +76,12 @@ def _split(split: dict[str, float]) -> str:
     return f"{tot:.2f} | " + " / ".join(f"{100 * x:.0f} %" for x in parts)
 
 
+def _cpu() -> float:
+    """CPU time of this process and its finished children (the ``jit`` compiler), s."""
+    t = os.times()
+    return time.process_time() + t.children_user + t.children_system
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--tolerances", nargs="*", type=float, default=[0.01, 0.02])
@@ -85,14 +94,16 @@ def main() -> None:
                     help="IPOPT's Hessian of the Lagrangian (OcpOptions.hessian)")
     ap.add_argument("--lbfgs-history", type=int, default=6,
                     help="L-BFGS pairs with --hessian limited-memory")
+    ap.add_argument("--jit", action="store_true",
+                    help="compile the stage function and its derivatives (OcpOptions.jit)")
     ap.add_argument("--no-twin", action="store_true")
     ap.add_argument("--arcs", action="store_true",
                     help="the slot and the rounded rectangle, joined (no other paths)")
     args = ap.parse_args()
     model = load_default_model()
     limits = MachineLimits()
-    if args.arcs and args.hessian != "exact":
-        ap.error("--arcs plans with the exact Hessian (--hessian is not passed to it)")
+    if args.arcs and (args.hessian != "exact" or args.jit):
+        ap.error("--arcs plans with the default OcpOptions (--hessian, --jit are not passed)")
     if args.arcs:
         _arcs(args.tolerances, limits, model, args.solver)
         return
@@ -110,27 +121,27 @@ def main() -> None:
                 prog = prog.fitted(1000.0, (600.0, 600.0))
             cases.append((path.stem, prog))
     ocp_options = None
-    if args.hessian != "exact":
+    if args.hessian != "exact" or args.jit:
         from optimizer.planning.ocp import OcpOptions
 
         ocp_options = OcpOptions(solver=args.solver, hessian=args.hessian,
-                                 lbfgs_history=args.lbfgs_history)
-    hess = (args.hessian if ocp_options is None
+                                 lbfgs_history=args.lbfgs_history, jit=args.jit)
+    hess = (args.hessian if args.hessian == "exact"
             else f"{args.hessian} ({args.lbfgs_history} pairs)")
-    print(f"solver {args.solver}, Hessian {hess}; CPU times (time.process_time), "
-          "shared machine")
+    print(f"solver {args.solver}, Hessian {hess}, jit {args.jit}; CPU times "
+          "(time.process_time, with the compiler's), shared machine")
     print("| path | tol mm | heuristic s | nlp s | nlp/heuristic | planned | nlp CPU s | RTF "
           "| iterations | converged | twin mm | solver CPU s | of it Hessian / Jacobian / g "
-          "| ms per iteration | reason |")
-    print("|---" * 15 + "|")
+          "| ms per iteration | build CPU s | reason |")
+    print("|---" * 16 + "|")
     ratios = []
     for name, prog in cases:
         for tol in args.tolerances:
             heur = optimize_program(prog, tol, limits, model, planner="heuristic")
-            c0 = time.process_time()
+            c0 = _cpu()
             nlp = optimize_program(prog, tol, limits, model, planner="nlp", solver=args.solver,
                                    ocp_options=ocp_options)
-            cpu_all = time.process_time() - c0
+            cpu_all = _cpu() - c0
             who, why, cpu, iters, conv, split = _planners(nlp)
             twin = float("nan")
             if not args.no_twin:
@@ -143,7 +154,7 @@ def main() -> None:
                   f"{r:.4f} | {who} | {cpu:.2f} ({cpu_all:.2f}) | "
                   f"{cpu / nlp.cycle_time_s:.2f} | {iters} | {conv} | {twin:.5f} | "
                   f"{_split(split)} | {1e3 * split.get('total', 0.0) / max(iters, 1):.1f} | "
-                  f"{why} |",
+                  f"{split.get('build', 0.0):.2f} | {why} |",
                   flush=True)
     if ratios:
         print(f"geometric mean nlp/heuristic: {math.exp(np.mean(np.log(ratios))):.4f} "

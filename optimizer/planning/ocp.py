@@ -68,13 +68,17 @@ IROS 2023.
 
 from __future__ import annotations
 
+import contextlib
 import enum
 import hashlib
 import logging
 import math
+import os
 import threading
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import casadi as ca
@@ -130,6 +134,8 @@ PROGRESS_WEIGHT = 0.05
 #: Weight of the squared jerk change between stages (relative to the progress objective):
 #: removes the flat directions of bang-bang jerk without moving the optimum measurably.
 JERK_SMOOTHING = 1e-6
+#: Directions per call of a compiled derivative of the stage function (``jit``).
+JIT_DIRECTIONS = 4
 
 
 class OcpStatus(enum.StrEnum):
@@ -324,10 +330,20 @@ class WindowSolver:
             off += n
         self.n_p = off
         self._T = 250e-6
+        if key.jit:  # the NARX steps stay calls: their derivatives are compiled once each
+            steps = (_never_inline(steps[0]), _never_inline(steps[1]))
         n_mono = self._build_stage(steps)
-        nlp = self._build_nlp(n_mono)
-        self.solver = ca.nlpsol("window", key.solver, nlp,
-                                _solver_options(key, self.lbg, self.ubg))
+        cache = _JitCache(key) if key.jit else None
+        with cache.locked() if cache is not None else contextlib.nullcontext():
+            loaded = cache.load() if cache is not None else None
+            nlp = self._build_nlp(n_mono, compile_stage=cache is not None and loaded is None)
+            if loaded is not None:
+                self.solver = loaded
+            else:
+                self.solver = ca.nlpsol("window", key.solver, nlp,
+                                        _solver_options(key, self.lbg, self.ubg))
+                if cache is not None:
+                    cache.save(self.solver)
         self._idx_z = [k * (nz + 2) for k in range(N + 1)]
 
     def _build_stage(self, steps: tuple[Any, Any]) -> int:
@@ -396,22 +412,36 @@ class WindowSolver:
         rows.append(feed * lim[6])
         z_next = ca.vertcat(s_list[-1], v0 + a0 * M * T + us * (M * T) ** 2 / 2,
                             a0 + us * M * T, us, narx_next[0], narx_next[1])
-        self.stage = ca.Function("stage", [zs, us, slack, pgeo, pglob],
-                                 [z_next, ca.vertcat(*rows)],
+        self._stage_sx = ([zs, us, slack, pgeo, pglob], [z_next, ca.vertcat(*rows)])
+        self.stage = ca.Function("stage", *self._stage_sx,
                                  ["z", "j", "slack", "geo", "glob"], ["z_next", "g"])
         self.n_rows = len(rows)
         return n_mono
 
-    def _build_nlp(self, n_mono: int) -> dict[str, Any]:
+    def _build_nlp(self, n_mono: int, compile_stage: bool = False) -> dict[str, Any]:
         """The window NLP over ``w = [z_0, j_0, slack_0, ..., z_N]`` (scaled): the stage
         function chained over ``N`` stages (equality rows ``z_{k+1} = stage(z_k, j_k)``),
         the terminal set ``sd_N <= v_ref(s_N)``, ``sdd_N <= a_ref(s_N)`` (tables
         piecewise linear over the span), and the objective
         ``-s_N - PROGRESS_WEIGHT mean_k s_k + SLACK_WEIGHT sum_k slack_k +
         JERK_SMOOTHING sum_k (j_k - j_{k-1})^2``. Sets ``w``, ``n_w``, ``lbg``, ``ubg``;
-        returns the ``nlpsol`` problem."""
+        returns the ``nlpsol`` problem.
+
+        Without ``jit`` the problem is one SX expression (the stage function inlined
+        ``N`` times: its derivatives are those of the whole chain). With ``jit`` it is an
+        MX graph of ``N`` calls of the stage function, so the solver's derivatives are
+        calls of the stage function's own derivatives (forward over adjoint for the
+        Hessian of the Lagrangian, one dense block per stage), and inside the stage
+        function the ``2 M`` NARX steps are calls too (``never_inline``): each derivative
+        is compiled once (when ``compile_stage``) with one copy of each network's
+        derivative, not ``M`` unrolled copies."""
         N, nz = self.N, self.nz
-        p = ca.SX.sym("p", self.n_p)
+        sym = ca.MX if self.key.jit else ca.SX
+        stage = self.stage
+        if compile_stage:
+            stage = ca.Function("stage", *self._stage_sx, ["z", "j", "slack", "geo", "glob"],
+                                ["z_next", "g"], _jit_options(_JitCache.so_dir()))
+        p = sym.sym("p", self.n_p)
         geo_all = p[self._p_off["geo"]]
         glob = ca.vertcat(p[self._p_off["lim"]], p[self._p_off["bound"]])
         vterm, span = p[self._p_off["vterm"]], p[self._p_off["span"]]
@@ -422,9 +452,9 @@ class WindowSolver:
         g_parts = []
         lbg: list[np.ndarray] = []
         ubg: list[np.ndarray] = []
-        Z = [ca.SX.sym(f"z{k}", nz) for k in range(N + 1)]
-        U = [ca.SX.sym(f"j{k}") for k in range(N)]
-        S = [ca.SX.sym(f"slack{k}") for k in range(N)]
+        Z = [sym.sym(f"z{k}", nz) for k in range(N + 1)]
+        U = [sym.sym(f"j{k}") for k in range(N)]
+        S = [sym.sym(f"slack{k}") for k in range(N)]
         f = 0
         one = np.ones(self.n_rows)
         lo = -one.copy()
@@ -439,7 +469,7 @@ class WindowSolver:
             w_parts += [Z[k], U[k], S[k]]
             f += SLACK_WEIGHT * S[k]
             gk_geo = geo_all[k * self.n_geo:(k + 1) * self.n_geo]
-            zn, gk = self.stage(Z[k] * z_scale, U[k] * sc[3], S[k], gk_geo, glob)
+            zn, gk = stage(Z[k] * z_scale, U[k] * sc[3], S[k], gk_geo, glob)
             g_parts += [Z[k + 1] - zn / z_scale, gk]
             lbg += [np.zeros(nz), lo]
             ubg += [np.zeros(nz), one]
@@ -519,10 +549,103 @@ def _solver_options(key: _Key, lbg: np.ndarray, ubg: np.ndarray) -> dict[str, An
                  "equality": [bool(lo == hi) for lo, hi in zip(lbg, ubg, strict=True)],
                  "fatrop": {"print_level": 0, "max_iter": key.max_iter, "tol": key.tol,
                             "mu_init": 1e-2}}
-    if key.jit:
-        sopts.update({"jit": True, "compiler": "shell",
-                      "jit_options": {"flags": ["-O1"], "verbose": False}})
     return sopts
+
+
+def _jit_options(directory: Path) -> dict[str, Any]:
+    """CasADi ``Function`` options that compile a function and every derivative of it
+    with the system C compiler (``jit``, the ``shell`` compiler plugin, ``-O1``), its
+    sources and libraries in ``directory``, the binaries embedded when serialized.
+
+    Derivatives take at most ``JIT_DIRECTIONS`` directions per call (``max_num_dir``):
+    the Hessian block of a stage (about 20 forward directions over the adjoint) in one
+    function is C that the compiler needs gigabytes for; in batches of a few directions
+    it is called a few times more, each call compiled small."""
+    jit = {"jit": True, "compiler": "shell", "jit_serialize": "embed",
+           "max_num_dir": JIT_DIRECTIONS,
+           "jit_options": {"flags": ["-O1"], "verbose": False,
+                           "directory": f"{directory}{os.sep}"}}
+    return {**jit, "der_options": dict(jit)}
+
+
+def _never_inline(f: Any) -> Any:
+    """``f`` (an SX function) as a function that stays a call inside SX expressions."""
+    args = f.sx_in()
+    return ca.Function(f.name(), args, f.call(args), f.name_in(), f.name_out(),
+                       {"never_inline": True})
+
+
+class _JitCache:
+    """The compiled window solver of one :class:`_Key` on disk (CasADi serialization with
+    the compiled derivatives embedded), so the compiler runs once per model, horizon and
+    solver settings on a machine, not once per process.
+
+    Directory: ``$CONTOURFEED_OCP_CACHE``, else ``$XDG_CACHE_HOME/contourfeed/ocp``, else
+    ``~/.cache/contourfeed/ocp``. The file name hashes the key, the CasADi version and
+    the source of the formulation (this module and the NARX export), so an edited
+    formulation never loads a stale solver. A file that does not load is built again.
+    Loading and building hold a lock on the directory (processes that need the same
+    solver wait for one compile and load its result).
+    """
+
+    def __init__(self, key: _Key) -> None:
+        import models.casadi_export as export
+
+        h = hashlib.sha1(repr(key).encode())
+        h.update(ca.__version__.encode())
+        for mod in (__file__, export.__file__):
+            h.update(Path(mod).read_bytes())
+        self.path = self.root() / f"window-{key.solver}-{h.hexdigest()[:20]}.casadi"
+
+    @staticmethod
+    def root() -> Path:
+        env = os.environ.get("CONTOURFEED_OCP_CACHE")
+        if env:
+            return Path(env)
+        xdg = os.environ.get("XDG_CACHE_HOME")
+        return (Path(xdg) if xdg else Path.home() / ".cache") / "contourfeed" / "ocp"
+
+    @classmethod
+    def so_dir(cls) -> Path:
+        """Where the compiler's files and the loaded libraries live."""
+        d = cls.root() / "lib"
+        d.mkdir(parents=True, exist_ok=True)
+        return d
+
+    @contextlib.contextmanager
+    def locked(self) -> Iterator[None]:
+        """Hold the directory's lock (``flock``) while loading or building."""
+        import fcntl
+
+        with open(self.so_dir() / ".lock", "w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            yield
+
+    def load(self) -> Any | None:
+        """The cached solver, or ``None`` (call under :meth:`locked`); the libraries it
+        unpacks are unlinked once loaded (the process keeps its mapping)."""
+        if not self.path.is_file():
+            return None
+        before = set(self.so_dir().iterdir())
+        try:
+            return ca.Function.load(str(self.path))
+        except RuntimeError as exc:
+            logger.warning("OCP solver cache %s does not load (%s): building it",
+                           self.path, exc)
+            return None
+        finally:
+            for f in set(self.so_dir().iterdir()) - before:
+                f.unlink(missing_ok=True)
+
+    def save(self, solver: Any) -> None:
+        """Write ``solver`` (atomically: a temporary file renamed)."""
+        tmp = self.path.with_suffix(f".{os.getpid()}.tmp")
+        try:
+            solver.save(str(tmp))
+            os.replace(tmp, self.path)
+        except (OSError, RuntimeError) as exc:
+            logger.warning("OCP solver cache %s not written: %s", self.path, exc)
+            tmp.unlink(missing_ok=True)
 
 
 def _local_poly(coef: Any, s: Any, starts: Any, lens: Any, Q: int) -> tuple[Any, Any, Any]:
@@ -672,14 +795,20 @@ def window_solver(model: Any, options: OcpOptions) -> tuple[WindowSolver, float]
         hit = _CACHE.get(key)
         if hit is not None:
             return hit, 0.0
-        t0 = time.process_time()
+        t0 = time.process_time() + _children_cpu()
         regs = (model.x, model.y)
         steps = tuple(narx_step_function(r, name=f"narx_{a}") for a, r in zip("xy", regs,
                                                                              strict=True))
         ws = WindowSolver(key, steps, (state_size(regs[0]), state_size(regs[1])),  # type: ignore[arg-type]
                           (regs[0].max_input_delay, regs[1].max_input_delay))
         _CACHE[key] = ws
-        return ws, time.process_time() - t0
+        return ws, time.process_time() + _children_cpu() - t0
+
+
+def _children_cpu() -> float:
+    """CPU time of this process's finished child processes (the C compiler of ``jit``), s."""
+    t = os.times()
+    return t.children_user + t.children_system
 
 
 # -- the receding horizon ------------------------------------------------------------
@@ -935,8 +1064,10 @@ def plan_ocp(
         ``time.perf_counter()`` value after which planning stops (``TIME_LIMIT``).
     """
     opt = options or OcpOptions()
+    compilers = _children_cpu()
     cpu0 = time.process_time()
     ws, build = window_solver(model, opt)
+    cpu0 -= _children_cpu() - compilers  # a compiler's CPU time counts as the plan's
     T = float(warm_start.sample_period_s)
     if abs(T - ws._T) > 1e-12:
         raise ValueError(f"the OCP is built for a {ws._T} s sample period, got {T}")

@@ -8,6 +8,7 @@ prediction) against the limits and tolerance minus margin.
 from __future__ import annotations
 
 import math
+import shutil
 
 import numpy as np
 import pytest
@@ -211,3 +212,36 @@ def test_the_hessian_option_is_checked_and_keys_the_solver():
     ipopt = _solver_options(lbfgs, *bounds)["ipopt"]
     assert ipopt["hessian_approximation"] == "limited-memory"
     assert ipopt["limited_memory_max_history"] == 6
+
+
+def test_the_jit_option_keys_the_solver_and_its_disk_cache(tmp_path, monkeypatch):
+    from optimizer.planning.ocp import OcpOptions, _JitCache, _key
+
+    plain, jit = _key(OcpOptions(), "m"), _key(OcpOptions(jit=True), "m")
+    assert plain != jit
+    monkeypatch.setenv("CONTOURFEED_OCP_CACHE", str(tmp_path))
+    a, b = _JitCache(jit).path, _JitCache(_key(OcpOptions(jit=True, solver="fatrop"), "m"))
+    assert a.parent == tmp_path and a != b.path
+    assert a == _JitCache(_key(OcpOptions(jit=True), "m")).path
+    assert a != _JitCache(_key(OcpOptions(jit=True), "other model")).path
+    with _JitCache(jit).locked():
+        assert _JitCache(jit).load() is None  # nothing cached: built
+    a.write_bytes(b"not a serialized solver")
+    with _JitCache(jit).locked():
+        assert _JitCache(jit).load() is None  # a broken file is built again, not trusted
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(shutil.which("gcc") is None, reason="jit needs gcc")
+def test_the_jit_compiled_ocp_plans_the_same_profile(line_result, narx):
+    """The compiled, call-structured problem is the same problem: same cycle time, the
+    same samples to solver precision (the first run on a machine compiles, minutes; the
+    disk cache makes the later ones load it)."""
+    from optimizer.planning.ocp import OcpOptions
+
+    curve, res = line_result
+    jit = optimize_segment(curve, 0.05, LIMITS, narx, planner="nlp",
+                           ocp_options=OcpOptions(jit=True))
+    assert jit.stages["planner"]["planner"] == res.stages["planner"]["planner"]
+    assert jit.cycle_time_s == pytest.approx(res.cycle_time_s, abs=1e-12)
+    np.testing.assert_allclose(jit.profile.s_mm, res.profile.s_mm, atol=1e-5)
