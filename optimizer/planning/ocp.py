@@ -330,8 +330,6 @@ class WindowSolver:
             off += n
         self.n_p = off
         self._T = 250e-6
-        if key.jit:  # the NARX steps stay calls: their derivatives are compiled once each
-            steps = (_never_inline(steps[0]), _never_inline(steps[1]))
         n_mono = self._build_stage(steps)
         cache = _JitCache(key) if key.jit else None
         with cache.locked() if cache is not None else contextlib.nullcontext():
@@ -431,10 +429,8 @@ class WindowSolver:
         ``N`` times: its derivatives are those of the whole chain). With ``jit`` it is an
         MX graph of ``N`` calls of the stage function, so the solver's derivatives are
         calls of the stage function's own derivatives (forward over adjoint for the
-        Hessian of the Lagrangian, one dense block per stage), and inside the stage
-        function the ``2 M`` NARX steps are calls too (``never_inline``): each derivative
-        is compiled once (when ``compile_stage``) with one copy of each network's
-        derivative, not ``M`` unrolled copies."""
+        Hessian of the Lagrangian, one dense block per stage), each compiled once (when
+        ``compile_stage``)."""
         N, nz = self.N, self.nz
         sym = ca.MX if self.key.jit else ca.SX
         stage = self.stage
@@ -561,18 +557,11 @@ def _jit_options(directory: Path) -> dict[str, Any]:
     the Hessian block of a stage (about 20 forward directions over the adjoint) in one
     function is C that the compiler needs gigabytes for; in batches of a few directions
     it is called a few times more, each call compiled small."""
-    jit = {"jit": True, "compiler": "shell", "jit_serialize": "embed",
+    jit = {"jit": True, "compiler": "shell", "jit_serialize": "embed", "jit_cleanup": False,
            "max_num_dir": JIT_DIRECTIONS,
-           "jit_options": {"flags": ["-O1"], "verbose": False,
+           "jit_options": {"flags": ["-O1"], "verbose": False, "cleanup": False,
                            "directory": f"{directory}{os.sep}"}}
     return {**jit, "der_options": dict(jit)}
-
-
-def _never_inline(f: Any) -> Any:
-    """``f`` (an SX function) as a function that stays a call inside SX expressions."""
-    args = f.sx_in()
-    return ca.Function(f.name(), args, f.call(args), f.name_in(), f.name_out(),
-                       {"never_inline": True})
 
 
 class _JitCache:
@@ -614,28 +603,30 @@ class _JitCache:
 
     @contextlib.contextmanager
     def locked(self) -> Iterator[None]:
-        """Hold the directory's lock (``flock``) while loading or building."""
+        """Hold the directory's lock (``flock``) while loading or building; the files the
+        compiler wrote and the libraries a load unpacked are unlinked on release (the
+        process keeps its mappings)."""
         import fcntl
 
         with open(self.so_dir() / ".lock", "w") as lock:
             fcntl.flock(lock, fcntl.LOCK_EX)
-            yield
+            before = set(self.so_dir().iterdir())
+            try:
+                yield
+            finally:
+                for f in set(self.so_dir().iterdir()) - before:
+                    f.unlink(missing_ok=True)
 
     def load(self) -> Any | None:
-        """The cached solver, or ``None`` (call under :meth:`locked`); the libraries it
-        unpacks are unlinked once loaded (the process keeps its mapping)."""
+        """The cached solver, or ``None`` (call under :meth:`locked`)."""
         if not self.path.is_file():
             return None
-        before = set(self.so_dir().iterdir())
         try:
             return ca.Function.load(str(self.path))
         except RuntimeError as exc:
             logger.warning("OCP solver cache %s does not load (%s): building it",
                            self.path, exc)
             return None
-        finally:
-            for f in set(self.so_dir().iterdir()) - before:
-                f.unlink(missing_ok=True)
 
     def save(self, solver: Any) -> None:
         """Write ``solver`` (atomically: a temporary file renamed)."""
