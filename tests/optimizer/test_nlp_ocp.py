@@ -235,8 +235,9 @@ def test_the_jit_option_keys_the_solver_and_its_disk_cache(tmp_path, monkeypatch
 @pytest.mark.skipif(shutil.which("gcc") is None, reason="jit needs gcc")
 def test_the_jit_compiled_ocp_plans_the_same_profile(line_result, narx):
     """The compiled, call-structured problem is the same problem: same cycle time, the
-    same samples to solver precision (the first run on a machine compiles, minutes; the
-    disk cache makes the later ones load it)."""
+    same samples to the solver's precision (its derivatives round differently, so the
+    iterates differ slightly: 0.1 um on this 30 mm line). The first run on a machine
+    compiles (minutes); the disk cache makes the later ones load it."""
     from optimizer.planning.ocp import OcpOptions
 
     curve, res = line_result
@@ -244,4 +245,4 @@ def test_the_jit_compiled_ocp_plans_the_same_profile(line_result, narx):
                            ocp_options=OcpOptions(jit=True))
     assert jit.stages["planner"]["planner"] == res.stages["planner"]["planner"]
     assert jit.cycle_time_s == pytest.approx(res.cycle_time_s, abs=1e-12)
-    np.testing.assert_allclose(jit.profile.s_mm, res.profile.s_mm, atol=1e-5)
+    np.testing.assert_allclose(jit.profile.s_mm, res.profile.s_mm, atol=1e-4)
