@@ -178,7 +178,11 @@ class OcpOptions:
     tol : float
         Solver tolerance (IPOPT ``tol``, fatrop ``tol``).
     jit : bool
-        Compile the stage function with gcc (CasADi ``jit``).
+        Build the window NLP from calls of the stage function and compile the stage
+        function and its derivatives with gcc (CasADi ``jit``); the built solver is
+        cached on disk (:class:`_JitCache`), so the compiler runs once per problem on a
+        machine. Off by default: the compiled derivatives round differently, the
+        iterates differ and the Hessian is only slightly cheaper.
     hessian : str
         ``"exact"`` (default): the Hessian of the Lagrangian, the NARX network rolled
         through every stage; ``"limited-memory"``: IPOPT's L-BFGS approximation of it
@@ -331,16 +335,17 @@ class WindowSolver:
         self.n_p = off
         self._T = 250e-6
         n_mono = self._build_stage(steps)
-        cache = _JitCache(key) if key.jit else None
-        with cache.locked() if cache is not None else contextlib.nullcontext():
-            loaded = cache.load() if cache is not None else None
-            nlp = self._build_nlp(n_mono, compile_stage=cache is not None and loaded is None)
-            if loaded is not None:
-                self.solver = loaded
-            else:
-                self.solver = ca.nlpsol("window", key.solver, nlp,
-                                        _solver_options(key, self.lbg, self.ubg))
-                if cache is not None:
+        nlp = self._build_nlp(n_mono)
+        sopts = _solver_options(key, self.lbg, self.ubg)
+        if not key.jit:
+            self.solver = ca.nlpsol("window", key.solver, nlp, sopts)
+        else:
+            cache = _JitCache(key, nlp, sopts)
+            with cache.locked():
+                self.solver = cache.load()
+                if self.solver is None:
+                    nlp = self._build_nlp(n_mono, compile_stage=True)
+                    self.solver = ca.nlpsol("window", key.solver, nlp, sopts)
                     cache.save(self.solver)
         self._idx_z = [k * (nz + 2) for k in range(N + 1)]
 
@@ -570,20 +575,22 @@ class _JitCache:
     solver settings on a machine, not once per process.
 
     Directory: ``$CONTOURFEED_OCP_CACHE``, else ``$XDG_CACHE_HOME/contourfeed/ocp``, else
-    ``~/.cache/contourfeed/ocp``. The file name hashes the key, the CasADi version and
-    the source of the formulation (this module and the NARX export), so an edited
-    formulation never loads a stale solver. A file that does not load is built again.
+    ``~/.cache/contourfeed/ocp``. The file name hashes the key, the CasADi version, the
+    solver options and the problem itself (the serialized expression graph of ``f`` and
+    ``g`` with the stage function in it), so a changed formulation or model never loads a
+    stale solver, and an edit that leaves the problem as it was keeps the cache. A file
+    that does not load is built again.
     Loading and building hold a lock on the directory (processes that need the same
     solver wait for one compile and load its result).
     """
 
-    def __init__(self, key: _Key) -> None:
-        import models.casadi_export as export
-
+    def __init__(self, key: _Key, nlp: dict[str, Any], solver_options: dict[str, Any]
+                 ) -> None:
         h = hashlib.sha1(repr(key).encode())
         h.update(ca.__version__.encode())
-        for mod in (__file__, export.__file__):
-            h.update(Path(mod).read_bytes())
+        h.update(repr(sorted(solver_options.items())).encode())
+        problem = ca.Function("problem", [nlp["x"], nlp["p"]], [nlp["f"], nlp["g"]])
+        h.update(problem.serialize().encode())
         self.path = self.root() / f"window-{key.solver}-{h.hexdigest()[:20]}.casadi"
 
     @staticmethod

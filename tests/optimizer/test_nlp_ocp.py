@@ -215,20 +215,31 @@ def test_the_hessian_option_is_checked_and_keys_the_solver():
 
 
 def test_the_jit_option_keys_the_solver_and_its_disk_cache(tmp_path, monkeypatch):
+    import casadi as ca
+
     from optimizer.planning.ocp import OcpOptions, _JitCache, _key
 
     plain, jit = _key(OcpOptions(), "m"), _key(OcpOptions(jit=True), "m")
     assert plain != jit
     monkeypatch.setenv("CONTOURFEED_OCP_CACHE", str(tmp_path))
-    a, b = _JitCache(jit).path, _JitCache(_key(OcpOptions(jit=True, solver="fatrop"), "m"))
-    assert a.parent == tmp_path and a != b.path
-    assert a == _JitCache(_key(OcpOptions(jit=True), "m")).path
-    assert a != _JitCache(_key(OcpOptions(jit=True), "other model")).path
-    with _JitCache(jit).locked():
-        assert _JitCache(jit).load() is None  # nothing cached: built
+    x, p = ca.MX.sym("x"), ca.MX.sym("p")
+    nlp = {"x": x, "p": p, "f": (x - p) ** 2, "g": x}
+
+    def path(key, problem=nlp, opts=None):
+        return _JitCache(key, problem, opts or {"a": 1}).path
+
+    a = path(jit)
+    assert a.parent == tmp_path and a == path(_key(OcpOptions(jit=True), "m"))
+    assert a != path(_key(OcpOptions(jit=True, solver="fatrop"), "m"))
+    assert a != path(_key(OcpOptions(jit=True), "other model"))
+    assert a != path(jit, opts={"a": 2})
+    assert a != path(jit, problem={**nlp, "f": (x - 2 * p) ** 2})  # another formulation
+    cache = _JitCache(jit, nlp, {"a": 1})
+    with cache.locked():
+        assert cache.load() is None  # nothing cached: built
     a.write_bytes(b"not a serialized solver")
-    with _JitCache(jit).locked():
-        assert _JitCache(jit).load() is None  # a broken file is built again, not trusted
+    with cache.locked():
+        assert cache.load() is None  # a broken file is built again, not trusted
 
 
 @pytest.mark.slow
