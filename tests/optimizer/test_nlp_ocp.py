@@ -257,3 +257,75 @@ def test_the_jit_compiled_ocp_plans_the_same_profile(line_result, narx):
     assert jit.stages["planner"]["planner"] == res.stages["planner"]["planner"]
     assert jit.cycle_time_s == pytest.approx(res.cycle_time_s, abs=1e-12)
     np.testing.assert_allclose(jit.profile.s_mm, res.profile.s_mm, atol=1e-4)
+
+
+def test_stage_geometry_is_finite_where_the_parametrisation_stops():
+    """A doubled control point at the start: the speed |C'| vanishes there and the curve's
+    curvature is infinite at u = 0. The pieces take the frame from just inside and still
+    follow the curve."""
+    from optimizer.geometry.nurbs import Nurbs
+    from optimizer.planning.nlp_geometry import DEGREE
+
+    curve = Nurbs(np.array([[0.0, 0.0], [0.0, 0.0], [1.0, 2.0], [3.0, 3.0], [5.0, 3.0]]), 3)
+    assert not np.isfinite(curve.geometry(np.array([0.0])).curvature_1_mm[0])
+    Q = 4
+    a, b = np.array([0.0]), np.array([0.1])
+    geo = stage_geometry(curve, a, b, Q, 0.0, None)
+    assert np.isfinite(geo).all()
+    n = Q * (DEGREE + 1)
+    starts, lens = geo[0, 2 * n:2 * n + Q], geo[0, 2 * n + Q:]
+    s = np.linspace(0.0, 0.1, 41)[:-1]
+    idx = np.searchsorted(starts, s, side="right") - 1
+    tau = (s - starts[idx]) / lens[idx]
+    ref = np.asarray(curve(curve.arc_length.u_of_s(s)))[:, :2]
+    ref -= ref[0]
+    for axis in range(2):
+        c = geo[0, axis * n:(axis + 1) * n].reshape(Q, DEGREE + 1)[idx]
+        val = np.polynomial.polynomial.polyval(tau, c.T, tensor=False)
+        np.testing.assert_allclose(val, ref[:, axis], atol=1e-4)
+
+
+def test_a_plan_stopped_by_its_deadline_reports_no_infeasibility_figures(narx):
+    """Stopped before any window committed, the OCP has no solver figures to report: None,
+    not 0.0 (which would read as converged)."""
+    import time
+
+    from optimizer.planning.ocp import OcpStatus, plan_ocp
+
+    curve = line_nurbs((0.0, 0.0), (5.0, 0.0))
+    warm = optimize_segment(curve, 0.05, LIMITS, narx, planner="heuristic").profile.timed
+    res = plan_ocp(curve, LIMITS, narx, 0.04, warm, deadline=time.perf_counter() - 1.0)
+    assert res.status is OcpStatus.TIME_LIMIT and res.profile is None
+    assert res.max_dual_infeasibility is None and res.max_constraint_violation is None
+
+
+def test_the_last_windows_arrival_holds_one_node_and_frees_the_rest(narx):
+    """Node n at (L, 0, 0), the jerks from n on at 0; the later nodes unbounded (the
+    dynamics keep them at rest); the rows rest makes active dropped from stage n on, the
+    stage into the stop and every contour row kept."""
+    from optimizer.planning.ocp import PIN, OcpOptions, _arrival_bounds, window_solver
+
+    ws, _ = window_solver(narx, OcpOptions())
+    N, M, nz, rows = ws.N, ws.M, ws.nz, ws.nz + ws.n_rows
+    lbx, ubx = np.full(ws.n_w, -5.0), np.full(ws.n_w, 5.0)
+    n, s_end = 25, 0.7
+    lb, ub, lg, ug = _arrival_bounds(ws, n, s_end, lbx, ubx)
+    i = ws.z_slice(n).start
+    assert (lb[i], ub[i]) == (s_end - PIN, s_end)
+    assert np.all(lb[i + 1:i + 3] == -PIN) and np.all(ub[i + 1:i + 3] == PIN)
+    np.testing.assert_array_equal(lb[i + 3:i + nz], lbx[i + 3:i + nz])  # j_prev, NARX
+    for k in range(n + 1, N + 1):
+        assert np.all(np.isinf(lb[ws.z_slice(k)])) and np.all(np.isinf(ub[ws.z_slice(k)]))
+    for k in range(N):
+        held = k >= n
+        assert bool(lb[ws.u_index(k)] == -PIN) == held == bool(ub[ws.u_index(k)] == PIN)
+        r0 = k * rows + nz
+        np.testing.assert_array_equal(np.isinf(lg[r0:r0 + M]), np.full(M, held)
+                                      | np.isinf(ws.lbg[r0:r0 + M]))
+        assert bool(np.isinf(lg[r0 + ws.n_rows - 1])) == held  # feed >= 0
+        # the axis and contour rows between them untouched
+        np.testing.assert_array_equal(lg[r0 + M:r0 + ws.n_rows - 1],
+                                      ws.lbg[r0 + M:r0 + ws.n_rows - 1])
+        np.testing.assert_array_equal(ug[r0:r0 + ws.n_rows], ws.ubg[r0:r0 + ws.n_rows])
+    assert np.all(np.isinf(ug[-2:]))
+    np.testing.assert_array_equal(lg[:n * rows], ws.lbg[:n * rows])
