@@ -354,6 +354,140 @@ def _kkt(ws: ocp.WindowSolver, sol: dict[str, Any], st: dict[str, Any], p: np.nd
                violation=viol, objective=float(sol["f"]))
 
 
+_Best = tuple[int, dict[str, Any], tuple[Any, ...], dict[str, Any]]
+"""A feasible solve: stage count, IPOPT's solution, ``(p, lbx, ubx, trust)``, its stats."""
+
+
+class _Search:
+    """The solves of one reference run: the least feasible stage count, then tightening."""
+
+    def __init__(self, pb: _Problem, sd_scale: float) -> None:
+        self.pb = pb
+        ws = pb.ws
+        # terminal-feed rows that never bind: the stop is held by bounds
+        self.p_base: dict[str, Any] = {
+            "lim": pb.glob[:7], "bound": pb.glob[7], "vterm": np.full(ws.N_TERM, 1e3 * sd_scale),
+            "aterm": np.full(ws.N_TERM, 1e3 * pb.scale[2]), "span": pb.scale[0],
+            "scale": pb.scale}
+        self.solves: list[ReferenceSolve] = []
+        self.stage_t = pb.opt.stage_samples * pb.T
+
+    def solve(self, n: int, w0: np.ndarray, c: np.ndarray, v: np.ndarray, widen: int,
+              lam: tuple[Any, Any] | None
+              ) -> tuple[dict[str, Any], dict[str, Any], bool, tuple[Any, ...]]:
+        """One IPOPT solve at ``n`` stages over the trust regions around ``c``, ``v``."""
+        pb, ws = self.pb, self.pb.ws
+        c0 = time.process_time()
+        geo, trust = _geometry(pb, c, v, widen)
+        p = ws.pack({"geo": geo, **self.p_base})
+        lbx, ubx = _bounds(pb, trust, n)
+        kw = {} if lam is None else {"lam_x0": lam[0], "lam_g0": lam[1]}
+        sol = ws.solver(x0=np.clip(w0, lbx, ubx), p=p, lbx=lbx, ubx=ubx, lbg=ws.lbg,
+                        ubg=ws.ubg, **kw)
+        st = ws.solver.stats()
+        x = np.asarray(sol["x"]).ravel()
+        g = np.asarray(sol["g"]).ravel()
+        slack = float(max(x[ws.slack_index(k)] for k in range(ws.N)))
+        viol = max(float(np.max(np.r_[ws.lbg - g, g - ws.ubg, 0.0])),
+                   float(np.max(np.r_[lbx - x, x - ubx, 0.0])))
+        ok = (str(st.get("return_status")) == "Solve_Succeeded"
+              and slack <= SLACK_FEASIBLE and viol <= VIOLATION_FEASIBLE)
+        self.solves.append(ReferenceSolve(n, ok, str(st.get("return_status")),
+                                          int(st.get("iter_count", 0)), slack, viol,
+                                          time.process_time() - c0))
+        return sol, st, ok, (p, lbx, ubx, trust)
+
+    def nodes(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Node progress (mm) and feed (mm/s) of the decision vector ``w``."""
+        ws, scale = self.pb.ws, self.pb.scale
+        s = np.array([w[ws.z_slice(k).start] for k in range(ws.N + 1)]) * scale[0]
+        v = np.array([w[ws.z_slice(k).start + 1] for k in range(ws.N + 1)]) * scale[1]
+        return s, v
+
+    def attempt(self, n: int, guess: TimedProfile | np.ndarray,
+                lam: tuple[Any, Any] | None = None
+                ) -> tuple[dict[str, Any], bool, tuple[Any, ...], dict[str, Any]]:
+        """Solve at ``n`` from ``guess`` (a profile, or a decision vector with its
+        multipliers ``lam``) over narrow trust regions (exponent ``ocp.NARROW``),
+        recentred on the solution while one binds."""
+        if isinstance(guess, np.ndarray):
+            w0 = guess
+            c, v = self.nodes(w0)
+        else:
+            w0, c, v = _guess(self.pb, guess, ocp.NARROW)
+        for _ in range(RECENTRES + 1):
+            sol, st, ok, extra = self.solve(n, w0, c, v, ocp.NARROW, lam)
+            w = np.asarray(sol["x"]).ravel()
+            c, v = self.nodes(w)
+            if not (ok and ocp._trust_active(c, extra[3], 0.0, self.pb.L)):
+                break
+            w0, lam = w, (sol["lam_x"], sol["lam_g"])
+        return sol, ok, extra, st
+
+    def first(self, n_w: int, warm_start: TimedProfile) -> _Best | None:
+        """The warm start's stage count, else the whole horizon: the first feasible."""
+        for n in dict.fromkeys((n_w, self.pb.ws.N)):
+            sol, ok, extra, st = self.attempt(n, warm_start)
+            if ok:
+                return (n, sol, extra, st)
+        return None
+
+    def _from(self, best: _Best, n: int) -> tuple[bool, _Best]:
+        """A solve at ``n`` from ``best`` compressed in time."""
+        guess = _compressed(_profile_of(self.pb, np.asarray(best[1]["x"]).ravel(), best[0]),
+                            n, self.stage_t)
+        sol, ok, extra, st = self.attempt(n, guess)
+        return ok, (n, sol, extra, st)
+
+    def descend(self, best: _Best) -> _Best:
+        """Descend one stage at a time (the step doubles after ``GALLOP`` feasible steps in
+        a row) until a solve is not feasible, then bisect between it and the least
+        feasible one."""
+        step, run, lo = 1, 0, 0
+        while best[0] - step >= 1 and len(self.solves) < MAX_SOLVES:
+            ok, cand = self._from(best, best[0] - step)
+            if not ok:
+                lo = cand[0]
+                break
+            best = cand
+            run += 1
+            if run >= GALLOP:
+                step *= 2
+        while best[0] - lo > 1 and lo > 0 and len(self.solves) < MAX_SOLVES:
+            ok, cand = self._from(best, (lo + best[0]) // 2)
+            if ok:
+                best = cand
+            else:
+                lo = cand[0]
+        return best
+
+    def tighten(self, best: _Best) -> tuple[_Best, np.ndarray]:
+        """The samples between nodes on the true curve: tighten a broken limit by its
+        excess and solve again at the least stage count that stays feasible."""
+        pb = self.pb
+        tightened = np.ones(6)
+        inv_lim = 1.0 / pb.lims
+        for _ in range(TIGHTENINGS):
+            prof = _profile_of(pb, np.asarray(best[1]["x"]).ravel(), best[0])
+            worst = ocp._true_ratios(pb.curve, np.r_[np.zeros(ocp.HISTORY), prof.s_mm], pb.T,
+                                     inv_lim).max(axis=0)
+            if worst.max() <= 1.0 + 1e-9:
+                break
+            tightened *= np.maximum(worst * (1.0 + 2e-3), 1.0)
+            pb.glob = pb.glob.copy()
+            pb.glob[:6] = 1.0 / (pb.lims[:6] * (1.0 - pb.opt.limit_margin)) * tightened
+            self.p_base["lim"] = pb.glob[:7]
+            w_b, lam_b = np.asarray(best[1]["x"]).ravel(), (best[1]["lam_x"], best[1]["lam_g"])
+            for n in range(best[0], pb.ws.N + 1):
+                sol, ok, extra, st = self.attempt(n, w_b, lam_b)
+                if ok:
+                    best = (n, sol, extra, st)
+                    break
+            else:
+                break
+        return best, tightened
+
+
 def reference_plan(
     curve: Any,
     limits: MachineLimits,
@@ -415,122 +549,20 @@ def reference_plan(
                              target_mm * (1.0 - opt.contour_margin)],
                   scale=scale, zsc=np.r_[scale, ws._narx_scale(0), ws._narx_scale(1)],
                   j_ref=float(max(lims[4:6])))
-    # terminal-feed rows that never bind: the stop is held by bounds
-    big = 1e3 * sd_scale
-    p_base = {"lim": pb.glob[:7], "bound": pb.glob[7], "vterm": np.full(ws.N_TERM, big),
-              "aterm": np.full(ws.N_TERM, 1e3 * scale[2]), "span": scale[0], "scale": scale}
-    solves: list[ReferenceSolve] = []
-    stage_t = M * T
-
-    def solve(n: int, w0: np.ndarray, c: np.ndarray, v: np.ndarray, widen: int,
-              lam: tuple[Any, Any] | None
-              ) -> tuple[dict[str, Any], dict[str, Any], bool, tuple[Any, ...]]:
-        c0 = time.process_time()
-        geo, trust = _geometry(pb, c, v, widen)
-        p = ws.pack({"geo": geo, **p_base})
-        lbx, ubx = _bounds(pb, trust, n)
-        kw = {} if lam is None else {"lam_x0": lam[0], "lam_g0": lam[1]}
-        sol = ws.solver(x0=np.clip(w0, lbx, ubx), p=p, lbx=lbx, ubx=ubx, lbg=ws.lbg,
-                        ubg=ws.ubg, **kw)
-        st = ws.solver.stats()
-        x = np.asarray(sol["x"]).ravel()
-        g = np.asarray(sol["g"]).ravel()
-        slack = float(max(x[ws.slack_index(k)] for k in range(ws.N)))
-        viol = max(float(np.max(np.r_[ws.lbg - g, g - ws.ubg, 0.0])),
-                   float(np.max(np.r_[lbx - x, x - ubx, 0.0])))
-        ok = (str(st.get("return_status")) == "Solve_Succeeded"
-              and slack <= SLACK_FEASIBLE and viol <= VIOLATION_FEASIBLE)
-        solves.append(ReferenceSolve(n, ok, str(st.get("return_status")),
-                                     int(st.get("iter_count", 0)), slack, viol,
-                                     time.process_time() - c0))
-        return sol, st, ok, (p, lbx, ubx, trust)
-
-    def nodes(w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        s = np.array([w[ws.z_slice(k).start] for k in range(ws.N + 1)]) * scale[0]
-        v = np.array([w[ws.z_slice(k).start + 1] for k in range(ws.N + 1)]) * scale[1]
-        return s, v
-
-    def attempt(n: int, guess: TimedProfile | np.ndarray, lam: tuple[Any, Any] | None = None
-                ) -> tuple[dict[str, Any], bool, tuple[Any, ...], dict[str, Any]]:
-        """Solve at ``n`` from ``guess`` (a profile, or a decision vector with its
-        multipliers ``lam``) over narrow trust regions (exponent ``ocp.NARROW``),
-        recentred on the solution while one binds."""
-        if isinstance(guess, np.ndarray):
-            w0 = guess
-            c, v = nodes(w0)
-        else:
-            w0, c, v = _guess(pb, guess, ocp.NARROW)
-        for _ in range(RECENTRES + 1):
-            sol, st, ok, extra = solve(n, w0, c, v, ocp.NARROW, lam)
-            w = np.asarray(sol["x"]).ravel()
-            c, v = nodes(w)
-            if not (ok and ocp._trust_active(c, extra[3], 0.0, L)):
-                break
-            w0, lam = w, (sol["lam_x"], sol["lam_g"])
-        return sol, ok, extra, st
-
-    best: tuple[int, dict[str, Any], tuple[Any, ...], dict[str, Any]] | None = None
-    for n in dict.fromkeys((n_w, ws.N)):
-        sol, ok, extra, st = attempt(n, warm_start)
-        if ok:
-            best = (n, sol, extra, st)
-            break
+    search = _Search(pb, sd_scale)
+    best = search.first(n_w, warm_start)
     if best is None:
-        return Reference(None, 0, math.inf, None, tuple(solves), False, math.nan, ws.N,
-                         (1.0,) * 6, time.process_time() - cpu0, build)
-    # descend one stage at a time (the step doubles after GALLOP feasible steps in a row)
-    # until a solve is not feasible, then bisect between it and the least feasible one
-    step, run, lo = 1, 0, 0
-    while best[0] - step >= 1 and len(solves) < MAX_SOLVES:
-        n = best[0] - step
-        guess = _compressed(_profile_of(pb, np.asarray(best[1]["x"]).ravel(), best[0]),
-                            n, stage_t)
-        sol, ok, extra, st = attempt(n, guess)
-        if not ok:
-            lo = n
-            break
-        best = (n, sol, extra, st)
-        run += 1
-        if run >= GALLOP:
-            step *= 2
-    while best[0] - lo > 1 and lo > 0 and len(solves) < MAX_SOLVES:
-        n = (lo + best[0]) // 2
-        guess = _compressed(_profile_of(pb, np.asarray(best[1]["x"]).ravel(), best[0]),
-                            n, stage_t)
-        sol, ok, extra, st = attempt(n, guess)
-        if ok:
-            best = (n, sol, extra, st)
-        else:
-            lo = n
-    # the samples between nodes on the true curve: tighten a broken limit by its excess
-    # and solve again at the least stage count that stays feasible
-    tightened = np.ones(6)
-    inv_lim = 1.0 / lims
-    for _ in range(TIGHTENINGS):
-        prof = _profile_of(pb, np.asarray(best[1]["x"]).ravel(), best[0])
-        worst = ocp._true_ratios(curve, np.r_[np.zeros(ocp.HISTORY), prof.s_mm], T,
-                                 inv_lim).max(axis=0)
-        if worst.max() <= 1.0 + 1e-9:
-            break
-        tightened *= np.maximum(worst * (1.0 + 2e-3), 1.0)
-        pb.glob = pb.glob.copy()
-        pb.glob[:6] = 1.0 / (lims[:6] * (1.0 - opt.limit_margin)) * tightened
-        p_base["lim"] = pb.glob[:7]
-        w_b, lam_b = np.asarray(best[1]["x"]).ravel(), (best[1]["lam_x"], best[1]["lam_g"])
-        for n in range(best[0], ws.N + 1):
-            sol, ok, extra, st = attempt(n, w_b, lam_b)
-            if ok:
-                best = (n, sol, extra, st)
-                break
-        else:
-            break
+        return Reference(None, 0, math.inf, None, tuple(search.solves), False, math.nan,
+                         ws.N, (1.0,) * 6, time.process_time() - cpu0, build)
+    best = search.descend(best)
+    best, tightened = search.tighten(best)
     n, sol, (p, lbx, ubx, trust), st = best
     x = np.asarray(sol["x"]).ravel()
     profile = _profile_of(pb, x, n)
     kkt = _kkt(ws, sol, st, p, lbx, ubx)
     return Reference(profile=profile, stages=n, cycle_time_s=profile.duration_s, kkt=kkt,
-                     solves=tuple(solves),
-                     trust_active=ocp._trust_active(nodes(x)[0], trust, 0.0, L),
+                     solves=tuple(search.solves),
+                     trust_active=ocp._trust_active(search.nodes(x)[0], trust, 0.0, L),
                      max_slack=float(max(x[ws.slack_index(k)] for k in range(ws.N))),
                      horizon=ws.N, tightened=tuple(float(f) for f in tightened),
                      cpu_s=time.process_time() - cpu0, build_cpu_s=build)
