@@ -244,12 +244,14 @@ def test_the_jit_option_keys_the_solver_and_its_disk_cache(tmp_path, monkeypatch
 
 @pytest.mark.slow
 @pytest.mark.skipif(shutil.which("gcc") is None, reason="jit needs gcc")
-def test_the_jit_compiled_ocp_plans_the_same_profile(line_result, narx):
+def test_the_jit_compiled_ocp_plans_the_same_profile(line_result, narx, tmp_path, monkeypatch):
     """The compiled, call-structured problem is the same problem: same cycle time, the
     same samples to the solver's precision (its derivatives round differently, so the
-    iterates differ slightly: 0.1 um on this 30 mm line). The first run on a machine
-    compiles (minutes); the disk cache makes the later ones load it."""
+    iterates differ slightly: 0.1 um on this 30 mm line). It compiles into a fresh cache
+    folder (about 100 CPU s; the user's cache is not touched)."""
     from optimizer.planning.ocp import OcpOptions
+
+    monkeypatch.setenv("CONTOURFEED_OCP_CACHE", str(tmp_path))
 
     curve, res = line_result
     jit = optimize_segment(curve, 0.05, LIMITS, narx, planner="nlp",
