@@ -3,7 +3,8 @@
 For three short paths (g5_nurbs-xy as it is; a 6 mm slice of g6_curva_mazatrol_v1-xy
 from 20 mm on, refitted as a cubic through 241 points of the program's curve; a 3 mm
 line joined to a tangent quarter arc of radius 2 mm by ``optimizer.planning.chains.
-join_run``) and each tolerance:
+join_run``; with ``--paths slot`` also the slot 60 x 20 of ``bench/chain_programs.py`` joined
+within a path share of 12.6 um, planned at the tolerance minus that share) and each tolerance:
 
 * the heuristic's cycle time and the production answer's (``optimize_segment`` with
   ``planner="nlp"``: the receding-horizon OCP, or the heuristic where it fails; the
@@ -25,6 +26,7 @@ CPU times are ``time.process_time`` (the machine is shared: wall time is inflate
 from __future__ import annotations
 
 import argparse
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -68,19 +70,45 @@ def line_arc_curve() -> Nurbs:
     return curve
 
 
-def paths(names: list[str]) -> list[tuple[str, Any]]:
-    out = []
+#: Path share of the joined slot: the deviation the joined plan of ``slot.ngc`` at 0.05 mm
+#: keeps (``bench/bench_chains.py --tables arcs``: 12.63 um); the pieces are planned at
+#: ``tolerance - share``, the budget the joined run leaves the dynamic error.
+SLOT_SHARE_MM = 0.0126
+
+
+def slot_curve() -> Nurbs:
+    """The slot 60 x 20 of ``bench/chain_programs.py`` (lines and tangent G3 half circles)
+    joined into one C2 cubic within ``SLOT_SHARE_MM``."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import chain_programs
+
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "slot.ngc"
+        path.write_text(chain_programs.slot_gcode())
+        prog = load_toolpath(path)
+    curve, _, corners = join_run(list(prog.segments), SLOT_SHARE_MM)
+    if corners:
+        raise RuntimeError(f"the slot has corners at {corners}")
+    return curve
+
+
+def paths(names: list[str]) -> list[tuple[str, Any, float]]:
+    """``(name, curve, path share mm)`` for each name."""
+    out: list[tuple[str, Any, float]] = []
     for name in names:
         if name == "nurbs":
             out.append(("g5_nurbs-xy", load_toolpath(LINUXCNC / "g5_nurbs-xy.ngc")
-                        .segments[0].curve))
+                        .segments[0].curve, 0.0))
         elif name == "mazatrol":
             full = load_toolpath(LINUXCNC / "g6_curva_mazatrol_v1-xy.ngc").segments[0].curve
-            out.append(("mazatrol 20..26 mm", slice_curve(full, 20.0, 26.0)))
+            out.append(("mazatrol 20..26 mm", slice_curve(full, 20.0, 26.0), 0.0))
         elif name == "line-arc":
-            out.append(("line + arc R2", line_arc_curve()))
+            out.append(("line + arc R2", line_arc_curve(), 0.0))
+        elif name == "slot":
+            out.append((f"slot 60 x 20 joined (share {SLOT_SHARE_MM * 1e3:g} um)", slot_curve(),
+                        SLOT_SHARE_MM))
         else:
-            raise SystemExit(f"unknown path {name!r} (nurbs, mazatrol, line-arc)")
+            raise SystemExit(f"unknown path {name!r} (nurbs, mazatrol, line-arc, slot)")
     return out
 
 
@@ -99,8 +127,9 @@ def main() -> None:
           "| tightened | trust binds | check ratio / contour mm (target) | twin mm "
           "(production) | CPU production s | CPU reference s (build) |")
     print("|---" * 19 + "|")
-    for name, curve in paths(args.paths):
-        for tol in args.tolerances:
+    for name, curve, share in paths(args.paths):
+        for tol_program in args.tolerances:
+            tol = tol_program - share  # what the joined run leaves the dynamic error
             c0 = time.process_time()
             prod = optimize_segment(curve, tol, limits, model, planner="nlp")
             cpu_p = time.process_time() - c0
@@ -117,7 +146,7 @@ def main() -> None:
             twin_p = float(np.abs(verify_on_twin(curve, prod.profile.timed)
                                   .contour_error_mm).max())
             if ref.profile is None or ref.kkt is None:
-                print(f"| {name} | {curve.length:.2f} | {tol:g} | {heur:.5f} | "
+                print(f"| {name} | {curve.length:.2f} | {tol_program:g} | {heur:.5f} | "
                       f"{prod.cycle_time_s:.5f} | {planned} | no feasible reference "
                       f"({ref.solves[-1].status}) |" + " - |" * 12, flush=True)
                 continue
@@ -125,7 +154,7 @@ def main() -> None:
             twin_r = float(np.abs(verify_on_twin(curve, ref.profile).contour_error_mm).max())
             k = ref.kkt
             tight = max(ref.tightened)
-            print(f"| {name} | {curve.length:.2f} | {tol:g} | {heur:.5f} | "
+            print(f"| {name} | {curve.length:.2f} | {tol_program:g} | {heur:.5f} | "
                   f"{prod.cycle_time_s:.5f} | {planned} | {ref.cycle_time_s:.5f} | "
                   f"{ref.stages} of {ref.horizon} | "
                   f"{prod.cycle_time_s / ref.cycle_time_s:.4f} | {k.status}, {k.iterations} | "
