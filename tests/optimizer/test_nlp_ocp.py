@@ -8,6 +8,7 @@ prediction) against the limits and tolerance minus margin.
 from __future__ import annotations
 
 import math
+import shutil
 
 import numpy as np
 import pytest
@@ -211,6 +212,53 @@ def test_the_hessian_option_is_checked_and_keys_the_solver():
     ipopt = _solver_options(lbfgs, *bounds)["ipopt"]
     assert ipopt["hessian_approximation"] == "limited-memory"
     assert ipopt["limited_memory_max_history"] == 6
+
+
+def test_the_jit_option_keys_the_solver_and_its_disk_cache(tmp_path, monkeypatch):
+    import casadi as ca
+
+    from optimizer.planning.ocp import OcpOptions, _JitCache, _key
+
+    plain, jit = _key(OcpOptions(), "m"), _key(OcpOptions(jit=True), "m")
+    assert plain != jit
+    monkeypatch.setenv("CONTOURFEED_OCP_CACHE", str(tmp_path))
+    x, p = ca.MX.sym("x"), ca.MX.sym("p")
+    nlp = {"x": x, "p": p, "f": (x - p) ** 2, "g": x}
+
+    def path(key, problem=nlp, opts=None):
+        return _JitCache(key, problem, opts or {"a": 1}).path
+
+    a = path(jit)
+    assert a.parent == tmp_path and a == path(_key(OcpOptions(jit=True), "m"))
+    assert a != path(_key(OcpOptions(jit=True, solver="fatrop"), "m"))
+    assert a != path(_key(OcpOptions(jit=True), "other model"))
+    assert a != path(jit, opts={"a": 2})
+    assert a != path(jit, problem={**nlp, "f": (x - 2 * p) ** 2})  # another formulation
+    cache = _JitCache(jit, nlp, {"a": 1})
+    with cache.locked():
+        assert cache.load() is None  # nothing cached: built
+    a.write_bytes(b"not a serialized solver")
+    with cache.locked():
+        assert cache.load() is None  # a broken file is built again, not trusted
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(shutil.which("gcc") is None, reason="jit needs gcc")
+def test_the_jit_compiled_ocp_plans_the_same_profile(line_result, narx, tmp_path, monkeypatch):
+    """The compiled, call-structured problem is the same problem: same cycle time, the
+    same samples to the solver's precision (its derivatives round differently, so the
+    iterates differ slightly: 0.1 um on this 30 mm line). It compiles into a fresh cache
+    folder (about 100 CPU s; the user's cache is not touched)."""
+    from optimizer.planning.ocp import OcpOptions
+
+    monkeypatch.setenv("CONTOURFEED_OCP_CACHE", str(tmp_path))
+
+    curve, res = line_result
+    jit = optimize_segment(curve, 0.05, LIMITS, narx, planner="nlp",
+                           ocp_options=OcpOptions(jit=True))
+    assert jit.stages["planner"]["planner"] == res.stages["planner"]["planner"]
+    assert jit.cycle_time_s == pytest.approx(res.cycle_time_s, abs=1e-12)
+    np.testing.assert_allclose(jit.profile.s_mm, res.profile.s_mm, atol=1e-4)
 
 
 def test_stage_geometry_is_finite_where_the_parametrisation_stops():
