@@ -12,6 +12,7 @@ import pytest
 from optimizer.planning.reports import (
     CreepReport,
     JoinedPlannerReport,
+    PassReport,
     PathTried,
     PieceReport,
     PlannerCode,
@@ -97,6 +98,19 @@ def test_the_ocp_report_keeps_its_figures():
                                  nlp_cycle_time_s=None)
     assert failed.to_dict()["planner"] == "heuristic"
     assert "nlp_cycle_time_s" not in failed.to_dict()
+    assert "passes" not in rep.to_dict()  # one pass: the JSON as before
+
+
+def test_the_passes_read_back_through_json():
+    passes = (PassReport(0.14825, "shorter", 34.2, 600),
+              PassReport(None, "failed", 24.7, 240, "the NLP failed: window at s = 1.5 mm"))
+    rep = dataclasses.replace(PlannerReport.from_dict(OCP), passes=passes)
+    data = json.loads(json.dumps(rep.to_dict()))
+    assert data["passes"][0] == {"cycle_time_s": 0.14825, "outcome": "shorter",
+                                 "cpu_s": 34.2, "iterations": 600}
+    assert data["passes"][1]["cycle_time_s"] is None and "window" in data["passes"][1]["reason"]
+    back = PlannerReport.from_dict(data)
+    assert back.passes == passes and back == rep
 
 
 def test_settings_are_checked_and_frozen():
