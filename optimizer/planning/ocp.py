@@ -1779,7 +1779,7 @@ def _end_bisection(ws: WindowSolver, w0: np.ndarray, p_of: Any, lbx: np.ndarray,
 
     The first try is ``n_first`` (the stage where the warm start ``w0`` arrives at the
     end), else the warm start's remaining time; then ``N``. ``p_of(n)`` is the parameter
-    vector of the window that stops at node ``n`` (its geometry reaches ``L`` there).
+    vector of the window arriving at rest at node ``n`` (its geometry reaches ``L`` there).
 
     Returns ``(solution, n, iterations, stats, solves)``; ``solution`` is ``None`` when
     not even ``N`` stages reach the end.
