@@ -319,6 +319,13 @@ def _bounds(pb: _Problem, trust: tuple[np.ndarray, np.ndarray, np.ndarray], n: i
     return lbx, ubx
 
 
+def _violation(ws: ocp.WindowSolver, x: np.ndarray, g: np.ndarray, lbx: np.ndarray,
+               ubx: np.ndarray) -> float:
+    """Largest violation of the rows (``lbg <= g <= ubg``) and bounds at ``x`` (0 inside)."""
+    return max(float(np.max(np.r_[ws.lbg - g, g - ws.ubg, 0.0])),
+               float(np.max(np.r_[lbx - x, x - ubx, 0.0])))
+
+
 def _kkt(ws: ocp.WindowSolver, sol: dict[str, Any], st: dict[str, Any], p: np.ndarray,
          lbx: np.ndarray, ubx: np.ndarray) -> Kkt:
     """IPOPT's final figures and the first-order conditions recomputed at ``sol``."""
@@ -343,8 +350,7 @@ def _kkt(ws: ocp.WindowSolver, sol: dict[str, Any], st: dict[str, Any], p: np.nd
         return out
 
     it = st.get("iterations", {})
-    viol = max(float(np.max(np.r_[ws.lbg - g, g - ws.ubg, 0.0])),
-               float(np.max(np.r_[lbx - x, x - ubx, 0.0])))
+    viol = _violation(ws, x, g, lbx, ubx)
     return Kkt(status=str(st.get("return_status")), iterations=int(st.get("iter_count", 0)),
                dual_infeasibility=float(it.get("inf_du", [math.nan])[-1]),
                constraint_violation=float(it.get("inf_pr", [math.nan])[-1]),
@@ -388,8 +394,7 @@ class _Search:
         x = np.asarray(sol["x"]).ravel()
         g = np.asarray(sol["g"]).ravel()
         slack = float(max(x[ws.slack_index(k)] for k in range(ws.N)))
-        viol = max(float(np.max(np.r_[ws.lbg - g, g - ws.ubg, 0.0])),
-                   float(np.max(np.r_[lbx - x, x - ubx, 0.0])))
+        viol = _violation(ws, x, g, lbx, ubx)
         ok = (str(st.get("return_status")) == "Solve_Succeeded"
               and slack <= SLACK_FEASIBLE and viol <= VIOLATION_FEASIBLE)
         self.solves.append(ReferenceSolve(n, ok, str(st.get("return_status")),
