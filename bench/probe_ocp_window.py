@@ -9,12 +9,15 @@ starts at or beyond ``--at`` mm, then prints, for that window:
   residual (scaled), and the largest distance (mm) between the stage's geometry pieces
   and the true curve over the stage's region;
 * every solver call of one solve of the window (``_solve_once``: for the last window,
-  each bisection try with the node held at rest), with IPOPT's first and final primal
+  each bisection try with the node held at rest; with ``--window`` every solve of the
+  window, ``_solve_window``), with the initial point's largest violation per row class
+  (dynamics, progress, axis, contour, feed, terminal), IPOPT's first and final primal
   and dual infeasibility and its status.
 
     .venv/bin/python bench/probe_ocp_window.py g5_trident-xy.ngc 0.02 --piece 0 --at 0
     .venv/bin/python bench/probe_ocp_window.py g5_trident-xy.ngc 0.02 --piece 0 --at 12
     .venv/bin/python bench/probe_ocp_window.py g6_curva_mazatrol_v1-xy.ngc 0.02 --at 150
+    .venv/bin/python bench/probe_ocp_window.py g6_curva_mazatrol_v1-xy.ngc 0.02 --at 139 --window
 """
 
 from __future__ import annotations
@@ -99,6 +102,26 @@ def _geometry_error(pl: Any, geo: np.ndarray, a: np.ndarray, b: np.ndarray, s_lo
     return err
 
 
+def _row_classes(ws: Any, viol: np.ndarray) -> None:
+    """Largest violation of the initial point per row class, and the stages where the
+    dynamics rows are violated by more than 1e-6 (scaled)."""
+    N, nz, M = ws.N, ws.nz, ws.M
+    rows = nz + ws.n_rows
+    n_c = len(ws.contour_samples)
+    per = viol[:N * rows].reshape(N, rows)
+    dyn = per[:, :nz].max(axis=1)
+    parts = {"dynamics": dyn, "progress": per[:, nz:nz + M].max(axis=1),
+             "axis": per[:, nz + M:rows - 1 - 2 * n_c].max(axis=1),
+             "contour": per[:, rows - 1 - 2 * n_c:rows - 1].max(axis=1),
+             "feed": per[:, rows - 1]}
+    print("    " + ", ".join(f"{k} {float(v.max()):.3g} (stage {int(np.argmax(v))})"
+                             for k, v in parts.items())
+          + f", terminal {float(viol[N * rows:].max()):.3g}")
+    bad = np.flatnonzero(dyn > 1e-6)
+    if bad.size:
+        print(f"    dynamics rows violated at stages {bad.tolist()}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("file")
@@ -106,6 +129,9 @@ def main() -> None:
     ap.add_argument("--piece", type=int, default=0)
     ap.add_argument("--at", type=float, default=0.0, help="window start, mm")
     ap.add_argument("--every", type=int, default=4)
+    ap.add_argument("--window", action="store_true",
+                    help="every solve of the window (recentres, the last window's "
+                         "bisection, the recovery chain), not one solve in its regions")
     args = ap.parse_args()
     calls = _inputs(args.file, args.tol)
     a, kw = calls[args.piece]
@@ -151,6 +177,7 @@ def main() -> None:
             print(f"  initial point: worst row {worst} (stage {worst // rows}, row "
                   f"{worst % rows} of {rows}: nz {ws_.nz}), violation {viol[worst]:.3g}; "
                   f"bounds {float(np.max(np.r_[lb - kw_['x0'], kw_['x0'] - kw_['ubx']])):.3g}")
+            _row_classes(ws_, viol)
         except Exception as exc:  # noqa: BLE001
             print("  (no nlp_g:", exc, ")")
         held = [k for k in range(N + 1)
@@ -160,7 +187,12 @@ def main() -> None:
 
     ocp._call = record
     try:
-        ocp._solve_once(pl, win)
+        if args.window:
+            failed = ocp._solve_window(pl, win)
+            if failed is not None:
+                print(f"window failed: {failed.message}")
+        else:
+            ocp._solve_once(pl, win)
     finally:
         ocp._call = real
     print(f"solved: {win.ok}, stop at node {win.n_end}")

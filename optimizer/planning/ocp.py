@@ -126,6 +126,9 @@ END_ARRIVED_MM = 1e-6
 MAX_END_FALLBACKS = 3
 #: Width of the (scaled) bounds that hold the last window's arrival node at rest.
 PIN = 1e-9
+#: Status of a stop of the last window that no motion within the jerk bound makes (the
+#: window NLP is not solved).
+NO_STOP = "No_Stop_Within_Jerk_Bound"
 #: Distance (mm) inside the curve at which a geometry piece takes the tangent and
 #: curvature of a breakpoint where the parametrisation's speed vanishes.
 FRAME_NUDGE_MM = 1e-4
@@ -1192,11 +1195,28 @@ def _open_window(pl: _Run) -> _Window:
     else:
         zp = prev[0][prev[0].size - ws.nz:] * prev[2]
         start = np.r_[prev[1] + zp[0], zp[1:4]]
-    kin, jerks = _track(start, feed, N - k0, pl.stage_t, pl.j_ref, L)
-    c, v = _node_guess(ws, prev, state, feed, C, pl.stage_t, L)
-    c[k0:] = kin[:, 0]
-    v[k0:] = kin[:, 1]
-    c = np.minimum(np.maximum.accumulate(c), L)
+    n_reach = None
+    if end_mode:
+        # the stop: one motion from the committed state that tracks the node guesses
+        # (the previous plan, then the warm start) with the arrival at rest at L a hard
+        # end condition: dynamically consistent to the end, nothing clipped
+        c, v = _node_guess(ws, prev, state, feed, C, pl.stage_t, L)
+        v = np.where(c >= L - END_ARRIVED_MM, 0.0, v)
+        stop = _stop(state, c[1:], v[1:], pl.stage_t, ws.M, pl.j_ref, pl.a_ref,
+                     pl.sd_scale, L)
+        if stop is None:  # no stop fits the horizon: the warm start followed (the
+            # bisection finds no stop either, and the window is solved as an ordinary one)
+            kin, jerks = _track(state, feed, N, pl.stage_t, pl.j_ref, L)
+        else:
+            kin, jerks, n_reach = stop
+        c, v = kin[:, 0].copy(), kin[:, 1].copy()
+        prev = None
+    else:
+        kin, jerks = _track(start, feed, N - k0, pl.stage_t, pl.j_ref, L)
+        c, v = _node_guess(ws, prev, state, feed, C, pl.stage_t, L)
+        c[k0:] = kin[:, 0]
+        v[k0:] = kin[:, 1]
+        c = np.minimum(np.maximum.accumulate(c), L)
     s_lo = max(0.0, s0 - 4.0 * T * max(state[1], 1.0) - 1e-6)
     span = max(float(min(L, c[-1] + 1.0 + 0.2 * (c[-1] - s0))) - s_lo, 1e-6)
     scale = np.array([max(span, 1e-3), pl.sd_scale, pl.a_ref, pl.j_ref])
@@ -1207,7 +1227,7 @@ def _open_window(pl: _Run) -> _Window:
         aterm = np.zeros_like(aterm)  # the stop is held by bounds
     return _Window(s0=s0, end_mode=end_mode, kin=kin, jerks=jerks, c=c, v=v, s_lo=s_lo,
                    span=span, scale=scale, zsc=zsc, z0=z0, vterm=vterm, aterm=aterm,
-                   cpu_w=time.process_time(), warm_prev=prev)
+                   cpu_w=time.process_time(), warm_prev=prev, n_reach=n_reach)
 
 
 def _solve_window(pl: _Run, win: _Window) -> OcpResult | None:
@@ -1687,57 +1707,252 @@ def _samples(ws: WindowSolver, w: np.ndarray, n_stages: int, s_lo: float, zsc: n
     return np.concatenate(out) if out else np.empty(0), np.r_[s_lo + z[0], z[1:4]]
 
 
+def _integrator(h: float, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The exact triple integrator ``x_{k+1} = A x_k + B j_k`` (``x = (s, sd, sdd)``, stage
+    duration ``h``) and its prediction matrices over ``n`` stages,
+    ``x_k = P_k x_0 + G_k j`` (``P``: shape ``(n + 1, 3, 3)``, ``G``: ``(n + 1, 3, n)``)."""
+    A = np.array([[1.0, h, h * h / 2], [0.0, 1.0, h], [0.0, 0.0, 1.0]])
+    B = np.array([h**3 / 6, h * h / 2, h])
+    P = np.empty((n + 1, 3, 3))
+    P[0] = np.eye(3)
+    G = np.zeros((n + 1, 3, n))
+    for k in range(n):
+        P[k + 1] = A @ P[k]
+        G[k + 1] = A @ G[k]
+        G[k + 1, :, k] = B
+    return A, B, P, G
+
+
+def _jerk_lsq(x0: np.ndarray, s_t: np.ndarray, v_t: np.ndarray, h: float, j_max: float,
+              v_sc: float) -> np.ndarray:
+    """Stage jerks ``j`` (shape ``(n,)``) of the triple integrator from ``x0 = (s, sd, sdd)``
+    that track the node targets ``s_t``, ``v_t`` (nodes ``1..n``) by linear least squares,
+
+    ``min_j sum_k ((s_k - s_t,k) / (v_sc h))^2 + ((sd_k - v_t,k) / v_sc)^2 + (1e-2 j_k / j_max)^2``.
+    """
+    H, r = _tracking_rows(x0, s_t, v_t, h, j_max, v_sc, s_t.size)
+    js: np.ndarray = np.linalg.lstsq(H, r, rcond=None)[0]
+    return js
+
+
+def _tracking_rows(x0: np.ndarray, s_t: np.ndarray, v_t: np.ndarray, h: float,
+                   j_max: float, v_sc: float, m: int) -> tuple[np.ndarray, np.ndarray]:
+    """The weighted least-squares rows ``H j ~ r`` of :func:`_jerk_lsq` over the first
+    ``m`` stages (unknowns ``j_0..j_{m-1}``)."""
+    _, _, P, G = _integrator(h, m)
+    free = P[1:] @ x0  # (m, 3)
+    w_s, w_v = 1.0 / (v_sc * h), 1.0 / v_sc
+    H = np.vstack([w_s * G[1:, 0, :], w_v * G[1:, 1, :], 1e-2 / j_max * np.eye(m)])
+    r = np.concatenate([w_s * (s_t[:m] - free[:, 0]), w_v * (v_t[:m] - free[:, 1]),
+                        np.zeros(m)])
+    return H, r
+
+
+#: Bound of the path jerk, in units of the reference jerk (the window NLP's bound on its
+#: scaled jerk inputs).
+STOP_JERK = 2.0
+#: The stop's path jerk and acceleration within this fraction of the reference axis jerk
+#: and acceleration: on a straight stretch the axis limits then hold.
+STOP_LIMIT = 0.9
+
+
+def _stop_jerks(x0: np.ndarray, s_t: np.ndarray, v_t: np.ndarray, h: float, M: int,
+                j_max: float, a_max: float, v_sc: float, m: int, s_end: float
+                ) -> tuple[np.ndarray, bool] | None:
+    """Stage jerks (shape ``(n,)``, 0 from stage ``m`` on) of the motion from
+    ``x0 = (s, sd, sdd)`` that tracks the node targets ``s_t``, ``v_t`` (nodes ``1..n``) and
+    arrives at rest at ``s_end`` at node ``m``, and whether it keeps the path limits
+    (below); None when no such motion exists.
+
+    The quadratic programme (``u = j / j_max``; ``H``, ``r`` the tracking rows of
+    :func:`_jerk_lsq` over the first ``m`` stages, ``G_m``, ``P_m`` the integrator's
+    prediction matrices, ``s_i(u)``, ``sdd_i(u)`` the progress and its acceleration at
+    the ``m M`` samples, sample period ``h / M``, each affine in ``u``):
+
+    ``min_u |H j_max u - r|^2``  subject to
+    ``G_m j_max u = (s_end, 0, 0) - P_m x0`` (the arrival, a hard end condition),
+    ``s_{i-1}(u) <= s_i(u) <= s_end`` at every sample (progress never runs back and
+    never passes the end) and ``|u| <= u_max``, ``|sdd_i(u)| <= a_lim``.
+
+    First with the path limits ``u_max = STOP_LIMIT``, ``a_lim = STOP_LIMIT a_max`` (the
+    reference axis limits: on a straight stretch they are the axes' own), else with
+    the window NLP's own jerk bound ``u_max = STOP_JERK`` (less 1e-4 of it) and no
+    acceleration row: these are rows and bounds of the window NLP arriving at ``m`` too,
+    so where that programme is infeasible, so is that NLP (to that 1e-4). Solved by DAQP
+    (dense dual active set, in the CasADi wheel); ``m >= 3`` (the integrator is
+    controllable in 3 stages).
+    """
+    n = s_t.size
+    H, r = _tracking_rows(x0, s_t, v_t, h, j_max, v_sc, m)
+    Hu = H * j_max
+    _, _, P, G = _integrator(h, m)
+    T = h / M
+    tau = np.arange(1, M + 1) * T
+    c = np.column_stack([np.ones(M), tau, tau**2 / 2])  # (M, 3)
+    S = np.zeros((m * M, m))
+    D = np.zeros((m * M, m))
+    s_free = np.zeros(m * M)
+    a_free = np.zeros(m * M)
+    for k in range(m):
+        rows = slice(k * M, (k + 1) * M)
+        S[rows] = c @ G[k]
+        S[rows, k] += tau**3 / 6
+        s_free[rows] = c @ (P[k] @ x0)
+        D[rows] = np.outer(np.ones(M), G[k][2])
+        D[rows, k] += tau
+        a_free[rows] = (P[k] @ x0)[2]
+    S *= j_max
+    D *= j_max
+    prev_S = np.vstack([np.zeros((1, m)), S[:-1]])
+    prev_free = np.r_[x0[0], s_free[:-1]]
+    E = G[m] * j_max
+    d = np.array([s_end, 0.0, 0.0]) - P[m] @ x0
+    A = np.vstack([E, S, S - prev_S, D])
+    qp = ca.conic("stop", "daqp", {"h": ca.Sparsity.dense(m, m),
+                                   "a": ca.Sparsity.dense(*A.shape)},
+                  {"error_on_fail": False, "daqp": {"primal_tol": 1e-12}})
+    # the NLP's jerk bound less 1e-4 of it: the correction onto the arrival below stays
+    # inside, so the NLP's bounds never clip the guess
+    for u_max, a_lim in ((STOP_LIMIT, STOP_LIMIT * a_max),
+                         (STOP_JERK * (1.0 - 1e-4), np.inf)):
+        lba = np.r_[d, np.full(m * M, -np.inf), prev_free - s_free, -a_lim - a_free]
+        uba = np.r_[d, s_end - s_free, np.full(m * M, np.inf), a_lim - a_free]
+        sol = qp(h=2.0 * Hu.T @ Hu, g=-2.0 * Hu.T @ r, a=A, lba=lba, uba=uba,
+                 lbx=np.full(m, -u_max), ubx=np.full(m, u_max))
+        if qp.stats().get("success", False):
+            u = np.asarray(sol["x"]).ravel()
+            # the arrival to rounding: the least-norm correction onto G_m j_max u = d
+            u += np.linalg.lstsq(E, d - E @ u, rcond=None)[0]
+            js = np.zeros(n)
+            js[:m] = u * j_max
+            return js, u_max == STOP_LIMIT
+    return None
+
+
+def _rollout(state: np.ndarray, js: np.ndarray, h: float) -> np.ndarray:
+    """Kinematic states ``(s, sd, sdd, j_prev)`` at the ``n + 1`` nodes of the jerks ``js``
+    from ``state`` (exact triple integrator)."""
+    A, B, _, _ = _integrator(h, 0)
+    zs = np.empty((js.size + 1, 4))
+    zs[0] = state
+    x = np.asarray(state[:3], dtype=float).copy()
+    for k in range(js.size):
+        x = A @ x + B * js[k]
+        zs[k + 1, :3] = x
+        zs[k + 1, 3] = js[k]
+    return zs
+
+
 def _track(state: np.ndarray, feed: _Feed, n: int, stage_t: float, j_max: float,
            L: float) -> tuple[np.ndarray, np.ndarray]:
     """Kinematic states ``(s, sd, sdd, j_prev)`` at ``n + 1`` nodes and ``n`` stage jerks of a
     motion from ``state`` that follows the warm start in time.
 
     The warm start is aligned at the time ``t*`` where it passes ``state``'s progress;
-    the stage jerks ``j`` minimise, by linear least squares over the exact triple
-    integrator ``x_{k+1} = A x_k + B j_k`` (``x = (s, sd, sdd)``, stage duration ``h``),
-
-    ``sum_k ((s_k - s_w(t* + k h)) / h_s)^2 + ((sd_k - sd_w(t* + k h)) / h_v)^2
-    + (j_k / j_max)^2 * 1e-4``
-
-    with ``h_s = max(sd_w) h`` and ``h_v = max(sd_w)`` (``s_w``, ``sd_w`` the warm
-    start's progress and feed). From rest this is the warm start's own launch (a
+    the stage jerks minimise the tracking least squares of :func:`_jerk_lsq` against the
+    warm start's progress ``s_w(t* + k h)`` and feed ``sd_w(t* + k h)`` at the node times
+    (``v_sc = max(sd_w)``). From rest this is the warm start's own launch (a
     feed-tracking rule in arc length would stay near rest where the warm start's feed
     at ``s = 0`` is 0); a motion ahead of the warm start is brought back to it. The
-    progress is then kept within ``[s, L]`` and non-decreasing.
+    jerks are then clipped to ``0.9 j_max`` and the progress kept within ``[s, L]`` and
+    non-decreasing.
     """
     h = stage_t
-    A = np.array([[1.0, h, h * h / 2], [0.0, 1.0, h], [0.0, 0.0, 1.0]])
-    B = np.array([h**3 / 6, h * h / 2, h])
     x0 = np.asarray(state[:3], dtype=float)
-    # prediction matrices: x_k = P_k x0 + sum_{i<k} G_{k,i} j_i
-    P = np.empty((n + 1, 3, 3))
-    P[0] = np.eye(3)
-    for k in range(n):
-        P[k + 1] = A @ P[k]
-    G = np.zeros((n + 1, 3, n))
-    for k in range(n):
-        G[k + 1] = A @ G[k]
-        G[k + 1, :, k] = B
     t_star = float(np.interp(x0[0], feed.s, feed.t))
     t_k = t_star + h * np.arange(1, n + 1)
     s_t = np.interp(t_k, feed.t_all, feed.s_all, right=L)
     v_t = np.interp(t_k, feed.t_all, feed.v_all, right=0.0)
     v_sc = max(float(feed.v_all.max()), 1.0)
-    w_s, w_v = 1.0 / (v_sc * h), 1.0 / v_sc
-    free = (P[1:] @ x0)  # (n, 3)
-    rows = [w_s * G[1:, 0, :], w_v * G[1:, 1, :], 1e-2 / j_max * np.eye(n)]
-    rhs = [w_s * (s_t - free[:, 0]), w_v * (v_t - free[:, 1]), np.zeros(n)]
-    js = np.linalg.lstsq(np.vstack(rows), np.concatenate(rhs), rcond=None)[0]
-    js = np.clip(js, -0.9 * j_max, 0.9 * j_max)
-    zs = np.empty((n + 1, 4))
-    zs[0] = state
-    x = x0.copy()
-    for k in range(n):
-        x = A @ x + B * js[k]
-        zs[k + 1, :3] = x
-        zs[k + 1, 3] = js[k]
+    js = np.clip(_jerk_lsq(x0, s_t, v_t, h, j_max, v_sc), -0.9 * j_max, 0.9 * j_max)
+    zs = _rollout(state, js, h)
     zs[:, 0] = np.minimum(np.maximum.accumulate(zs[:, 0]), L)
     return zs, js
+
+
+def _stop(state: np.ndarray, s_t: np.ndarray, v_t: np.ndarray, stage_t: float, M: int,
+          j_max: float, a_max: float, v_sc: float, L: float
+          ) -> tuple[np.ndarray, np.ndarray, int] | None:
+    """A motion from ``state`` that tracks the node targets ``s_t``, ``v_t`` (nodes ``1..n``)
+    and stops at the path end: kinematic states ``(s, sd, sdd, j_prev)`` at ``n + 1`` nodes,
+    ``n`` stage jerks and the arrival node ``m``; None when no stop fits the ``n`` stages.
+
+    The jerks are those of :func:`_stop_jerks` with the arrival ``(s, sd, sdd) = (L, 0, 0)``
+    at node ``m``: the first node from ``m0`` on where that programme keeps the path
+    limits (else the first where it is feasible at all), ``m0 >= 3`` the first node whose
+    target is within ``END_REACH_MM`` of ``L`` (else ``n``). The motion is the
+    integrator's own (nothing clipped), at rest from node ``m`` on.
+    """
+    n = s_t.size
+    near = np.flatnonzero(s_t >= L - END_REACH_MM) + 1
+    m0 = min(n, max(3, int(near[0]) if near.size else n))
+    x0 = np.asarray(state[:3], dtype=float)
+    best: tuple[np.ndarray, int] | None = None
+    for m in range(m0, n + 1):
+        found = _stop_jerks(x0, s_t, v_t, stage_t, M, j_max, a_max, v_sc, m, L)
+        if found is None:
+            continue
+        if best is None:
+            best = (found[0], m)
+        if found[1]:
+            best = (found[0], m)
+            break
+    if best is None:
+        return None
+    js, m = best
+    zs = _rollout(state, js, stage_t)
+    zs[m:, :3] = (L, 0.0, 0.0)  # the integrator's own rounding at the arrival
+    return zs, js, m
+
+
+def _arrival_guess(ws: WindowSolver, w: np.ndarray, n: int, p: np.ndarray, s_end: float,
+                   stage_t: float, stretch: float = 1.0) -> np.ndarray | None:
+    """The guess of the last window arriving at rest at node ``n``, dynamically consistent;
+    None when no motion within the window's jerk bound stops there (the NLP arriving at
+    ``n`` is then infeasible too).
+
+    ``s_end`` is the path end from the window's origin (mm, unscaled). The kinematics
+    track the nodes of ``w`` (scaled decision vector; progress capped at ``s_end``, feed
+    at 0 from below), read at node ``k * stretch`` and the feed scaled by ``stretch``
+    (``stretch > 1`` plays ``w`` faster: the bisection's shorter tries from a solution
+    arriving at ``n * stretch``), by the quadratic programme of :func:`_stop_jerks`
+    with the arrival ``(s, sd, sdd) = (s_end, 0, 0)`` at node ``n`` as a hard end
+    condition and the jerks after it 0. Every stage's NARX states are then rolled by
+    the stage function over the geometry of the parameter vector ``p`` (that of the
+    window arriving at ``n``), so the guess satisfies the dynamics rows exactly, and
+    each contour slack is the least that holds its stage's contour rows.
+    """
+    N, M = ws.N, ws.M
+    off = ws._p_off
+    zsc = np.r_[p[off["scale"]], ws._narx_scale(0), ws._narx_scale(1)]
+    geo = p[off["geo"]].reshape(N, ws.n_geo)
+    glob = np.r_[p[off["lim"]], p[off["bound"]]]
+    nodes = np.array([w[ws.z_slice(k)][:2] * zsc[:2] for k in range(N + 1)])
+    z0 = w[ws.z_slice(0)] * zsc
+    at = np.arange(1, N + 1) * stretch
+    s_t = np.minimum(np.interp(at, np.arange(N + 1), nodes[:, 0]), s_end)
+    v_t = np.maximum(np.interp(at, np.arange(N + 1), nodes[:, 1]), 0.0) * stretch
+    if n < 3:
+        return None
+    found = _stop_jerks(z0[:3], s_t, v_t, stage_t, M, zsc[3], zsc[2], zsc[1], n, s_end)
+    if found is None:
+        return None
+    js = found[0]
+    n_c = len(ws.contour_samples)
+    out = w.copy()
+    out[ws.z_slice(0)] = z0 / zsc
+    z = z0
+    for k in range(N):
+        zn, g = ws.stage(z, js[k], 0.0, geo[k], glob)
+        zn, g = np.asarray(zn).ravel(), np.asarray(g).ravel()
+        if k + 1 >= n:
+            zn[:3] = (s_end, 0.0, 0.0)  # the integrator's own rounding at the arrival
+        eps = g[-1 - 2 * n_c:-1:2] if k else np.zeros(1)
+        out[ws.u_index(k)] = js[k] / zsc[3]
+        out[ws.slack_index(k)] = max(0.0, float(np.abs(eps).max()) - 1.0)
+        out[ws.z_slice(k + 1)] = zn / zsc
+        z = zn
+    return out
 
 
 def _warm(ws: WindowSolver, prev: tuple[np.ndarray, float, np.ndarray] | None,
@@ -1787,12 +2002,16 @@ def _end_bisection(ws: WindowSolver, w0: np.ndarray, p_of: Any, lbx: np.ndarray,
     N = ws.N
     L_loc = (L - s_lo) / s_scale
 
-    def solve(n: int, x0: np.ndarray, lam0: tuple[Any, Any] | None
+    def solve(n: int, x0: np.ndarray, lam0: tuple[Any, Any] | None, stretch: float = 1.0
               ) -> tuple[dict[str, Any], dict[str, Any], bool]:
         lb, ub, lg, ug = _arrival_bounds(ws, n, L_loc, lbx, ubx)
-        x0 = np.clip(x0, lb, ub)
+        p = p_of(n)
+        guess = _arrival_guess(ws, x0, n, p, L - s_lo, stage_t, stretch)
+        if guess is None:  # no stop at n within the jerk bound: that NLP is infeasible
+            return {}, {"return_status": NO_STOP, "iter_count": 0}, False
+        x0 = np.clip(guess, lb, ub)
         kw = {} if lam0 is None else {"lam_x0": lam0[0], "lam_g0": lam0[1]}
-        sol, st = _call(ws, split, x0=x0, p=p_of(n), lbx=lb, ubx=ub, lbg=lg, ubg=ug, **kw)
+        sol, st = _call(ws, split, x0=x0, p=p, lbx=lb, ubx=ub, lbg=lg, ubg=ug, **kw)
         ok = _solved(ws, st) or _feasible(ws, sol, lb, ub, lg, ug)
         return sol, st, ok
 
@@ -1817,7 +2036,7 @@ def _end_bisection(ws: WindowSolver, w0: np.ndarray, p_of: Any, lbx: np.ndarray,
     while hi - lo > 1:
         mid = (lo + hi) // 2
         sol, st, ok = solve(mid, np.asarray(best[0]["x"]).ravel(),
-                            (best[0]["lam_x"], best[0]["lam_g"]))
+                            (best[0]["lam_x"], best[0]["lam_g"]), best[1] / mid)
         iters += int(st.get("iter_count", 0))
         solves += 1
         if ok:

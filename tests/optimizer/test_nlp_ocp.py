@@ -378,3 +378,41 @@ def test_the_passes_options_are_checked():
     with pytest.raises(ValueError, match="pass_speed"):
         OcpOptions(pass_speed=0.0)
     assert OcpOptions().passes == 1
+
+
+def test_every_guess_of_the_last_window_keeps_the_dynamics_and_arrives_at_rest(narx,
+                                                                               monkeypatch):
+    """Each solve of the last window (every stopping node the bisection tries) starts from a
+    point that satisfies the stage dynamics rows (triple integrator and NARX recurrence)
+    and sits exactly at rest at the path end from its arrival node on: a guess clipped at
+    the nodes while its feed and NARX states are not breaks the dynamics in its last
+    stages, and IPOPT then spends its iterations repairing them."""
+    import optimizer.planning.ocp as ocp
+
+    curve = line_nurbs((0.0, 0.0), (12.0, 5.0))
+    warm = optimize_segment(curve, 0.05, LIMITS, narx, planner="heuristic").profile.timed
+    starts = []
+    real = ocp._call
+
+    def spy(ws, split, **kw):
+        lbx = kw["lbx"]
+        held = [k for k in range(ws.N + 1) if lbx[ws.z_slice(k).start + 1] == -ocp.PIN]
+        if held:
+            g = np.asarray(ws.solver.get_function("nlp_g")(kw["x0"], kw["p"])).ravel()
+            starts.append((ws, held[0], np.asarray(kw["x0"]).ravel(), g, kw["lbx"],
+                           kw["ubx"]))
+        return real(ws, split, **kw)
+
+    monkeypatch.setattr(ocp, "_call", spy)
+    res = ocp.plan_ocp(curve, LIMITS, narx, 0.04, warm)
+    assert starts, "no solve of the last window"
+    for ws, n, x0, g, lbx, ubx in starts:
+        rows = ws.nz + ws.n_rows
+        dyn = np.abs(g[:ws.N * rows].reshape(ws.N, rows)[:, :ws.nz])
+        worst = np.unravel_index(int(np.argmax(dyn)), dyn.shape)
+        assert dyn.max() <= 1e-8, (n, worst, float(dyn.max()))
+        assert np.all(x0 >= lbx) and np.all(x0 <= ubx)
+        for k in range(n, ws.N + 1):
+            z = x0[ws.z_slice(k)]
+            assert abs(z[1]) <= ocp.PIN and abs(z[2]) <= ocp.PIN
+    assert res.status is ocp.OcpStatus.OK
