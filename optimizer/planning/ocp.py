@@ -18,7 +18,9 @@ Stage ``k`` (acados/fatrop layout: no global variables)
   the ``M`` samples ``s_i = s + sd (iT) + sdd (iT)^2/2 + j (iT)^3/6``, the axis
   positions ``x(s_i), y(s_i)`` from a smooth piecewise-quintic fit of the
   curve in arc length (:mod:`optimizer.planning.nlp_geometry`: position, tangent and
-  ``kappa n`` exact at the breakpoints, C2), the velocity demand
+  ``kappa n`` exact at the breakpoints, C2; the breakpoints placed on the curve's knots
+  and where the pieces' third derivative, the planned jerk per ``v^3``, is furthest from
+  the curve's, :func:`stage_geometry`), the velocity demand
   ``u_i = (x_i - x_{i-1}) / T`` and the NARX recurrence rolled over the
   stage's samples inside ``F`` (so NARX states exist only at stage boundaries);
 * path constraints: per-axis backward-difference acceleration and jerk at every
@@ -724,50 +726,27 @@ def knot_arc_lengths(curve: Any) -> np.ndarray:
     return out
 
 
-def stage_geometry(curve: Any, a_mm: np.ndarray, b_mm: np.ndarray, Q: int,
-                   s_origin_mm: float, knots_mm: np.ndarray | None = None) -> np.ndarray:
-    """Per-stage geometry parameters: ``Q`` quintic Hermite pieces over ``[a_k, b_k]``.
+def _frames(curve: Any, s_mm: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Position and one-sided frames of ``curve`` at arc lengths ``s_mm`` (flat).
 
-    Position, unit tangent and ``kappa n`` are exact at the breakpoints (C2 across
-    pieces; :mod:`optimizer.planning.nlp_geometry`). The breakpoints
-    are uniform, but an interior breakpoint moves onto a knot of the curve
-    (``knots_mm``) near it, so that the jump of the third derivative there (a real
-    jerk jump of the sampled setpoints) is the pieces' too. Returns shape
-    ``(K, 2 Q (DEGREE + 1) + 2 Q)``: x coefficients, y coefficients (piece-major,
-    relative to the curve at ``a_k``), piece starts (relative to ``s_origin_mm``) and
-    piece lengths, mm.
+    Returns ``(p, t_l, kn_l, t_r, kn_r)``, each ``(n, 2)``: the point, and the unit
+    tangent and ``kappa n`` just before and just after it (a knot where the curvature
+    jumps: each piece takes its side's). Where the parametrisation's speed vanishes
+    (repeated control points at an end: the curvature formula gives inf or nan) the
+    frame is the limit from inside, taken ``FRAME_NUDGE_MM`` along the curve (its change
+    there, ``kappa * FRAME_NUDGE_MM``, is far below the pieces' error).
     """
     length = float(curve.length)
-    a = np.clip(np.asarray(a_mm, dtype=float), 0.0, length)
-    b = np.clip(np.asarray(b_mm, dtype=float), 0.0, length)
-    b = np.maximum(b, a + 1e-6)
-    K = a.size
-    h0 = (b - a) / Q
-    sb = a[:, None] + h0[:, None] * np.arange(Q + 1)[None, :]
-    if knots_mm is not None and knots_mm.size and Q > 1:
-        lo = np.searchsorted(knots_mm, a, side="right")
-        hi = np.searchsorted(knots_mm, b, side="left")
-        for k in np.flatnonzero(hi > lo):
-            for kn in knots_mm[lo[k]:hi[k]]:
-                j = int(np.clip(round((kn - a[k]) / h0[k]), 1, Q - 1))
-                if sb[k, j - 1] + 0.02 * h0[k] < kn < sb[k, j + 1] - 0.02 * h0[k]:
-                    sb[k, j] = kn
-    h = np.diff(sb, axis=1)  # (K, Q)
-    flat = np.clip(sb.ravel(), 0.0, length)
-    u = curve.arc_length.u_of_s(flat)
-    pt = np.asarray(curve(u), dtype=float)[:, :2].reshape(K, Q + 1, 2)
-
-    # where the parametrisation's speed vanishes (repeated control points at an end:
-    # the curvature formula gives inf or nan) the frame is the limit from inside, taken
-    # FRAME_NUDGE_MM along the curve (its change there, kappa * FRAME_NUDGE_MM, is far
-    # below the pieces' error)
+    s = np.clip(np.asarray(s_mm, dtype=float), 0.0, length)
+    u = curve.arc_length.u_of_s(s)
+    pt = np.asarray(curve(u), dtype=float)[:, :2]
     u_in = u.copy()
     g0 = curve.geometry(u)
     bad = ~(np.isfinite(np.asarray(g0.curvature_1_mm, dtype=float))
             & np.isfinite(np.asarray(g0.tangent, dtype=float)[:, :2]).all(axis=1)
             & np.isfinite(np.asarray(g0.normal, dtype=float)[:, :2]).all(axis=1))
     if bad.any():
-        s_bad = flat[bad]
+        s_bad = s[bad]
         s_in = np.where(s_bad < 0.5 * length, s_bad + FRAME_NUDGE_MM, s_bad - FRAME_NUDGE_MM)
         u_in[bad] = curve.arc_length.u_of_s(np.clip(s_in, 0.0, length))
 
@@ -776,23 +755,127 @@ def stage_geometry(curve: Any, a_mm: np.ndarray, b_mm: np.ndarray, Q: int,
         kap = np.nan_to_num(np.asarray(g.curvature_1_mm, dtype=float), nan=0.0,
                             posinf=0.0, neginf=0.0)
         tan = np.nan_to_num(np.asarray(g.tangent, dtype=float)[:, :2])
-        kn = kap[:, None] * np.nan_to_num(np.asarray(g.normal, dtype=float)[:, :2])
-        return tan.reshape(K, Q + 1, 2), kn.reshape(K, Q + 1, 2)
+        return tan, kap[:, None] * np.nan_to_num(np.asarray(g.normal, dtype=float)[:, :2])
 
-    # one-sided frames (a knot where the curvature jumps: each piece takes its side's)
-    du = 1e-9 * max(1.0, float(np.max(np.abs(u))))
+    du = 1e-9 * max(1.0, float(np.max(np.abs(u)))) if u.size else 0.0
     t_l, kn_l = frame(np.where(bad, u_in, u - du))
     t_r, kn_r = frame(np.where(bad, u_in, u + du))
+    return pt, t_l, kn_l, t_r, kn_r
+
+
+def _hermite(p0: np.ndarray, p1: np.ndarray, t0: np.ndarray, t1: np.ndarray,
+             k0: np.ndarray, k1: np.ndarray, h: np.ndarray) -> np.ndarray:
+    """Quintic Hermite coefficients in ``tau = (s - s0) / h`` of pieces ``(..., 2)`` with
+    position ``p``, unit tangent ``t`` and ``kappa n`` ``k`` given at both ends; shape
+    ``(..., DEGREE + 1, 2)``, ``c[..., 0, :] = p0``."""
+    hh = h[..., None]
+    v0, v1 = hh * t0, hh * t1
+    a0, a1 = hh**2 * k0, hh**2 * k1
+    dp = p1 - p0
+    c = np.empty(p0.shape[:-1] + (DEGREE + 1, 2))
+    c[..., 0, :], c[..., 1, :], c[..., 2, :] = p0, v0, a0 / 2.0
+    c[..., 3, :] = 10 * dp - 6 * v0 - 4 * v1 - (3 * a0 - a1) / 2.0
+    c[..., 4, :] = -15 * dp + 8 * v0 + 7 * v1 + (3 * a0 - 2 * a1) / 2.0
+    c[..., 5, :] = 6 * dp - 3 * v0 - 3 * v1 - (a0 - a1) / 2.0
+    return c
+
+
+#: Third-derivative error of a geometry piece (1/mm^2) below which the breakpoint
+#: selection takes it for rounding (``1e-7 v^3`` is 100 mm/s^3 at 1000 mm/s).
+JERK_ERROR_FLOOR = 1e-7
+
+#: Interior points (in ``tau``) where a candidate piece's third derivative is compared
+#: with the curve's.
+_PROBE_TAU = np.array([0.1, 0.3, 0.5, 0.7, 0.9])
+
+
+def piece_jerk_error(curve: Any, s0: np.ndarray, s1: np.ndarray) -> np.ndarray:
+    """Largest error of the quintic Hermite piece over ``[s0, s1]`` in the curve's third
+    arc-length derivative (``(kappa n)'``, 1/mm^2, both axes), at ``_PROBE_TAU``.
+
+    The axis jerk the stage rows bound is ``q''' v^3 + 3 q'' v a + q' j`` (``q`` the axis
+    position in arc length): a piece's error in ``q'''`` is its error in the planned jerk
+    per ``v^3``. The curve's ``(kappa n)'`` is the central difference of its ``kappa n``
+    over ``1e-3`` of the piece.
+    """
+    s0 = np.asarray(s0, dtype=float)
+    s1 = np.asarray(s1, dtype=float)
+    h = np.maximum(s1 - s0, 1e-9)
+    p, _, _, t_r, kn_r = _frames(curve, s0)
+    q, t_l, kn_l, _, _ = _frames(curve, s1)
+    c = _hermite(np.zeros_like(p), q - p, t_r, t_l, kn_r, kn_l, h)
+    tau = _PROBE_TAU[None, :]
+    # third derivative of the quintic in tau, then per mm^3
+    d3 = (6 * c[:, None, 3] + 24 * c[:, None, 4] * tau[..., None]
+          + 60 * c[:, None, 5] * tau[..., None] ** 2) / (h**3)[:, None, None]
+    s = s0[:, None] + h[:, None] * tau
+    ds = 1e-3 * h[:, None] * np.ones_like(tau)
+    _, _, _, _, kn_p = _frames(curve, (s + ds).ravel())
+    _, _, kn_m, _, _ = _frames(curve, (s - ds).ravel())
+    true = ((kn_p - kn_m) / (2 * ds.ravel()[:, None])).reshape(d3.shape)
+    err: np.ndarray = np.abs(d3 - true).max(axis=(1, 2))
+    return err
+
+
+def _breakpoints(curve: Any, a: np.ndarray, b: np.ndarray, Q: int,
+                 knots_mm: np.ndarray | None) -> np.ndarray:
+    """Breakpoints ``(K, Q + 1)`` of the stages' pieces over ``[a_k, b_k]``, by bisection.
+
+    Each stage starts from one piece and splits, ``Q - 1`` times, the piece whose third
+    derivative is furthest from the curve's (:func:`piece_jerk_error`): at the curve's
+    knot nearest to the piece's middle when the piece holds one (there the curve's third
+    derivative jumps, a real jerk jump of the sampled setpoints the pieces must carry),
+    else at its middle. A region of a straight line or an arc ends with uniform pieces;
+    one with a curvature ramp or knots gets short pieces there.
+    """
+    K = a.size
+    knots = np.empty(0) if knots_mm is None else np.asarray(knots_mm, dtype=float)
+    bps = [[float(a[k]), float(b[k])] for k in range(K)]
+    errs = [[np.inf] for _ in range(K)]
+    for _ in range(Q - 1):
+        # error of every piece not yet measured, all stages in one batch
+        todo = [(k, j) for k in range(K) for j in range(len(errs[k])) if errs[k][j] == np.inf]
+        if todo:
+            e = piece_jerk_error(curve, np.array([bps[k][j] for k, j in todo]),
+                                 np.array([bps[k][j + 1] for k, j in todo]))
+            for (k, j), ej in zip(todo, e, strict=True):
+                errs[k][j] = float(ej) if np.isfinite(ej) else 1e300
+        for k in range(K):
+            # errors below the floor are rounding: among those the longest piece is split
+            lens = np.diff(bps[k])
+            score = (np.maximum(np.asarray(errs[k]), JERK_ERROR_FLOOR)
+                     * (1.0 + 1e-6 * lens / lens.max()))
+            j = int(np.argmax(score))
+            lo, hi = bps[k][j], bps[k][j + 1]
+            mid = 0.5 * (lo + hi)
+            inner = knots[(knots > lo + 0.02 * (hi - lo)) & (knots < hi - 0.02 * (hi - lo))]
+            cut = float(inner[np.argmin(np.abs(inner - mid))]) if inner.size else mid
+            bps[k].insert(j + 1, cut)
+            errs[k][j:j + 1] = [np.inf, np.inf]
+    return np.array(bps)
+
+
+def stage_geometry(curve: Any, a_mm: np.ndarray, b_mm: np.ndarray, Q: int,
+                   s_origin_mm: float, knots_mm: np.ndarray | None = None) -> np.ndarray:
+    """Per-stage geometry parameters: ``Q`` quintic Hermite pieces over ``[a_k, b_k]``.
+
+    Position, unit tangent and ``kappa n`` are exact at the breakpoints (C2 across
+    pieces; :mod:`optimizer.planning.nlp_geometry`); the breakpoints are placed where the
+    pieces' third derivative is furthest from the curve's, on its knots where it has them
+    (:func:`_breakpoints`). Returns shape ``(K, 2 Q (DEGREE + 1) + 2 Q)``: x coefficients,
+    y coefficients (piece-major, relative to the curve at ``a_k``), piece starts
+    (relative to ``s_origin_mm``) and piece lengths, mm.
+    """
+    length = float(curve.length)
+    a = np.clip(np.asarray(a_mm, dtype=float), 0.0, length)
+    b = np.clip(np.asarray(b_mm, dtype=float), 0.0, length)
+    b = np.maximum(b, a + 1e-6)
+    K = a.size
+    sb = _breakpoints(curve, a, b, Q, knots_mm)
+    h = np.diff(sb, axis=1)  # (K, Q)
+    pt, t_l, kn_l, t_r, kn_r = (x.reshape(K, Q + 1, 2) for x in _frames(curve, sb.ravel()))
     p = pt - pt[:, :1]
-    v0, v1 = h[:, :, None] * t_r[:, :-1], h[:, :, None] * t_l[:, 1:]
-    a0, a1 = (h**2)[:, :, None] * kn_r[:, :-1], (h**2)[:, :, None] * kn_l[:, 1:]
-    p0 = p[:, :-1]
-    dp = p[:, 1:] - p[:, :-1]
-    c = np.empty((K, Q, DEGREE + 1, 2))
-    c[:, :, 0], c[:, :, 1], c[:, :, 2] = p0, v0, a0 / 2.0
-    c[:, :, 3] = 10 * dp - 6 * v0 - 4 * v1 - (3 * a0 - a1) / 2.0
-    c[:, :, 4] = -15 * dp + 8 * v0 + 7 * v1 + (3 * a0 - 2 * a1) / 2.0
-    c[:, :, 5] = 6 * dp - 3 * v0 - 3 * v1 - (a0 - a1) / 2.0
+    c = _hermite(p[:, :-1], p[:, 1:], t_r[:, :-1], t_l[:, 1:], kn_r[:, :-1], kn_l[:, 1:], h)
     n = Q * (DEGREE + 1)
     out = np.empty((K, 2 * n + 2 * Q))
     out[:, :n] = c[..., 0].reshape(K, n)

@@ -245,9 +245,11 @@ def test_the_jit_option_keys_the_solver_and_its_disk_cache(tmp_path, monkeypatch
 @pytest.mark.slow
 @pytest.mark.skipif(shutil.which("gcc") is None, reason="jit needs gcc")
 def test_the_jit_compiled_ocp_plans_the_same_profile(line_result, narx, tmp_path, monkeypatch):
-    """The compiled, call-structured problem is the same problem: same cycle time, the
-    same samples to the solver's precision (its derivatives round differently, so the
-    iterates differ slightly: 0.1 um on this 30 mm line). It compiles into a fresh cache
+    """The compiled, call-structured problem is the same problem: the same planner and
+    cycle time, and the same samples within 50 um. Its derivatives round differently, so
+    the iterates differ; where no bound is active the window's optimum is flat in the
+    nodes (the objective is the terminal progress), and the two runs end at different
+    points of it (7..17 um apart on this 30 mm line). It compiles into a fresh cache
     folder (about 100 CPU s; the user's cache is not touched)."""
     from optimizer.planning.ocp import OcpOptions
 
@@ -258,7 +260,7 @@ def test_the_jit_compiled_ocp_plans_the_same_profile(line_result, narx, tmp_path
                            ocp_options=OcpOptions(jit=True))
     assert jit.stages["planner"]["planner"] == res.stages["planner"]["planner"]
     assert jit.cycle_time_s == pytest.approx(res.cycle_time_s, abs=1e-12)
-    np.testing.assert_allclose(jit.profile.s_mm, res.profile.s_mm, atol=1e-4)
+    np.testing.assert_allclose(jit.profile.s_mm, res.profile.s_mm, atol=0.05)
 
 
 def test_stage_geometry_is_finite_where_the_parametrisation_stops():
