@@ -1289,13 +1289,13 @@ def _open_window(pl: _Run) -> _Window:
                      pl.sd_scale, L)
         if stop is None:  # no stop fits the horizon: the warm start followed (the
             # bisection finds no stop either, and the window is solved as an ordinary one)
-            kin, jerks = _track(state, feed, N, pl.stage_t, pl.j_ref, L)
+            kin, jerks = _track(state, feed, N, pl.stage_t, pl.j_ref, L, pl.a_ref)
         else:
             kin, jerks, n_reach = stop
         c, v = kin[:, 0].copy(), kin[:, 1].copy()
         prev = None
     else:
-        kin, jerks = _track(start, feed, N - k0, pl.stage_t, pl.j_ref, L)
+        kin, jerks = _track(start, feed, N - k0, pl.stage_t, pl.j_ref, L, pl.a_ref)
         c, v = _node_guess(ws, prev, state, feed, C, pl.stage_t, L)
         c[k0:] = kin[:, 0]
         v[k0:] = kin[:, 1]
@@ -1833,50 +1833,55 @@ def _tracking_rows(x0: np.ndarray, s_t: np.ndarray, v_t: np.ndarray, h: float,
 
 #: Bound of the path jerk, in units of the reference jerk (the window NLP's bound on its
 #: scaled jerk inputs).
-STOP_JERK = 2.0
-#: The stop's path jerk and acceleration within this fraction of the reference axis jerk
+GUESS_JERK = 2.0
+#: The guessed path jerk and acceleration within this fraction of the reference axis jerk
 #: and acceleration: on a straight stretch the axis limits then hold.
-STOP_LIMIT = 0.9
+GUESS_LIMIT = 0.9
 
 
-def _stop_jerks(x0: np.ndarray, s_t: np.ndarray, v_t: np.ndarray, h: float, M: int,
-                j_max: float, a_max: float, v_sc: float, m: int, s_end: float
-                ) -> tuple[np.ndarray, bool] | None:
-    """Stage jerks (shape ``(n,)``, 0 from stage ``m`` on) of the motion from
-    ``x0 = (s, sd, sdd)`` that tracks the node targets ``s_t``, ``v_t`` (nodes ``1..n``) and
-    arrives at rest at ``s_end`` at node ``m``, and whether it keeps the path limits
+def _guess_jerks(x0: np.ndarray, s_t: np.ndarray, v_t: np.ndarray, h: float, M: int,
+                 j_max: float, a_max: float, v_sc: float, m: int | None, s_end: float,
+                 nodes: tuple[np.ndarray, np.ndarray] | None = None
+                 ) -> tuple[np.ndarray, bool] | None:
+    """Stage jerks (shape ``(n,)``) of the motion from ``x0 = (s, sd, sdd)`` that tracks the
+    node targets ``s_t``, ``v_t`` (nodes ``1..n``), with ``m`` arriving at rest at ``s_end``
+    at node ``m`` (the jerks 0 from stage ``m`` on), and whether it keeps the path limits
     (below); None when no such motion exists.
 
     The quadratic programme (``u = j / j_max``; ``H``, ``r`` the tracking rows of
-    :func:`_jerk_lsq` over the first ``m`` stages, ``G_m``, ``P_m`` the integrator's
-    prediction matrices, ``s_i(u)``, ``sdd_i(u)`` the progress and its acceleration at
-    the ``m M`` samples, sample period ``h / M``, each affine in ``u``):
+    :func:`_jerk_lsq` over the first ``m`` stages (``n`` without an arrival), ``G_m``,
+    ``P_m`` the integrator's prediction matrices, ``s_i(u)``, ``sdd_i(u)`` the progress
+    and its acceleration at the samples of those stages, sample period ``h / M``, each
+    affine in ``u``):
 
     ``min_u |H j_max u - r|^2``  subject to
-    ``G_m j_max u = (s_end, 0, 0) - P_m x0`` (the arrival, a hard end condition),
-    ``s_{i-1}(u) <= s_i(u) <= s_end`` at every sample (progress never runs back and
-    never passes the end) and ``|u| <= u_max``, ``|sdd_i(u)| <= a_lim``.
+    ``G_m j_max u = (s_end, 0, 0) - P_m x0`` (the arrival, a hard end condition; with
+    ``m`` only), ``s_{i-1}(u) <= s_i(u) <= s_end`` at every sample (progress never runs
+    back and never passes the end), ``lo_k <= s_k(u) <= hi_k`` at the nodes ``1..q``
+    (``nodes = (lo, hi)``, optional: the window's trust regions) and ``|u| <= u_max``,
+    ``|sdd_i(u)| <= a_lim``.
 
-    First with the path limits ``u_max = STOP_LIMIT``, ``a_lim = STOP_LIMIT a_max`` (the
+    First with the path limits ``u_max = GUESS_LIMIT``, ``a_lim = GUESS_LIMIT a_max`` (the
     reference axis limits: on a straight stretch they are the axes' own), else with
-    the window NLP's own jerk bound ``u_max = STOP_JERK`` (less 1e-4 of it) and no
+    the window NLP's own jerk bound ``u_max = GUESS_JERK`` (less 1e-4 of it) and no
     acceleration row: these are rows and bounds of the window NLP arriving at ``m`` too,
     so where that programme is infeasible, so is that NLP (to that 1e-4). Solved by DAQP
     (dense dual active set, in the CasADi wheel); ``m >= 3`` (the integrator is
     controllable in 3 stages).
     """
     n = s_t.size
-    H, r = _tracking_rows(x0, s_t, v_t, h, j_max, v_sc, m)
+    q = n if m is None else m
+    H, r = _tracking_rows(x0, s_t, v_t, h, j_max, v_sc, q)
     Hu = H * j_max
-    _, _, P, G = _integrator(h, m)
+    _, _, P, G = _integrator(h, q)
     T = h / M
     tau = np.arange(1, M + 1) * T
     c = np.column_stack([np.ones(M), tau, tau**2 / 2])  # (M, 3)
-    S = np.zeros((m * M, m))
-    D = np.zeros((m * M, m))
-    s_free = np.zeros(m * M)
-    a_free = np.zeros(m * M)
-    for k in range(m):
+    S = np.zeros((q * M, q))
+    D = np.zeros((q * M, q))
+    s_free = np.zeros(q * M)
+    a_free = np.zeros(q * M)
+    for k in range(q):
         rows = slice(k * M, (k + 1) * M)
         S[rows] = c @ G[k]
         S[rows, k] += tau**3 / 6
@@ -1886,29 +1891,36 @@ def _stop_jerks(x0: np.ndarray, s_t: np.ndarray, v_t: np.ndarray, h: float, M: i
         a_free[rows] = (P[k] @ x0)[2]
     S *= j_max
     D *= j_max
-    prev_S = np.vstack([np.zeros((1, m)), S[:-1]])
+    prev_S = np.vstack([np.zeros((1, q)), S[:-1]])
     prev_free = np.r_[x0[0], s_free[:-1]]
-    E = G[m] * j_max
-    d = np.array([s_end, 0.0, 0.0]) - P[m] @ x0
-    A = np.vstack([E, S, S - prev_S, D])
-    qp = ca.conic("stop", "daqp", {"h": ca.Sparsity.dense(m, m),
+    E = G[q] * j_max
+    d = np.array([s_end, 0.0, 0.0]) - P[q] @ x0
+    n_eq = 0 if m is None else 3
+    at_node = np.arange(q) * M + M - 1  # the last sample of a stage is the next node
+    node_lo = np.full(q, -np.inf) if nodes is None else nodes[0][:q] - s_free[at_node]
+    node_hi = np.full(q, np.inf) if nodes is None else nodes[1][:q] - s_free[at_node]
+    A = np.vstack([E[:n_eq], S, S - prev_S, D, S[at_node]])
+    qp = ca.conic("stop", "daqp", {"h": ca.Sparsity.dense(q, q),
                                    "a": ca.Sparsity.dense(*A.shape)},
                   {"error_on_fail": False, "daqp": {"primal_tol": 1e-12}})
     # the NLP's jerk bound less 1e-4 of it: the correction onto the arrival below stays
     # inside, so the NLP's bounds never clip the guess
-    for u_max, a_lim in ((STOP_LIMIT, STOP_LIMIT * a_max),
-                         (STOP_JERK * (1.0 - 1e-4), np.inf)):
-        lba = np.r_[d, np.full(m * M, -np.inf), prev_free - s_free, -a_lim - a_free]
-        uba = np.r_[d, s_end - s_free, np.full(m * M, np.inf), a_lim - a_free]
+    for u_max, a_lim in ((GUESS_LIMIT, GUESS_LIMIT * a_max),
+                         (GUESS_JERK * (1.0 - 1e-4), np.inf)):
+        lba = np.r_[d[:n_eq], np.full(q * M, -np.inf), prev_free - s_free, -a_lim - a_free,
+                    node_lo]
+        uba = np.r_[d[:n_eq], s_end - s_free, np.full(q * M, np.inf), a_lim - a_free,
+                    node_hi]
         sol = qp(h=2.0 * Hu.T @ Hu, g=-2.0 * Hu.T @ r, a=A, lba=lba, uba=uba,
-                 lbx=np.full(m, -u_max), ubx=np.full(m, u_max))
+                 lbx=np.full(q, -u_max), ubx=np.full(q, u_max))
         if qp.stats().get("success", False):
             u = np.asarray(sol["x"]).ravel()
-            # the arrival to rounding: the least-norm correction onto G_m j_max u = d
-            u += np.linalg.lstsq(E, d - E @ u, rcond=None)[0]
+            if m is not None:
+                # the arrival to rounding: the least-norm correction onto G_m j_max u = d
+                u += np.linalg.lstsq(E, d - E @ u, rcond=None)[0]
             js = np.zeros(n)
-            js[:m] = u * j_max
-            return js, u_max == STOP_LIMIT
+            js[:q] = u * j_max
+            return js, u_max == GUESS_LIMIT
     return None
 
 
@@ -1927,18 +1939,22 @@ def _rollout(state: np.ndarray, js: np.ndarray, h: float) -> np.ndarray:
 
 
 def _track(state: np.ndarray, feed: _Feed, n: int, stage_t: float, j_max: float,
-           L: float) -> tuple[np.ndarray, np.ndarray]:
+           L: float, a_max: float = math.inf) -> tuple[np.ndarray, np.ndarray]:
     """Kinematic states ``(s, sd, sdd, j_prev)`` at ``n + 1`` nodes and ``n`` stage jerks of a
     motion from ``state`` that follows the warm start in time.
 
     The warm start is aligned at the time ``t*`` where it passes ``state``'s progress;
-    the stage jerks minimise the tracking least squares of :func:`_jerk_lsq` against the
-    warm start's progress ``s_w(t* + k h)`` and feed ``sd_w(t* + k h)`` at the node times
-    (``v_sc = max(sd_w)``). From rest this is the warm start's own launch (a
-    feed-tracking rule in arc length would stay near rest where the warm start's feed
-    at ``s = 0`` is 0); a motion ahead of the warm start is brought back to it. The
-    jerks are then clipped to ``0.9 j_max`` and the progress kept within ``[s, L]`` and
-    non-decreasing.
+    the stage jerks solve the tracking programme of :func:`_guess_jerks` (no arrival)
+    against the warm start's progress ``s_w(t* + k h)`` and feed ``sd_w(t* + k h)`` at
+    the node times (``v_sc = max(sd_w)``): progress non-decreasing and at most ``L`` at
+    every sample and the jerks within ``GUESS_LIMIT j_max`` by constraints, so the motion
+    is the integrator's own (nothing clipped after the fact: a guess whose nodes are
+    clipped while its feed and NARX states are not breaks the dynamics rows). From rest
+    this is the warm start's own launch (a feed-tracking rule in arc length would stay
+    near rest where the warm start's feed at ``s = 0`` is 0); a motion ahead of the warm
+    start is brought back to it. Where no motion keeps those rows (a state that must
+    run back), the unconstrained least squares of :func:`_jerk_lsq`, jerks clipped to
+    ``GUESS_LIMIT j_max``, rolled out as they are.
     """
     h = stage_t
     x0 = np.asarray(state[:3], dtype=float)
@@ -1947,10 +1963,14 @@ def _track(state: np.ndarray, feed: _Feed, n: int, stage_t: float, j_max: float,
     s_t = np.interp(t_k, feed.t_all, feed.s_all, right=L)
     v_t = np.interp(t_k, feed.t_all, feed.v_all, right=0.0)
     v_sc = max(float(feed.v_all.max()), 1.0)
-    js = np.clip(_jerk_lsq(x0, s_t, v_t, h, j_max, v_sc), -0.9 * j_max, 0.9 * j_max)
-    zs = _rollout(state, js, h)
-    zs[:, 0] = np.minimum(np.maximum.accumulate(zs[:, 0]), L)
-    return zs, js
+    M = max(1, int(round(h / float(feed.t_all[1] - feed.t_all[0]))))
+    found = _guess_jerks(x0, s_t, v_t, h, M, j_max, a_max, v_sc, None, L)
+    if found is not None:
+        js = found[0]
+    else:
+        js = np.clip(_jerk_lsq(x0, s_t, v_t, h, j_max, v_sc), -GUESS_LIMIT * j_max,
+                     GUESS_LIMIT * j_max)
+    return _rollout(state, js, h), js
 
 
 def _stop(state: np.ndarray, s_t: np.ndarray, v_t: np.ndarray, stage_t: float, M: int,
@@ -1960,7 +1980,7 @@ def _stop(state: np.ndarray, s_t: np.ndarray, v_t: np.ndarray, stage_t: float, M
     and stops at the path end: kinematic states ``(s, sd, sdd, j_prev)`` at ``n + 1`` nodes,
     ``n`` stage jerks and the arrival node ``m``; None when no stop fits the ``n`` stages.
 
-    The jerks are those of :func:`_stop_jerks` with the arrival ``(s, sd, sdd) = (L, 0, 0)``
+    The jerks are those of :func:`_guess_jerks` with the arrival ``(s, sd, sdd) = (L, 0, 0)``
     at node ``m``: the first node from ``m0`` on where that programme keeps the path
     limits (else the first where it is feasible at all), ``m0 >= 3`` the first node whose
     target is within ``END_REACH_MM`` of ``L`` (else ``n``). The motion is the
@@ -1972,7 +1992,7 @@ def _stop(state: np.ndarray, s_t: np.ndarray, v_t: np.ndarray, stage_t: float, M
     x0 = np.asarray(state[:3], dtype=float)
     best: tuple[np.ndarray, int] | None = None
     for m in range(m0, n + 1):
-        found = _stop_jerks(x0, s_t, v_t, stage_t, M, j_max, a_max, v_sc, m, L)
+        found = _guess_jerks(x0, s_t, v_t, stage_t, M, j_max, a_max, v_sc, m, L)
         if found is None:
             continue
         if best is None:
@@ -1989,7 +2009,8 @@ def _stop(state: np.ndarray, s_t: np.ndarray, v_t: np.ndarray, stage_t: float, M
 
 
 def _arrival_guess(ws: WindowSolver, w: np.ndarray, n: int, p: np.ndarray, s_end: float,
-                   stage_t: float, stretch: float = 1.0) -> np.ndarray | None:
+                   stage_t: float, stretch: float = 1.0,
+                   bounds: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray | None:
     """The guess of the last window arriving at rest at node ``n``, dynamically consistent;
     None when no motion within the window's jerk bound stops there (the NLP arriving at
     ``n`` is then infeasible too).
@@ -1998,9 +2019,11 @@ def _arrival_guess(ws: WindowSolver, w: np.ndarray, n: int, p: np.ndarray, s_end
     track the nodes of ``w`` (scaled decision vector; progress capped at ``s_end``, feed
     at 0 from below), read at node ``k * stretch`` and the feed scaled by ``stretch``
     (``stretch > 1`` plays ``w`` faster: the bisection's shorter tries from a solution
-    arriving at ``n * stretch``), by the quadratic programme of :func:`_stop_jerks`
+    arriving at ``n * stretch``), by the quadratic programme of :func:`_guess_jerks`
     with the arrival ``(s, sd, sdd) = (s_end, 0, 0)`` at node ``n`` as a hard end
-    condition and the jerks after it 0. Every stage's NARX states are then rolled by
+    condition and the jerks after it 0, the nodes' progress within the decision bounds
+    ``bounds = (lbx, ubx)`` (scaled; the trust regions) where given. Every stage's NARX
+    states are then rolled by
     the stage function over the geometry of the parameter vector ``p`` (that of the
     window arriving at ``n``), so the guess satisfies the dynamics rows exactly, and
     each contour slack is the least that holds its stage's contour rows.
@@ -2017,7 +2040,12 @@ def _arrival_guess(ws: WindowSolver, w: np.ndarray, n: int, p: np.ndarray, s_end
     v_t = np.maximum(np.interp(at, np.arange(N + 1), nodes[:, 1]), 0.0) * stretch
     if n < 3:
         return None
-    found = _stop_jerks(z0[:3], s_t, v_t, stage_t, M, zsc[3], zsc[2], zsc[1], n, s_end)
+    nodes = None
+    if bounds is not None:
+        idx = [ws.z_slice(k).start for k in range(1, N + 1)]
+        nodes = (bounds[0][idx] * zsc[0], bounds[1][idx] * zsc[0])
+    found = _guess_jerks(z0[:3], s_t, v_t, stage_t, M, zsc[3], zsc[2], zsc[1], n, s_end,
+                         nodes)
     if found is None:
         return None
     js = found[0]
@@ -2089,7 +2117,7 @@ def _end_bisection(ws: WindowSolver, w0: np.ndarray, p_of: Any, lbx: np.ndarray,
               ) -> tuple[dict[str, Any], dict[str, Any], bool]:
         lb, ub, lg, ug = _arrival_bounds(ws, n, L_loc, lbx, ubx)
         p = p_of(n)
-        guess = _arrival_guess(ws, x0, n, p, L - s_lo, stage_t, stretch)
+        guess = _arrival_guess(ws, x0, n, p, L - s_lo, stage_t, stretch, (lb, ub))
         if guess is None:  # no stop at n within the jerk bound: that NLP is infeasible
             return {}, {"return_status": NO_STOP, "iter_count": 0}, False
         x0 = np.clip(guess, lb, ub)
