@@ -1266,7 +1266,9 @@ def _open_window(pl: _Run) -> _Window:
     then the warm start's motion tracked from where it ends. The window's origin
     ``s_lo`` sits a few samples behind the committed ``s`` and its span reaches past
     the last guess; the last window (``END_FRACTION`` of a horizon from the end) holds
-    its stop by bounds, with no terminal deceleration.
+    its stop by bounds, with no terminal deceleration, and its guess is one motion from
+    the committed state that tracks those node guesses and arrives at rest at ``L``
+    (:func:`_stop`; its arrival node is the bisection's first try).
     """
     ws, state, feed, prev = pl.ws, pl.state, pl.feed, pl.prev
     N, C, T, L = ws.N, pl.opt.commit_stages, pl.T, pl.L
@@ -1289,13 +1291,13 @@ def _open_window(pl: _Run) -> _Window:
                      pl.sd_scale, L)
         if stop is None:  # no stop fits the horizon: the warm start followed (the
             # bisection finds no stop either, and the window is solved as an ordinary one)
-            kin, jerks = _track(state, feed, N, pl.stage_t, pl.j_ref, L, pl.a_ref)
+            kin, jerks = _track(state, feed, N, pl.stage_t, pl.j_ref, L, consistent=True)
         else:
             kin, jerks, n_reach = stop
         c, v = kin[:, 0].copy(), kin[:, 1].copy()
         prev = None
     else:
-        kin, jerks = _track(start, feed, N - k0, pl.stage_t, pl.j_ref, L, pl.a_ref)
+        kin, jerks = _track(start, feed, N - k0, pl.stage_t, pl.j_ref, L)
         c, v = _node_guess(ws, prev, state, feed, C, pl.stage_t, L)
         c[k0:] = kin[:, 0]
         v[k0:] = kin[:, 1]
@@ -1487,7 +1489,8 @@ def _recover(pl: _Run, win: _Window) -> bool:
         # once per window: a fresh start that follows the warm start from the
         # committed state (no shifted plan, no multipliers)
         win.cold = True
-        win.kin, win.jerks = _track(pl.state, pl.feed, N, pl.stage_t, pl.j_ref, pl.L)
+        win.kin, win.jerks = _track(pl.state, pl.feed, N, pl.stage_t, pl.j_ref, pl.L,
+                                    consistent=True)
         win.c, win.v = win.kin[:, 0].copy(), win.kin[:, 1].copy()
         win.recentres, win.narrow, win.fixed = 0, False, None
         pl.lam, win.warm_prev, win.w0 = None, None, None
@@ -1939,22 +1942,25 @@ def _rollout(state: np.ndarray, js: np.ndarray, h: float) -> np.ndarray:
 
 
 def _track(state: np.ndarray, feed: _Feed, n: int, stage_t: float, j_max: float,
-           L: float, a_max: float = math.inf) -> tuple[np.ndarray, np.ndarray]:
+           L: float, consistent: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Kinematic states ``(s, sd, sdd, j_prev)`` at ``n + 1`` nodes and ``n`` stage jerks of a
     motion from ``state`` that follows the warm start in time.
 
     The warm start is aligned at the time ``t*`` where it passes ``state``'s progress;
-    the stage jerks solve the tracking programme of :func:`_guess_jerks` (no arrival)
-    against the warm start's progress ``s_w(t* + k h)`` and feed ``sd_w(t* + k h)`` at
-    the node times (``v_sc = max(sd_w)``): progress non-decreasing and at most ``L`` at
-    every sample and the jerks within ``GUESS_LIMIT j_max`` by constraints, so the motion
-    is the integrator's own (nothing clipped after the fact: a guess whose nodes are
-    clipped while its feed and NARX states are not breaks the dynamics rows). From rest
-    this is the warm start's own launch (a feed-tracking rule in arc length would stay
-    near rest where the warm start's feed at ``s = 0`` is 0); a motion ahead of the warm
-    start is brought back to it. Where no motion keeps those rows (a state that must
-    run back), the unconstrained least squares of :func:`_jerk_lsq`, jerks clipped to
-    ``GUESS_LIMIT j_max``, rolled out as they are.
+    the stage jerks are the least squares of :func:`_jerk_lsq` against the warm start's
+    progress ``s_w(t* + k h)`` and feed ``sd_w(t* + k h)`` at the node times
+    (``v_sc = max(sd_w)``), clipped to ``GUESS_LIMIT j_max``, and the nodes their exact
+    rollout. From rest this is the warm start's own launch (a feed-tracking rule in arc
+    length would stay near rest where the warm start's feed at ``s = 0`` is 0); a
+    motion ahead of the warm start is brought back to it. The progress is then kept
+    within ``[s, L]`` and non-decreasing at the nodes.
+
+    With ``consistent``, where that motion runs back or passes ``L`` at a sample (the
+    warm start creeps or stops), the jerks solve the tracking programme of
+    :func:`_guess_jerks` instead (no arrival): progress non-decreasing and at most ``L``
+    at every sample and the jerk bound are its constraints, and nothing is clipped
+    after the rollout (nodes clipped while the feed and NARX states are not break the
+    dynamics rows of the guess).
     """
     h = stage_t
     x0 = np.asarray(state[:3], dtype=float)
@@ -1964,13 +1970,29 @@ def _track(state: np.ndarray, feed: _Feed, n: int, stage_t: float, j_max: float,
     v_t = np.interp(t_k, feed.t_all, feed.v_all, right=0.0)
     v_sc = max(float(feed.v_all.max()), 1.0)
     M = max(1, int(round(h / float(feed.t_all[1] - feed.t_all[0]))))
-    found = _guess_jerks(x0, s_t, v_t, h, M, j_max, a_max, v_sc, None, L)
+    js = np.clip(_jerk_lsq(x0, s_t, v_t, h, j_max, v_sc), -GUESS_LIMIT * j_max,
+                 GUESS_LIMIT * j_max)
+    zs = _rollout(state, js, h)
+    if not consistent:
+        zs[:, 0] = np.minimum(np.maximum.accumulate(zs[:, 0]), L)
+        return zs, js
+    if _progress_ok(zs, js, h, M, L):
+        return zs, js
+    found = _guess_jerks(x0, s_t, v_t, h, M, j_max, math.inf, v_sc, None, L)
     if found is not None:
         js = found[0]
-    else:
-        js = np.clip(_jerk_lsq(x0, s_t, v_t, h, j_max, v_sc), -GUESS_LIMIT * j_max,
-                     GUESS_LIMIT * j_max)
-    return _rollout(state, js, h), js
+        zs = _rollout(state, js, h)
+    return zs, js
+
+
+def _progress_ok(zs: np.ndarray, js: np.ndarray, h: float, M: int, L: float) -> bool:
+    """Whether the motion of nodes ``zs`` and stage jerks ``js`` is non-decreasing and at
+    most ``L`` at every one of its ``M`` samples per stage (duration ``h``)."""
+    tau = np.arange(1, M + 1) * (h / M)
+    s = (zs[:-1, :1] + zs[:-1, 1:2] * tau + zs[:-1, 2:3] * tau**2 / 2
+         + js[:, None] * tau**3 / 6).ravel()
+    s = np.r_[zs[0, 0], s]
+    return bool(np.all(np.diff(s) >= 0.0) and s.max() <= L)
 
 
 def _stop(state: np.ndarray, s_t: np.ndarray, v_t: np.ndarray, stage_t: float, M: int,
