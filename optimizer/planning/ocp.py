@@ -856,13 +856,15 @@ def _breakpoints(curve: Any, a: np.ndarray, b: np.ndarray, Q: int,
 
 
 def stage_geometry(curve: Any, a_mm: np.ndarray, b_mm: np.ndarray, Q: int,
-                   s_origin_mm: float, knots_mm: np.ndarray | None = None) -> np.ndarray:
+                   s_origin_mm: float, knots_mm: np.ndarray | None = None,
+                   breakpoints: np.ndarray | None = None) -> np.ndarray:
     """Per-stage geometry parameters: ``Q`` quintic Hermite pieces over ``[a_k, b_k]``.
 
     Position, unit tangent and ``kappa n`` are exact at the breakpoints (C2 across
     pieces; :mod:`optimizer.planning.nlp_geometry`); the breakpoints are placed where the
     pieces' third derivative is furthest from the curve's, on its knots where it has them
-    (:func:`_breakpoints`). Returns shape ``(K, 2 Q (DEGREE + 1) + 2 Q)``: x coefficients,
+    (:func:`_breakpoints`), unless ``breakpoints`` ``(K, Q + 1)`` are given (from
+    ``a_k`` to ``b_k``). Returns shape ``(K, 2 Q (DEGREE + 1) + 2 Q)``: x coefficients,
     y coefficients (piece-major, relative to the curve at ``a_k``), piece starts
     (relative to ``s_origin_mm``) and piece lengths, mm.
     """
@@ -871,7 +873,8 @@ def stage_geometry(curve: Any, a_mm: np.ndarray, b_mm: np.ndarray, Q: int,
     b = np.clip(np.asarray(b_mm, dtype=float), 0.0, length)
     b = np.maximum(b, a + 1e-6)
     K = a.size
-    sb = _breakpoints(curve, a, b, Q, knots_mm)
+    sb = (_breakpoints(curve, a, b, Q, knots_mm) if breakpoints is None
+          else np.asarray(breakpoints, dtype=float))
     h = np.diff(sb, axis=1)  # (K, Q)
     pt, t_l, kn_l, t_r, kn_r = (x.reshape(K, Q + 1, 2) for x in _frames(curve, sb.ravel()))
     p = pt - pt[:, :1]

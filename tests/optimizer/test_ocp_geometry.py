@@ -64,11 +64,12 @@ def _curve_third_derivatives(curve, s: np.ndarray, d: float = 0.01) -> np.ndarra
     return (pos(s + 2 * d) - 2 * pos(s + d) + 2 * pos(s - d) - pos(s - 2 * d)) / (2 * d**3)
 
 
-def _jerk_error(curve, knots, a: float, b: float) -> tuple[float, np.ndarray]:
+def _jerk_error(curve, knots, a: float, b: float, breakpoints=None) -> tuple[float, np.ndarray]:
     """Largest error of the pieces over ``[a, b]`` in the planned jerk at ``FEED``, as a
     fraction of the limit (away from the knots, where the third derivative jumps), and the
-    pieces' breakpoints."""
-    geo = stage_geometry(curve, np.array([a]), np.array([b]), Q, 0.0, knots)[0]
+    pieces' breakpoints (``breakpoints``: given ones instead of the placed ones)."""
+    geo = stage_geometry(curve, np.array([a]), np.array([b]), Q, 0.0, knots,
+                         breakpoints=breakpoints)[0]
     s = np.linspace(a, b, 801)[1:-1]
     s = s[np.min(np.abs(s[:, None] - knots[None, :]), axis=1) > 0.05]
     err = np.abs(_third_derivatives(geo, s) - _curve_third_derivatives(curve, s)).max()
@@ -112,22 +113,12 @@ def test_uniform_pieces_miss_the_knot_that_the_placed_ones_keep(joined_slot):
     """A region whose uniform breakpoints straddle a knot: the third derivative of uniform
     pieces there is off by more than the placed pieces' (the placement is what makes the
     jerk rows right), measured with the same independent difference."""
-    from optimizer.planning import ocp
-
     knots = knot_arc_lengths(joined_slot)
     kappa = np.asarray(joined_slot.geometry(joined_slot.arc_length.u_of_s(knots)).curvature_1_mm)
     ramp = float(knots[np.argmax(kappa > 0.02)])
     spacing = float(np.median(np.diff(knots)))
     a, b = ramp - 0.37 * Q * spacing / 2, ramp + 0.63 * Q * spacing / 2
     placed, _ = _jerk_error(joined_slot, knots, a, b)
-
-    def uniform(curve, a, b, Q, knots):
-        return a[:, None] + ((b - a) / Q)[:, None] * np.arange(Q + 1)[None, :]
-
-    real = ocp._breakpoints
-    ocp._breakpoints = uniform
-    try:
-        plain, _ = _jerk_error(joined_slot, knots, a, b)
-    finally:
-        ocp._breakpoints = real
+    uniform = a + (b - a) / Q * np.arange(Q + 1)
+    plain, _ = _jerk_error(joined_slot, knots, a, b, breakpoints=uniform[None, :])
     assert placed < 0.01 < plain, (placed, plain)
