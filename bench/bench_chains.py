@@ -166,7 +166,7 @@ def transitions_table(folder: Path, model, shares_mm: list[float]) -> None:
     """Lines and tangent arcs at a tolerance of 5 mm (the contour error does not bind) with
     the path share set: how the cycle time follows the transitions' allowed deviation."""
     print("| program | block by block s | path share mm | joined s | shorter | path dev um | "
-          "jerk-limited optimum s | peak feed mm/s |")
+          "heuristic jerk-limited pass s | peak feed mm/s |")
     print("|---" * 8 + "|")
     for name in ("slot", "rounded_rectangle"):
         program = load_toolpath(folder / f"{name}.ngc")
