@@ -787,6 +787,9 @@ def _hermite(p0: np.ndarray, p1: np.ndarray, t0: np.ndarray, t1: np.ndarray,
 #: selection takes it for rounding (``1e-7 v^3`` is 100 mm/s^3 at 1000 mm/s).
 JERK_ERROR_FLOOR = 1e-7
 
+#: Smallest step of the central difference of the curve's ``kappa n``, mm.
+DIFF_STEP_MM = 1e-4
+
 #: Interior points (in ``tau``) where a candidate piece's third derivative is compared
 #: with the curve's.
 _PROBE_TAU = np.array([0.1, 0.3, 0.5, 0.7, 0.9])
@@ -799,7 +802,8 @@ def piece_jerk_error(curve: Any, s0: np.ndarray, s1: np.ndarray) -> np.ndarray:
     The axis jerk the stage rows bound is ``q''' v^3 + 3 q'' v a + q' j`` (``q`` the axis
     position in arc length): a piece's error in ``q'''`` is its error in the planned jerk
     per ``v^3``. The curve's ``(kappa n)'`` is the central difference of its ``kappa n``
-    over ``1e-3`` of the piece.
+    over ``1e-3`` of the piece, but at least ``DIFF_STEP_MM`` (on a short piece a shorter
+    step is rounding: ``kappa n`` carries about 1e-16 / step of noise per mm).
     """
     s0 = np.asarray(s0, dtype=float)
     s1 = np.asarray(s1, dtype=float)
@@ -812,7 +816,7 @@ def piece_jerk_error(curve: Any, s0: np.ndarray, s1: np.ndarray) -> np.ndarray:
     d3 = (6 * c[:, None, 3] + 24 * c[:, None, 4] * tau[..., None]
           + 60 * c[:, None, 5] * tau[..., None] ** 2) / (h**3)[:, None, None]
     s = s0[:, None] + h[:, None] * tau
-    ds = 1e-3 * h[:, None] * np.ones_like(tau)
+    ds = np.maximum(1e-3 * h, DIFF_STEP_MM)[:, None] * np.ones_like(tau)
     _, _, _, _, kn_p = _frames(curve, (s + ds).ravel())
     _, _, kn_m, _, _ = _frames(curve, (s - ds).ravel())
     true = ((kn_p - kn_m) / (2 * ds.ravel()[:, None])).reshape(d3.shape)
@@ -859,13 +863,15 @@ def _breakpoints(curve: Any, a: np.ndarray, b: np.ndarray, Q: int,
 
 
 def stage_geometry(curve: Any, a_mm: np.ndarray, b_mm: np.ndarray, Q: int,
-                   s_origin_mm: float, knots_mm: np.ndarray | None = None) -> np.ndarray:
+                   s_origin_mm: float, knots_mm: np.ndarray | None = None,
+                   breakpoints: np.ndarray | None = None) -> np.ndarray:
     """Per-stage geometry parameters: ``Q`` quintic Hermite pieces over ``[a_k, b_k]``.
 
     Position, unit tangent and ``kappa n`` are exact at the breakpoints (C2 across
     pieces; :mod:`optimizer.planning.nlp_geometry`); the breakpoints are placed where the
     pieces' third derivative is furthest from the curve's, on its knots where it has them
-    (:func:`_breakpoints`). Returns shape ``(K, 2 Q (DEGREE + 1) + 2 Q)``: x coefficients,
+    (:func:`_breakpoints`), unless ``breakpoints`` ``(K, Q + 1)`` are given (from
+    ``a_k`` to ``b_k``). Returns shape ``(K, 2 Q (DEGREE + 1) + 2 Q)``: x coefficients,
     y coefficients (piece-major, relative to the curve at ``a_k``), piece starts
     (relative to ``s_origin_mm``) and piece lengths, mm.
     """
@@ -874,7 +880,8 @@ def stage_geometry(curve: Any, a_mm: np.ndarray, b_mm: np.ndarray, Q: int,
     b = np.clip(np.asarray(b_mm, dtype=float), 0.0, length)
     b = np.maximum(b, a + 1e-6)
     K = a.size
-    sb = _breakpoints(curve, a, b, Q, knots_mm)
+    sb = (_breakpoints(curve, a, b, Q, knots_mm) if breakpoints is None
+          else np.asarray(breakpoints, dtype=float))
     h = np.diff(sb, axis=1)  # (K, Q)
     pt, t_l, kn_l, t_r, kn_r = (x.reshape(K, Q + 1, 2) for x in _frames(curve, sb.ravel()))
     p = pt - pt[:, :1]
