@@ -18,6 +18,8 @@ starts at or beyond ``--at`` mm, then prints, for that window:
     .venv/bin/python bench/probe_ocp_window.py g5_trident-xy.ngc 0.02 --piece 0 --at 12
     .venv/bin/python bench/probe_ocp_window.py g6_curva_mazatrol_v1-xy.ngc 0.02 --at 150
     .venv/bin/python bench/probe_ocp_window.py g6_curva_mazatrol_v1-xy.ngc 0.02 --at 139 --window
+    .venv/bin/python bench/probe_ocp_window.py g6_curva_mazatrol_v1-xy.ngc 0.02 --at 154 \
+        --plan --window
 """
 
 from __future__ import annotations
@@ -129,6 +131,9 @@ def main() -> None:
     ap.add_argument("--piece", type=int, default=0)
     ap.add_argument("--at", type=float, default=0.0, help="window start, mm")
     ap.add_argument("--every", type=int, default=4)
+    ap.add_argument("--plan", action="store_true",
+                    help="the previous window's plan at its last 12 nodes (s, feed, "
+                         "acceleration): the state it leaves the next window")
     ap.add_argument("--window", action="store_true",
                     help="every solve of the window (recentres, the last window's "
                          "bisection, the recovery chain), not one solve in its regions")
@@ -137,6 +142,12 @@ def main() -> None:
     a, kw = calls[args.piece]
     pl = _run_to(a, kw, args.at)
     ws, N, opt = pl.ws, pl.ws.N, pl.opt
+    if args.plan and pl.prev is not None:
+        wp, s_lo_p, zsc_p = pl.prev
+        print("previous plan: node | s mm | feed mm/s | acceleration mm/s^2")
+        for k in range(max(0, N - 11), N + 1):
+            z = wp[ws.z_slice(k)] * zsc_p
+            print(f"  {k} | {s_lo_p + z[0]:.5f} | {z[1]:.3f} | {z[2]:.1f}")
     win = ocp._open_window(pl)
     print(f"{args.file} {args.tol:g} mm, piece {args.piece} of {len(calls)}, L "
           f"{pl.L:.4f} mm; window at {win.s0:.4f} mm (state s sd sdd j: "
