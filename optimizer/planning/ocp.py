@@ -40,7 +40,11 @@ terminal set ``sd_N <= v_ref(s_N)``, ``v_ref`` the warm-start profile's feed
 as a function of arc length (piecewise linear): from there on the warm start,
 which is feasible, is slower than the state reached, so the rest of the path
 stays followable in the sense of toppra's controllable set (Pham & Pham 2018)
-restricted to the contour-feasible feeds the warm start found. The stages a
+restricted to the contour-feasible feeds the warm start found; and no reversal,
+``sd_N >= min(sdd_N, 0)^2 / (2 J)`` (``J`` the reference jerk: a state braking harder
+than its feed can stop within the jerk limit runs back whatever follows, and the
+terminal set alone, bounding ``sd_N`` and ``sdd_N`` from above, admits it at the path
+end). The stages a
 window adds beyond the previous window's plan follow the warm start in time
 (:func:`_track`). Only the first
 ``C`` stages are committed; the next window starts from the committed state
@@ -467,8 +471,9 @@ class WindowSolver:
     def _build_nlp(self, n_mono: int, compile_stage: bool = False) -> dict[str, Any]:
         """The window NLP over ``w = [z_0, j_0, slack_0, ..., z_N]`` (scaled): the stage
         function chained over ``N`` stages (equality rows ``z_{k+1} = stage(z_k, j_k)``),
-        the terminal set ``sd_N <= v_ref(s_N)``, ``sdd_N <= a_ref(s_N)`` (tables
-        piecewise linear over the span), and the objective
+        the no-reversal row ``sd_N >= min(sdd_N, 0)^2 / (2 J)``, the terminal set
+        ``sd_N <= v_ref(s_N)``, ``sdd_N <= a_ref(s_N)`` (tables piecewise linear over the
+        span; these three rows last), and the objective
         ``-s_N - PROGRESS_WEIGHT mean_k s_k + SLACK_WEIGHT sum_k slack_k +
         JERK_SMOOTHING sum_k (j_k - j_{k-1})^2``. Sets ``w``, ``n_w``, ``lbg``, ``ubg``;
         returns the ``nlpsol`` problem.
@@ -531,6 +536,14 @@ class WindowSolver:
             v_ref += (vterm[i] - vterm[i - 1]) * ramp
             a_ref += (aterm[i] - aterm[i - 1]) * ramp
         del grid
+        # no reversal after s_N: from (sd_N, sdd_N < 0) under a path jerk of at most J
+        # (the reference jerk) the feed falls by sdd_N^2 / (2 J) before the acceleration
+        # is back at 0, so a continuation that never runs back needs
+        # sd_N >= min(sdd_N, 0)^2 / (2 J)
+        sd_n, sdd_n = Z[N][1] * sc[1], Z[N][2] * sc[2]
+        g_parts.append((sd_n - ca.fmin(sdd_n, 0.0) ** 2 / (2.0 * sc[3])) / sc[1])
+        lbg.append(np.array([0.0]))
+        ubg.append(np.array([np.inf]))
         # the terminal set: not faster than the warm start there, and not accelerating
         # more (or decelerating less) than it does
         g_parts.append((Z[N][1] * sc[1] - v_ref) / sc[1])
@@ -1775,7 +1788,8 @@ def _arrival_bounds(ws: WindowSolver, n: int, s_end: float, lbx: np.ndarray,
         r0 = k * rows + nz
         lg[r0:r0 + M] = -np.inf  # progress rows (the first M path rows of a stage)
         lg[r0 + ws.n_rows - 1] = -np.inf  # the feed row (the last)
-    ug[-2:] = np.inf
+    ug[-2:] = np.inf  # the terminal set
+    lg[-3] = -np.inf  # no reversal (identically active at rest)
     return lb, ub, lg, ug
 
 

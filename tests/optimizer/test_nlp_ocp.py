@@ -331,7 +331,9 @@ def test_the_last_windows_arrival_holds_one_node_and_frees_the_rest(narx):
         np.testing.assert_array_equal(lg[r0 + M:r0 + ws.n_rows - 1],
                                       ws.lbg[r0 + M:r0 + ws.n_rows - 1])
         np.testing.assert_array_equal(ug[r0:r0 + ws.n_rows], ws.ubg[r0:r0 + ws.n_rows])
-    assert np.all(np.isinf(ug[-2:]))
+    # the terminal rows (no reversal, then the terminal set) are dropped: the stop holds
+    assert ws.lbg[-3] == 0.0 and np.isinf(ws.ubg[-3]) and np.isinf(lg[-3])
+    assert np.all(ws.ubg[-2:] == 0.0) and np.all(np.isinf(ug[-2:]))
     np.testing.assert_array_equal(lg[:n * rows], ws.lbg[:n * rows])
 
 
