@@ -1442,10 +1442,14 @@ def _solve_once(pl: _Run, win: _Window) -> None:
     if win.w_shift is None:
         win.w_shift = win.w0.copy()
     if win.end_mode:
-        sol, win.n_end, it, st, b = _end_bisection(ws, win.w0, lambda n: params(n)[1], lbx,
-                                                   ubx, win.s_lo, L, scale[0], pl.feed,
-                                                   win.s0, pl.stage_t, pl.lam, pl.split,
-                                                   win.n_reach)
+        sol, n_end, it, st, b = _end_bisection(ws, win.w0, lambda n: params(n)[1], lbx,
+                                               ubx, win.s_lo, L, scale[0], pl.feed,
+                                               win.s0, pl.stage_t, pl.lam, pl.split,
+                                               win.n_reach)
+        if sol is not None:
+            # a failed re-solve keeps the stop of the last one that succeeded (the
+            # recovery falls back on that solution)
+            win.n_end = n_end
         win.bis += b
         pl.iters += it
         ok = sol is not None
