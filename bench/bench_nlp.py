@@ -124,6 +124,8 @@ def main() -> None:
                     help="OcpOptions.pass_speed (default: the option's)")
     ap.add_argument("--max-iter", type=int, default=None,
                     help="iteration limit per window solve (OcpOptions.max_iter)")
+    ap.add_argument("--no-reversal", action="store_true",
+                    help="the no-reversal terminal row (OcpOptions.no_reversal)")
     ap.add_argument("--no-twin", action="store_true")
     ap.add_argument("--arcs", action="store_true",
                     help="the slot and the rounded rectangle, joined (no other paths)")
@@ -150,7 +152,8 @@ def main() -> None:
             cases.append((path.stem, prog))
     ocp_options = None
     if (args.hessian != "exact" or args.jit or args.passes != 1
-            or args.pass_speed is not None or args.max_iter is not None):
+            or args.pass_speed is not None or args.max_iter is not None
+            or args.no_reversal):
         from optimizer.planning.ocp import OcpOptions
 
         speed = {} if args.pass_speed is None else {"pass_speed": args.pass_speed}
@@ -158,11 +161,12 @@ def main() -> None:
             speed["max_iter"] = args.max_iter
         ocp_options = OcpOptions(solver=args.solver, hessian=args.hessian,
                                  lbfgs_history=args.lbfgs_history, jit=args.jit,
-                                 passes=args.passes, **speed)
+                                 passes=args.passes, no_reversal=args.no_reversal,
+                                 **speed)
     hess = (args.hessian if args.hessian == "exact"
             else f"{args.hessian} ({args.lbfgs_history} pairs)")
     print(f"solver {args.solver}, Hessian {hess}, jit {args.jit}, passes {args.passes}, "
-          f"max_iter {args.max_iter or 'default'}; "
+          f"max_iter {args.max_iter or 'default'}, no reversal {args.no_reversal}; "
           "CPU times (time.process_time, with the compiler's), shared machine")
     print("| path | tol mm | heuristic s | nlp s | nlp/heuristic | planned | nlp CPU s | RTF "
           "| iterations | converged | twin mm | solver CPU s | of it Hessian / Jacobian / g "

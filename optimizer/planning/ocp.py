@@ -40,11 +40,11 @@ terminal set ``sd_N <= v_ref(s_N)``, ``v_ref`` the warm-start profile's feed
 as a function of arc length (piecewise linear): from there on the warm start,
 which is feasible, is slower than the state reached, so the rest of the path
 stays followable in the sense of toppra's controllable set (Pham & Pham 2018)
-restricted to the contour-feasible feeds the warm start found; and no reversal,
-``sd_N >= min(sdd_N, 0)^2 / (2 J)`` (``J`` the reference jerk: a state braking harder
-than its feed can stop within the jerk limit runs back whatever follows, and the
-terminal set alone, bounding ``sd_N`` and ``sdd_N`` from above, admits it at the path
-end). The stages a
+restricted to the contour-feasible feeds the warm start found; optionally
+(``OcpOptions.no_reversal``) no reversal, ``sd_N >= min(sdd_N, 0)^2 / (2 J)`` (``J``
+the reference jerk: a state braking harder than its feed can stop within the jerk
+limit runs back whatever follows, and the terminal set alone, bounding ``sd_N`` and
+``sdd_N`` from above, admits it at the path end). The stages a
 window adds beyond the previous window's plan follow the warm start in time
 (:func:`_track`). Only the first
 ``C`` stages are committed; the next window starts from the committed state
@@ -211,6 +211,13 @@ class OcpOptions:
     retries : int
         Re-solves of a window whose committed samples break a limit or the contour
         bound between nodes (each tightens the broken bound by the excess).
+    no_reversal : bool
+        Add the no-reversal row ``sd_N >= min(sdd_N, 0)^2 / (2 J)`` to every ordinary
+        window (``J`` the reference jerk): a window may not end braking harder than its
+        feed can stop within the jerk limit. Off by default: it lets windows near the path
+        end keep a stop (g6_curva_mazatrol_v1 at 0.02 mm completes with it) but changes
+        the path through the windows elsewhere, and the joined slot and rounded rectangle
+        and g5_nurbs-xy at 0.05 mm then fail (docs/BENCHMARKS.md).
     passes : int
         Runs of the whole receding-horizon plan over a piece (the pipeline's
         :func:`~optimizer.planning.pipeline.optimize_segment`, not :func:`plan_ocp`
@@ -247,6 +254,7 @@ class OcpOptions:
     lbfgs_history: int = 6
     retries: int = 3
     recentres: int = 4
+    no_reversal: bool = False
     passes: int = 1
     pass_gain: float = 5e-3
     pass_speed: float = 0.97
@@ -344,6 +352,7 @@ class _Key:
     tol: float
     hessian: str = "exact"
     lbfgs_history: int = 0
+    no_reversal: bool = False
 
 
 class WindowSolver:
@@ -471,7 +480,8 @@ class WindowSolver:
     def _build_nlp(self, n_mono: int, compile_stage: bool = False) -> dict[str, Any]:
         """The window NLP over ``w = [z_0, j_0, slack_0, ..., z_N]`` (scaled): the stage
         function chained over ``N`` stages (equality rows ``z_{k+1} = stage(z_k, j_k)``),
-        the no-reversal row ``sd_N >= min(sdd_N, 0)^2 / (2 J)``, the terminal set
+        the no-reversal row ``sd_N >= min(sdd_N, 0)^2 / (2 J)`` (with
+        ``no_reversal``), the terminal set
         ``sd_N <= v_ref(s_N)``, ``sdd_N <= a_ref(s_N)`` (tables piecewise linear over the
         span; these three rows last), and the objective
         ``-s_N - PROGRESS_WEIGHT mean_k s_k + SLACK_WEIGHT sum_k slack_k +
@@ -540,10 +550,12 @@ class WindowSolver:
         # (the reference jerk) the feed falls by sdd_N^2 / (2 J) before the acceleration
         # is back at 0, so a continuation that never runs back needs
         # sd_N >= min(sdd_N, 0)^2 / (2 J)
-        sd_n, sdd_n = Z[N][1] * sc[1], Z[N][2] * sc[2]
-        g_parts.append((sd_n - ca.fmin(sdd_n, 0.0) ** 2 / (2.0 * sc[3])) / sc[1])
-        lbg.append(np.array([0.0]))
-        ubg.append(np.array([np.inf]))
+        # (OcpOptions.no_reversal)
+        if self.key.no_reversal:
+            sd_n, sdd_n = Z[N][1] * sc[1], Z[N][2] * sc[2]
+            g_parts.append((sd_n - ca.fmin(sdd_n, 0.0) ** 2 / (2.0 * sc[3])) / sc[1])
+            lbg.append(np.array([0.0]))
+            ubg.append(np.array([np.inf]))
         # the terminal set: not faster than the warm start there, and not accelerating
         # more (or decelerating less) than it does
         g_parts.append((Z[N][1] * sc[1] - v_ref) / sc[1])
@@ -929,7 +941,7 @@ def _key(options: OcpOptions, model_key: str) -> _Key:
     lbfgs = options.lbfgs_history if options.hessian == "limited-memory" else 0
     return _Key(options.horizon_stages, options.stage_samples,
                 options.geometry_pieces_per_stage, options.solver, options.jit, model_key,
-                options.max_iter, options.tol, options.hessian, lbfgs)
+                options.max_iter, options.tol, options.hessian, lbfgs, options.no_reversal)
 
 
 def window_solver(model: Any, options: OcpOptions) -> tuple[WindowSolver, float]:
@@ -1793,7 +1805,8 @@ def _arrival_bounds(ws: WindowSolver, n: int, s_end: float, lbx: np.ndarray,
         lg[r0:r0 + M] = -np.inf  # progress rows (the first M path rows of a stage)
         lg[r0 + ws.n_rows - 1] = -np.inf  # the feed row (the last)
     ug[-2:] = np.inf  # the terminal set
-    lg[-3] = -np.inf  # no reversal (identically active at rest)
+    if ws.key.no_reversal:
+        lg[-3] = -np.inf  # no reversal (identically active at rest)
     return lb, ub, lg, ug
 
 

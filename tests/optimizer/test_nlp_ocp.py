@@ -331,9 +331,14 @@ def test_the_last_windows_arrival_holds_one_node_and_frees_the_rest(narx):
         np.testing.assert_array_equal(lg[r0 + M:r0 + ws.n_rows - 1],
                                       ws.lbg[r0 + M:r0 + ws.n_rows - 1])
         np.testing.assert_array_equal(ug[r0:r0 + ws.n_rows], ws.ubg[r0:r0 + ws.n_rows])
-    # the terminal rows (no reversal, then the terminal set) are dropped: the stop holds
-    assert ws.lbg[-3] == 0.0 and np.isinf(ws.ubg[-3]) and np.isinf(lg[-3])
+    # the terminal set is dropped: the stop holds it
     assert np.all(ws.ubg[-2:] == 0.0) and np.all(np.isinf(ug[-2:]))
+    # with the no-reversal row (before the terminal set), that row too
+    wr, _ = window_solver(narx, OcpOptions(no_reversal=True))
+    assert wr.lbg.size == ws.lbg.size + 1
+    lb, ub, lg, ug = _arrival_bounds(wr, n, s_end, lbx, ubx)
+    assert wr.lbg[-3] == 0.0 and np.isinf(wr.ubg[-3]) and np.isinf(lg[-3])
+    assert np.all(np.isinf(ug[-2:]))
     np.testing.assert_array_equal(lg[:n * rows], ws.lbg[:n * rows])
 
 
