@@ -808,13 +808,6 @@ def _hermite(p0: np.ndarray, p1: np.ndarray, t0: np.ndarray, t1: np.ndarray,
     return c
 
 
-#: Third-derivative error of a geometry piece (1/mm^2) below which the breakpoint
-#: selection takes it for rounding (``1e-7 v^3`` is 100 mm/s^3 at 1000 mm/s).
-JERK_ERROR_FLOOR = 1e-7
-
-#: Smallest step of the central difference of the curve's ``kappa n``, mm.
-DIFF_STEP_MM = 1e-4
-
 #: Interior points (in ``tau``) where a candidate piece's third derivative is compared
 #: with the curve's.
 _PROBE_TAU = np.array([0.1, 0.3, 0.5, 0.7, 0.9])
@@ -827,8 +820,7 @@ def piece_jerk_error(curve: Any, s0: np.ndarray, s1: np.ndarray) -> np.ndarray:
     The axis jerk the stage rows bound is ``q''' v^3 + 3 q'' v a + q' j`` (``q`` the axis
     position in arc length): a piece's error in ``q'''`` is its error in the planned jerk
     per ``v^3``. The curve's ``(kappa n)'`` is the central difference of its ``kappa n``
-    over ``1e-3`` of the piece, but at least ``DIFF_STEP_MM`` (on a short piece a shorter
-    step is rounding: ``kappa n`` carries about 1e-16 / step of noise per mm).
+    over ``1e-3`` of the piece.
     """
     s0 = np.asarray(s0, dtype=float)
     s1 = np.asarray(s1, dtype=float)
@@ -841,7 +833,7 @@ def piece_jerk_error(curve: Any, s0: np.ndarray, s1: np.ndarray) -> np.ndarray:
     d3 = (6 * c[:, None, 3] + 24 * c[:, None, 4] * tau[..., None]
           + 60 * c[:, None, 5] * tau[..., None] ** 2) / (h**3)[:, None, None]
     s = s0[:, None] + h[:, None] * tau
-    ds = np.maximum(1e-3 * h, DIFF_STEP_MM)[:, None] * np.ones_like(tau)
+    ds = 1e-3 * h[:, None] * np.ones_like(tau)
     _, _, _, _, kn_p = _frames(curve, (s + ds).ravel())
     _, _, kn_m, _, _ = _frames(curve, (s - ds).ravel())
     true = ((kn_p - kn_m) / (2 * ds.ravel()[:, None])).reshape(d3.shape)
@@ -873,11 +865,9 @@ def _breakpoints(curve: Any, a: np.ndarray, b: np.ndarray, Q: int,
             for (k, j), ej in zip(todo, e, strict=True):
                 errs[k][j] = float(ej) if np.isfinite(ej) else 1e300
         for k in range(K):
-            # errors below the floor are rounding: among those the longest piece is split
+            # the largest error, the longest piece among equal errors
             lens = np.diff(bps[k])
-            score = (np.maximum(np.asarray(errs[k]), JERK_ERROR_FLOOR)
-                     * (1.0 + 1e-6 * lens / lens.max()))
-            j = int(np.argmax(score))
+            j = int(np.argmax(np.asarray(errs[k]) + 1e-12 * lens))
             lo, hi = bps[k][j], bps[k][j + 1]
             mid = 0.5 * (lo + hi)
             inner = knots[(knots > lo + 0.02 * (hi - lo)) & (knots < hi - 0.02 * (hi - lo))]

@@ -96,19 +96,6 @@ def test_pieces_carry_the_curves_jerk_across_a_line_to_arc_ramp(joined_slot):
             assert np.min(np.abs(breaks - kn)) < 1e-9, (width, kn, breaks)
 
 
-def test_on_a_straight_line_the_pieces_are_uniform():
-    """No error to place breakpoints by: the longest piece is split each time, so the
-    pieces are equal (and the planned motion does not depend on rounding)."""
-    from optimizer.geometry.examples import line_nurbs
-
-    curve = line_nurbs((0.0, 0.0), (30.0, 10.0))
-    a, b = np.array([1.0, 7.5]), np.array([3.0, 12.5])
-    geo = stage_geometry(curve, a, b, Q, 0.0, knot_arc_lengths(curve))
-    n = Q * (DEGREE + 1)
-    np.testing.assert_allclose(geo[:, 2 * n + Q:], ((b - a) / Q)[:, None] * np.ones(Q),
-                               rtol=1e-12)
-
-
 def test_uniform_pieces_miss_the_knot_that_the_placed_ones_keep(joined_slot):
     """A region whose uniform breakpoints straddle a knot: the third derivative of uniform
     pieces there is off by more than the placed pieces' (the placement is what makes the
