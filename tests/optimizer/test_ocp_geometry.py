@@ -8,23 +8,15 @@ line-to-arc transitions are curvature ramps across the fitted cubic's knots.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from optimizer.planning.nlp_geometry import DEGREE
 from optimizer.planning.ocp import knot_arc_lengths, stage_geometry
 
-SLOT_GCODE = """G21 G90 G17
-G0 X-20 Y-10
-G1 Z-1 F300
-F3000
-G1 X20 Y-10
-G3 X20 Y10 I0 J10
-G1 X-20 Y10
-G3 X-20 Y-10 I0 J-10
-G0 Z5
-M2
-"""
+SLOT_GCODE = (Path(__file__).resolve().parents[1] / "data" / "slot.ngc").read_text()
 Q = 4
 J_MAX = 500_000.0  # mm/s^3
 FEED = 300.0  # mm/s: about the feed the joined slot is cut at near its transitions

@@ -176,18 +176,7 @@ def test_programmed_feed_caps_each_segment_at_its_f_word(tmp_path):
 
 
 #: A slot of lines and tangent G3 arcs, cut after a plunge, retracted after.
-SLOT = """G21 G90 G17
-G0 Z5
-G0 X-20 Y-10
-G1 Z-1 F300
-F3000
-G1 X20 Y-10
-G3 X20 Y10 I0 J10
-G1 X-20 Y10
-G3 X-20 Y-10 I0 J-10
-G0 Z5
-M2
-"""
+SLOT = (Path(__file__).resolve().parents[1] / "data" / "slot.ngc").read_text()
 
 
 def test_a_cutting_run_is_one_path_and_simulate_measures_the_program_as_written(tmp_path):
