@@ -215,9 +215,8 @@ class OcpOptions:
         Add the no-reversal row ``sd_N >= min(sdd_N, 0)^2 / (2 J)`` to every ordinary
         window (``J`` the reference jerk): a window may not end braking harder than its
         feed can stop within the jerk limit. Off by default: it lets windows near the path
-        end keep a stop (g6_curva_mazatrol_v1 at 0.02 mm completes with it) but changes
-        the path through the windows elsewhere, and the joined slot and rounded rectangle
-        and g5_nurbs-xy at 0.05 mm then fail (docs/BENCHMARKS.md).
+        end keep a stop but changes the path through the windows elsewhere (measured in
+        docs/BENCHMARKS.md).
     passes : int
         Runs of the whole receding-horizon plan over a piece (the pipeline's
         :func:`~optimizer.planning.pipeline.optimize_segment`, not :func:`plan_ocp`
