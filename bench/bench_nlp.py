@@ -47,15 +47,22 @@ from optimizer.verify import verify_on_twin
 LINUXCNC = Path(__file__).resolve().parents[1] / "tests" / "data" / "linuxcnc"
 
 
+def _reports(result: object) -> list[list[dict]]:
+    """Each segment's planner reports (one per piece of a joined run)."""
+    out = []
+    for seg in result.segments:  # type: ignore[attr-defined]
+        pieces = seg.stages.get("pieces")
+        out.append([r.get("planner", {}) for r in pieces] if pieces else [
+            seg.stages.get("planner", {})])
+    return out
+
+
 def _planners(result: object) -> tuple[str, str, float, int, bool, dict[str, float]]:
     """Who planned the segments, the reasons, the OCP CPU time, iterations, converged, and
     the solver's CPU time by part (``build``: building the solver, with its compiler)."""
     who, reasons, cpu, iters, conv = [], set(), 0.0, 0, True
     split: dict[str, float] = {}
-    for seg in result.segments:  # type: ignore[attr-defined]
-        reports = seg.stages.get("pieces")
-        reports = [r.get("planner", {}) for r in reports] if reports else [
-            seg.stages.get("planner", {})]
+    for reports in _reports(result):
         for rep in reports:
             who.append(rep.get("planner", "?"))
             if rep.get("planner") != "nlp" and rep.get("reason"):
@@ -68,6 +75,15 @@ def _planners(result: object) -> tuple[str, str, float, int, bool, dict[str, flo
             split["build"] = split.get("build", 0.0) + float(rep.get("build_cpu_s", 0.0))
     n_nlp = sum(w == "nlp" for w in who)
     return f"nlp {n_nlp}/{len(who)}", "; ".join(sorted(reasons)), cpu, iters, conv, split
+
+
+def _followed(result: object) -> int:
+    """Failed windows whose stretch followed the warm start, over the NLP-planned pieces."""
+    n = 0
+    for reports in _reports(result):
+        n += sum(int(r.get("windows_followed") or 0) for r in reports
+                 if r.get("planner") == "nlp")
+    return n
 
 
 def _passes(result: object) -> str:
@@ -126,6 +142,12 @@ def main() -> None:
                     help="iteration limit per window solve (OcpOptions.max_iter)")
     ap.add_argument("--no-reversal", action="store_true",
                     help="the no-reversal terminal row (OcpOptions.no_reversal)")
+    ap.add_argument("--follows", type=int, default=None,
+                    help="failed windows per run that may follow the warm start "
+                         "(OcpOptions.follows; 0: a failed window fails the piece)")
+    ap.add_argument("--no-rescue", action="store_true",
+                    help="no second run with the no-reversal row after a failed one "
+                         "(OcpOptions.rescue_no_reversal=False)")
     ap.add_argument("--no-twin", action="store_true")
     ap.add_argument("--arcs", action="store_true",
                     help="the slot and the rounded rectangle, joined (no other paths)")
@@ -153,12 +175,16 @@ def main() -> None:
     ocp_options = None
     if (args.hessian != "exact" or args.jit or args.passes != 1
             or args.pass_speed is not None or args.max_iter is not None
-            or args.no_reversal):
+            or args.no_reversal or args.follows is not None or args.no_rescue):
         from optimizer.planning.ocp import OcpOptions
 
         speed = {} if args.pass_speed is None else {"pass_speed": args.pass_speed}
         if args.max_iter is not None:
             speed["max_iter"] = args.max_iter
+        if args.follows is not None:
+            speed["follows"] = args.follows
+        if args.no_rescue:
+            speed["rescue_no_reversal"] = False
         ocp_options = OcpOptions(solver=args.solver, hessian=args.hessian,
                                  lbfgs_history=args.lbfgs_history, jit=args.jit,
                                  passes=args.passes, no_reversal=args.no_reversal,
@@ -166,12 +192,14 @@ def main() -> None:
     hess = (args.hessian if args.hessian == "exact"
             else f"{args.hessian} ({args.lbfgs_history} pairs)")
     print(f"solver {args.solver}, Hessian {hess}, jit {args.jit}, passes {args.passes}, "
-          f"max_iter {args.max_iter or 'default'}, no reversal {args.no_reversal}; "
+          f"max_iter {args.max_iter or 'default'}, no reversal {args.no_reversal}, "
+          f"follows {'default' if args.follows is None else args.follows}, "
+          f"rescue {not args.no_rescue}; "
           "CPU times (time.process_time, with the compiler's), shared machine")
     print("| path | tol mm | heuristic s | nlp s | nlp/heuristic | planned | nlp CPU s | RTF "
           "| iterations | converged | twin mm | solver CPU s | of it Hessian / Jacobian / g "
-          "| ms per iteration | build CPU s | passes | reason |")
-    print("|---" * 17 + "|")
+          "| ms per iteration | build CPU s | passes | followed | reason |")
+    print("|---" * 18 + "|")
     ratios = []
     for name, prog in cases:
         for tol in args.tolerances:
@@ -181,6 +209,7 @@ def main() -> None:
                                    ocp_options=ocp_options)
             cpu_all = _cpu() - c0
             who, why, cpu, iters, conv, split = _planners(nlp)
+            followed = _followed(nlp)
             twin = float("nan")
             if not args.no_twin:
                 twin = max(float(np.abs(verify_on_twin(seg.curve, res.profile.timed)
@@ -192,7 +221,7 @@ def main() -> None:
                   f"{r:.4f} | {who} | {cpu:.2f} ({cpu_all:.2f}) | "
                   f"{cpu / nlp.cycle_time_s:.2f} | {iters} | {conv} | {twin:.5f} | "
                   f"{_split(split)} | {1e3 * split.get('total', 0.0) / max(iters, 1):.1f} | "
-                  f"{split.get('build', 0.0):.2f} | {_passes(nlp)} | {why} |",
+                  f"{split.get('build', 0.0):.2f} | {_passes(nlp)} | {followed} | {why} |",
                   flush=True)
     if ratios:
         print(f"geometric mean nlp/heuristic: {math.exp(np.mean(np.log(ratios))):.4f} "

@@ -130,6 +130,11 @@ END_ARRIVED_MM = 1e-6
 #: Last windows (arriving at rest at the path end) that may be solved as ordinary windows
 #: when no stop fits: each commits its first stages and the stop is planned again.
 MAX_END_FALLBACKS = 3
+#: Commits that a failed window's follow of the warm start (:func:`_follow`) may go back over.
+FOLLOW_BACK = 2
+#: Path-jerk scales (of the reference axis jerk) :func:`_follow` tries, in order, and
+#: whether the first stage goes on with the committed jerk.
+FOLLOW_JERKS = ((1.0, False), (0.5, False), (0.5, True), (0.25, False), (0.25, True))
 #: Width of the (scaled) bounds that hold the last window's arrival node at rest.
 PIN = 1e-9
 #: Status of a stop of the last window that no motion within the jerk bound makes (the
@@ -217,6 +222,18 @@ class OcpOptions:
         feed can stop within the jerk limit. Off by default: it lets windows near the path
         end keep a stop but changes the path through the windows elsewhere (measured in
         docs/BENCHMARKS.md).
+    rescue_no_reversal : bool
+        Where a run without the no-reversal row fails, the pipeline
+        (:func:`~optimizer.planning.pipeline.optimize_segment`) plans the piece once more
+        with it (a solver of its own, built once); the figures are then both runs' sums.
+    follows : int
+        Windows per run that may follow the warm start when their solve fails
+        (:func:`_follow`): the motion from the committed state that tracks the warm
+        start in time (stopping at the end where the warm start does) is committed
+        over the failed window's stages when it passes the check on the true curve,
+        else from the state before the last one or two commits (over as many more
+        stages); the next window is solved from where it ends. 0: a failed window
+        ends the run without a profile.
     passes : int
         Runs of the whole receding-horizon plan over a piece (the pipeline's
         :func:`~optimizer.planning.pipeline.optimize_segment`, not :func:`plan_ocp`
@@ -254,11 +271,15 @@ class OcpOptions:
     retries: int = 3
     recentres: int = 4
     no_reversal: bool = False
+    rescue_no_reversal: bool = True
+    follows: int = 6
     passes: int = 1
     pass_gain: float = 5e-3
     pass_speed: float = 0.97
 
     def __post_init__(self) -> None:
+        if self.follows < 0:
+            raise ValueError(f"follows must be >= 0, got {self.follows}")
         if self.passes < 1:
             raise ValueError(f"passes must be >= 1, got {self.passes}")
         if not 0.0 <= self.pass_gain < 1.0:
@@ -1082,6 +1103,18 @@ def _solved(ws: WindowSolver, stats: dict[str, Any]) -> bool:
     return bool(stats.get("success"))
 
 
+@dataclass(frozen=True)
+class _Mark:
+    """The committed motion of a run before one commit (what :func:`_follow` goes back to)."""
+
+    n_run: int
+    state: np.ndarray
+    narx_state: list[np.ndarray]
+    prev: tuple[np.ndarray, float, np.ndarray] | None
+    lam: tuple[Any, Any] | None
+    n_windows: int
+
+
 @dataclass
 class _Run:
     """State of one planning run that the windows share.
@@ -1123,6 +1156,8 @@ class _Run:
     n_shifted: int = 0
     end_fallbacks: int = 0  # last windows solved as ordinary ones
     split: dict[str, float] = field(default_factory=dict)  # solver CPU time by part
+    marks: list[_Mark] = field(default_factory=list)  # before each of the last commits
+    followed: list[float] = field(default_factory=list)  # s0 of each failed window followed
 
     def fail(self, status: OcpStatus, message: str,
              last: dict[str, Any] | None = None) -> OcpResult:
@@ -1263,9 +1298,13 @@ def plan_ocp(
             return pl.fail(OcpStatus.TIME_LIMIT, "time limit")
         win = _open_window(pl)
         failed = _solve_window(pl, win)
-        if failed is not None:
+        if failed is None:
+            done = _commit(pl, win)
+            continue
+        follow = _follow(pl, win) if len(pl.followed) < opt.follows else None
+        if follow is None:
             return failed
-        done = _commit(pl, win)
+        done = follow
     L = pl.L
     # progress never runs backwards: the triple integrator between nodes can dip by
     # rounding (1e-9 mm) where the solver leaves s_dot at its bound 0
@@ -1273,11 +1312,15 @@ def plan_ocp(
     s_all[-1] = L
     profile = TimedProfile(T, np.r_[s_all, L])
     n_shifted = pl.n_shifted
+    notes = [f"{n_shifted} window(s) kept the previous window's plan"] if n_shifted else []
+    if pl.followed:
+        notes.append(f"{len(pl.followed)} failed window(s) followed the warm start (at s = "
+                     + ", ".join(f"{x:.3f}" for x in pl.followed) + " mm)")
     return OcpResult(OcpStatus.OK, profile, ws.key.solver, pl.iters,
                      time.process_time() - cpu0, build, tuple(pl.windows), pl.max_du,
-                     pl.max_pr, pl.converged,
-                     f"{n_shifted} window(s) kept the previous window's plan" if n_shifted
-                     else "", {"shifted_windows": n_shifted, "solver_cpu_s": pl.split})
+                     pl.max_pr, pl.converged and not pl.followed, "; ".join(notes),
+                     {"shifted_windows": n_shifted, "followed_windows": len(pl.followed),
+                      "solver_cpu_s": pl.split})
 
 
 def _open_window(pl: _Run) -> _Window:
@@ -1610,12 +1653,7 @@ def _check(pl: _Run, win: _Window) -> tuple[np.ndarray, np.ndarray, np.ndarray, 
         s_new[-1] = L
         s_look = s_new
     win.s_new = s_new
-    s_hist = np.r_[np.asarray(pl.s_run[-HISTORY:]), s_look]
-    r = _true_ratios(pl.curve, s_hist, T, pl.inv_lim)
-    worst = r.max(axis=0) if r.size else np.zeros(6)
-    u_dem = _demands(pl.curve, np.r_[pl.s_run[-1], s_look], T)
-    win.nxt_look, e = pl.narx.run(pl.narx_state, u_dem)
-    eps = np.abs(_contour(pl.curve, s_look, e))
+    worst, eps, r, s_hist, win.nxt_look = _assess(pl, s_look)
     return worst, eps, r, s_hist
 
 
@@ -1652,6 +1690,7 @@ def _commit(pl: _Run, win: _Window) -> bool:
     """
     st, s_new = win.st, win.s_new
     assert s_new is not None and win.state_new is not None and win.n_keep is not None
+    _mark(pl)
     pl.record(st)
     if win.recentres < 99:
         pl.shifted = 0
@@ -1673,6 +1712,174 @@ def _commit(pl: _Run, win: _Window) -> bool:
     assert win.w is not None
     pl.prev = (win.w, win.s_lo, win.zsc)
     return win.end_mode or win.whole
+
+
+def _mark(pl: _Run) -> None:
+    """Keep the run's committed motion before a commit (the last ``FOLLOW_BACK``)."""
+    pl.marks.append(_Mark(len(pl.s_run), pl.state.copy(), list(pl.narx_state), pl.prev,
+                          pl.lam, len(pl.windows)))
+    del pl.marks[:-FOLLOW_BACK]
+
+
+def _restore(pl: _Run, mark: _Mark, s_run: list[float], windows: list[WindowStats]) -> None:
+    """The run as it was at ``mark``, its samples and window records taken from those of a
+    later state (``s_run``, ``windows``): the commits after ``mark`` undone (their solves
+    still count in the run's figures)."""
+    pl.s_run = s_run[:mark.n_run]
+    pl.windows = windows[:mark.n_windows]
+    pl.state, pl.narx_state, pl.prev, pl.lam = (mark.state, list(mark.narx_state),
+                                                mark.prev, mark.lam)
+
+
+def _assess(pl: _Run, s_look: np.ndarray
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[np.ndarray]]:
+    """The check of the samples ``s_look`` (global s, mm) after the committed motion:
+    the largest ratio to each axis limit on the true curve, the NARX model's |contour
+    error| at each sample, the ratios per sample, the samples with ``HISTORY``
+    committed ones before them, and the NARX states after them."""
+    s_hist = np.r_[np.asarray(pl.s_run[-HISTORY:]), s_look]
+    r = _true_ratios(pl.curve, s_hist, pl.T, pl.inv_lim)
+    worst = r.max(axis=0) if r.size else np.zeros(6)
+    u_dem = _demands(pl.curve, np.r_[pl.s_run[-1], s_look], pl.T)
+    nxt, e = pl.narx.run(pl.narx_state, u_dem)
+    eps = np.abs(_contour(pl.curve, s_look, e))
+    return worst, eps, r, s_hist, nxt
+
+
+def _follow(pl: _Run, win: _Window) -> bool | None:
+    """After ``win``'s solve failed: commit the warm start's motion instead; True when
+    that motion stops at the end, None when no such motion passes the check.
+
+    First the motion of :func:`_follow_motion` (tracking the warm start in time; the
+    next window is solved from where it ends, with no previous plan), from the
+    committed state, else from the state before the last commit, then before the one
+    before (the commits in between undone), committed over ``C`` stages more for each
+    commit gone back over: the run moves at least ``C`` stages past the state it failed
+    from. Else, from the same states, the transition of :func:`_join_motion` onto the
+    warm start's own samples and those to its end (the run ends there). Each motion is
+    accepted as a window's solution is: the committed samples and one stage more within
+    every axis limit on the true curve and the NARX model's contour error within
+    ``target_mm``.
+    """
+    C, M = pl.opt.commit_stages, pl.ws.M
+    cpu = time.process_time()
+    marks = list(pl.marks)
+    here = _Mark(len(pl.s_run), pl.state.copy(), list(pl.narx_state), pl.prev, pl.lam,
+                 len(pl.windows))
+    s_run, windows = list(pl.s_run), list(pl.windows)
+    tries = [(kind, back, jerk, keep) for kind in ("follow", "join")
+             for back in range(len(marks) + 1) for jerk, keep in FOLLOW_JERKS]
+    for kind, back, jerk, keep in tries:
+        _restore(pl, marks[-back] if back else here, s_run, windows)
+        motion = (_follow_motion(pl, (back + 1) * C, jerk, keep) if kind == "follow"
+                  else _join_motion(pl, jerk, keep))
+        if motion is None:
+            logger.debug("%s from %.3f mm: no motion", kind, float(pl.state[0]))
+            continue
+        s_look, n_keep, zs, done = motion
+        worst, eps, r, _, nxt = _assess(pl, s_look)
+        if worst.max() > 1.0 + 1e-9 or (eps.size
+                                        and eps.max() > pl.target_mm * (1 + 1e-9)):
+            logger.debug("%s from %.3f mm (feed %.1f mm/s): limit ratio %.4f (column %d "
+                         "at sample %d of %d), contour %.4g mm", kind,
+                         float(pl.state[0]), float(pl.state[1]), float(worst.max()),
+                         int(np.argmax(worst)), int(np.argmax(r.max(axis=1))),
+                         r.shape[0], float(eps.max()) if eps.size else 0.0)
+            continue
+        pl.marks = marks[:len(marks) - back]
+        _mark(pl)
+        s_new = s_look if done else s_look[:n_keep * M]
+        pl.s_run.extend(s_new.tolist())
+        pl.narx_state = nxt if done else pl.narx.run(
+            pl.narx_state, _demands(pl.curve, np.r_[pl.s_run[-s_new.size - 1:]],
+                                    pl.T))[0]
+        pl.state = zs[min(n_keep, zs.shape[0] - 1)].copy()
+        pl.prev, pl.lam, pl.shifted = None, None, 0
+        pl.followed.append(win.s0)
+        pl.windows.append(WindowStats(float(zs[0, 0]), n_keep, 0,
+                                      time.process_time() - cpu,
+                                      f"{'followed' if kind == 'follow' else 'joined'} "
+                                      "the warm start", back))
+        logger.debug("window at %.3f mm failed: %s the warm start from %.3f mm", win.s0,
+                     kind, float(zs[0, 0]))
+        return done
+    return None
+
+
+def _join_motion(pl: _Run, jerk: float, keep: bool
+                 ) -> tuple[np.ndarray, int, np.ndarray, bool] | None:
+    """The transition from the committed state onto the warm start's samples, then those
+    to its end: the samples (global s, the last at ``L``), the transition's stages, its
+    node states and True (it ends at rest at ``L``); None when no transition of up to
+    ``N`` stages is found. ``jerk`` scales the reference path jerk of the transition;
+    with ``keep`` its first stage goes on with the committed jerk.
+
+    The transition of ``m`` stages (the least ``m >= 3`` whose motion keeps the path
+    limits, else the first feasible) is :func:`_guess_jerks`' motion pinned to three
+    warm-start samples ending at ``i_m``, so the backward differences across the join
+    are the warm start's own. ``i_m`` is first where the warm start has come as far as
+    the committed feed would carry it in ``m`` stages (the run keeps the time it gained),
+    then ``m`` stages after the warm start passes the committed state (time-aligned).
+    """
+    feed, h, M, L, state = pl.feed, pl.stage_t, pl.ws.M, pl.L, pl.state
+    s_w, v_w = feed.s_all, feed.v_all
+    x0 = np.asarray(state[:3], dtype=float)
+    i0 = max(int(np.searchsorted(s_w, x0[0], side="right")) - 1, 0)
+
+    def joined(js: np.ndarray, i_m: int) -> tuple[np.ndarray, int, np.ndarray, bool]:
+        zs = _rollout(state, js, h)
+        return np.r_[_stage_samples(zs, js, h, M), s_w[i_m + 1:]], js.size, zs, True
+
+    feasible: tuple[np.ndarray, int] | None = None
+    for m in range(3, pl.ws.N + 1):
+        ahead = int(np.searchsorted(s_w, x0[0] + x0[1] * m * h))
+        for i_m in dict.fromkeys((max(ahead, i0 + m * M), i0 + m * M)):
+            if i_m + 1 >= s_w.size:
+                continue
+            idx = i_m - m * M + np.arange(1, m + 1) * M
+            found = _guess_jerks(x0, s_w[idx], v_w[idx], h, M, pl.j_ref * jerk, pl.a_ref,
+                                 pl.sd_scale, m, L, pin=s_w[i_m - 2:i_m + 1],
+                                 first=float(state[3]) if keep else None)
+            if found is not None and found[1]:
+                return joined(found[0][:m], i_m)
+            if found is not None and feasible is None:
+                feasible = (found[0][:m], i_m)
+    return None if feasible is None else joined(*feasible)
+
+
+def _follow_motion(pl: _Run, n: int, jerk: float, keep: bool
+                   ) -> tuple[np.ndarray, int, np.ndarray, bool] | None:
+    """The warm start's motion from the committed state: the samples to check (``n``
+    stages and one more, or up to its stop at the end), the stages to commit, the node
+    states ``(s, sd, sdd, j_prev)`` and whether it stops at the end; None when no
+    motion keeps the progress non-decreasing within ``[s, L]``.
+
+    Where the warm start reaches the end within a horizon (or ``n + 1`` stages) the
+    motion is the stop of :func:`_stop` (tracking it in time, at rest at ``L``
+    exactly): a motion that ends near ``L`` may leave no stop to the next window. Else
+    the tracking programme of :func:`_guess_jerks` with no arrival. Both keep the path
+    jerk within ``jerk`` times the reference (0.9 of it, and the path acceleration
+    within 0.9 of the reference) and progress non-decreasing and at most ``L`` at every
+    sample; with ``keep`` the first stage goes on with the committed jerk.
+    """
+    h, M, L, state = pl.stage_t, pl.ws.M, pl.L, pl.state
+    j_max = pl.j_ref * jerk
+    first = float(state[3]) if keep else None
+    s_t, v_t, _, _ = _targets(float(state[0]), pl.feed, max(n + 1, pl.ws.N), h, L)
+    if s_t[-1] >= L - END_REACH_MM:
+        stop = _stop(state, s_t, v_t, h, M, j_max, pl.a_ref, pl.sd_scale, L, first)
+        if stop is not None:
+            zs, js, m = stop
+            s = _stage_samples(zs[:m + 1], js[:m], h, M)
+            s[-1] = L
+            return s, m, zs, True
+    s_t, v_t = s_t[:n + 1], v_t[:n + 1]
+    found = _guess_jerks(np.asarray(state[:3], dtype=float), s_t, v_t, h, M, j_max,
+                         pl.a_ref, pl.sd_scale, None, L, first=first)
+    if found is None:
+        return None
+    zs = _rollout(state, found[0], h)
+    return _stage_samples(zs, found[0], h, M), n, zs, False
 
 
 def _node_guess(ws: WindowSolver, prev: tuple[np.ndarray, float, np.ndarray] | None,
@@ -1703,13 +1910,20 @@ def _node_guess(ws: WindowSolver, prev: tuple[np.ndarray, float, np.ndarray] | N
 
 def _trust(c: np.ndarray, v: np.ndarray, s0: float, T: float, L: float, widen: int
            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Trust region ``[lo_k, hi_k]`` of every node and the backward reach of its stage."""
+    """Trust region ``[lo_k, hi_k]`` of every node and the backward reach of its stage
+    (a region that would be empty, a guess further behind the committed state or past
+    the end than its width, is centred on the guess taken within ``[s0, L]``)."""
     N = c.size - 1
     k = np.arange(N + 1)
     step = np.r_[np.diff(c), np.diff(c)[-1:]] if N else np.zeros(1)
-    delta = (0.1 + 0.5 * np.abs(step) + 0.1 * (c - s0)) * (2.0 ** widen) * (k > 0)
+    delta = np.abs(0.1 + 0.5 * np.abs(step) + 0.1 * (c - s0)) * (2.0 ** widen) * (k > 0)
     lo = np.maximum(c - delta, s0)
     hi = np.minimum(c + delta, L)
+    empty = lo > hi
+    if empty.any():
+        cc = np.clip(c, s0, L)
+        lo = np.where(empty, np.maximum(cc - delta, s0), lo)
+        hi = np.where(empty, np.minimum(cc + delta, L), hi)
     back = 3.0 * T * 1.5 * np.maximum(np.r_[v[0], hi[1:] - lo[:-1]] / (8 * T) + v, 10.0) + 0.01
     back[0] = 3.0 * T * v[0] * 1.2 + 1e-6
     return lo, hi, back
@@ -1871,7 +2085,8 @@ GUESS_LIMIT = 0.9
 
 def _guess_jerks(x0: np.ndarray, s_t: np.ndarray, v_t: np.ndarray, h: float, M: int,
                  j_max: float, a_max: float, v_sc: float, m: int | None, s_end: float,
-                 nodes: tuple[np.ndarray, np.ndarray] | None = None
+                 nodes: tuple[np.ndarray, np.ndarray] | None = None,
+                 pin: np.ndarray | None = None, first: float | None = None
                  ) -> tuple[np.ndarray, bool] | None:
     """Stage jerks (shape ``(n,)``) of the motion from ``x0 = (s, sd, sdd)`` that tracks the
     node targets ``s_t``, ``v_t`` (nodes ``1..n``), with ``m`` arriving at rest at ``s_end``
@@ -1889,7 +2104,11 @@ def _guess_jerks(x0: np.ndarray, s_t: np.ndarray, v_t: np.ndarray, h: float, M: 
     ``m`` only), ``s_{i-1}(u) <= s_i(u) <= s_end`` at every sample (progress never runs
     back and never passes the end), ``lo_k <= s_k(u) <= hi_k`` at the nodes ``1..q``
     (``nodes = (lo, hi)``, optional: the window's trust regions) and ``|u| <= u_max``,
-    ``|sdd_i(u)| <= a_lim``.
+    ``|sdd_i(u)| <= a_lim``. With ``pin`` (three values, and ``m``) the arrival is
+    instead ``s_i(u) = pin`` at the last three samples of stage ``m - 1``: the motion
+    then joins a sampled one whose samples ``pin`` are, with the same backward
+    differences across the join. With ``first`` the first stage's jerk is that value
+    (the motion goes on as it was going).
 
     First with the path limits ``u_max = GUESS_LIMIT``, ``a_lim = GUESS_LIMIT a_max`` (the
     reference axis limits: on a straight stretch they are the axes' own), else with
@@ -1925,10 +2144,14 @@ def _guess_jerks(x0: np.ndarray, s_t: np.ndarray, v_t: np.ndarray, h: float, M: 
     prev_free = np.r_[x0[0], s_free[:-1]]
     E = G[q] * j_max
     d = np.array([s_end, 0.0, 0.0]) - P[q] @ x0
+    if pin is not None:
+        E, d = S[q * M - 3:], np.asarray(pin, dtype=float) - s_free[q * M - 3:]
     n_eq = 0 if m is None else 3
     at_node = np.arange(q) * M + M - 1  # the last sample of a stage is the next node
     node_lo = np.full(q, -np.inf) if nodes is None else nodes[0][:q] - s_free[at_node]
     node_hi = np.full(q, np.inf) if nodes is None else nodes[1][:q] - s_free[at_node]
+    if np.any(node_lo > node_hi):
+        return None
     A = np.vstack([E[:n_eq], S, S - prev_S, D, S[at_node]])
     qp = ca.conic("stop", "daqp", {"h": ca.Sparsity.dense(q, q),
                                    "a": ca.Sparsity.dense(*A.shape)},
@@ -1941,8 +2164,11 @@ def _guess_jerks(x0: np.ndarray, s_t: np.ndarray, v_t: np.ndarray, h: float, M: 
                     node_lo]
         uba = np.r_[d[:n_eq], s_end - s_free, np.full(q * M, np.inf), a_lim - a_free,
                     node_hi]
+        lbx, ubx = np.full(q, -u_max), np.full(q, u_max)
+        if first is not None:
+            lbx[0] = ubx[0] = first / j_max
         sol = qp(h=2.0 * Hu.T @ Hu, g=-2.0 * Hu.T @ r, a=A, lba=lba, uba=uba,
-                 lbx=np.full(q, -u_max), ubx=np.full(q, u_max))
+                 lbx=lbx, ubx=ubx)
         if qp.stats().get("success", False):
             u = np.asarray(sol["x"]).ravel()
             if m is not None:
@@ -1991,12 +2217,7 @@ def _track(state: np.ndarray, feed: _Feed, n: int, stage_t: float, j_max: float,
     """
     h = stage_t
     x0 = np.asarray(state[:3], dtype=float)
-    t_star = float(np.interp(x0[0], feed.s, feed.t))
-    t_k = t_star + h * np.arange(1, n + 1)
-    s_t = np.interp(t_k, feed.t_all, feed.s_all, right=L)
-    v_t = np.interp(t_k, feed.t_all, feed.v_all, right=0.0)
-    v_sc = max(float(feed.v_all.max()), 1.0)
-    M = max(1, int(round(h / float(feed.t_all[1] - feed.t_all[0]))))
+    s_t, v_t, v_sc, M = _targets(x0[0], feed, n, h, L)
     js = np.clip(_jerk_lsq(x0, s_t, v_t, h, j_max, v_sc), -GUESS_LIMIT * j_max,
                  GUESS_LIMIT * j_max)
     zs = _rollout(state, js, h)
@@ -2012,18 +2233,38 @@ def _track(state: np.ndarray, feed: _Feed, n: int, stage_t: float, j_max: float,
     return zs, js
 
 
+def _targets(s0: float, feed: _Feed, n: int, h: float, L: float
+             ) -> tuple[np.ndarray, np.ndarray, float, int]:
+    """The warm start's progress and feed at the ``n`` node times after the time ``t*`` it
+    passes ``s0`` (stage duration ``h``; after its end at rest at ``L``), the feed scale
+    ``max(sd_w, 1)`` and its samples per stage."""
+    t_star = float(np.interp(s0, feed.s, feed.t))
+    t_k = t_star + h * np.arange(1, n + 1)
+    s_t = np.interp(t_k, feed.t_all, feed.s_all, right=L)
+    v_t = np.interp(t_k, feed.t_all, feed.v_all, right=0.0)
+    v_sc = max(float(feed.v_all.max()), 1.0)
+    M = max(1, int(round(h / float(feed.t_all[1] - feed.t_all[0]))))
+    return s_t, v_t, v_sc, M
+
+
+def _stage_samples(zs: np.ndarray, js: np.ndarray, h: float, M: int) -> np.ndarray:
+    """Progress at the ``M`` samples of each stage (duration ``h``) of the motion of nodes
+    ``zs`` and stage jerks ``js``: shape ``(len(js) * M,)``, a stage's last sample its
+    next node."""
+    tau = np.arange(1, M + 1) * (h / M)
+    return (zs[:-1, :1] + zs[:-1, 1:2] * tau + zs[:-1, 2:3] * tau**2 / 2
+            + js[:, None] * tau**3 / 6).ravel()
+
+
 def _progress_ok(zs: np.ndarray, js: np.ndarray, h: float, M: int, L: float) -> bool:
     """Whether the motion of nodes ``zs`` and stage jerks ``js`` is non-decreasing and at
     most ``L`` at every one of its ``M`` samples per stage (duration ``h``)."""
-    tau = np.arange(1, M + 1) * (h / M)
-    s = (zs[:-1, :1] + zs[:-1, 1:2] * tau + zs[:-1, 2:3] * tau**2 / 2
-         + js[:, None] * tau**3 / 6).ravel()
-    s = np.r_[zs[0, 0], s]
+    s = np.r_[zs[0, 0], _stage_samples(zs, js, h, M)]
     return bool(np.all(np.diff(s) >= 0.0) and s.max() <= L)
 
 
 def _stop(state: np.ndarray, s_t: np.ndarray, v_t: np.ndarray, stage_t: float, M: int,
-          j_max: float, a_max: float, v_sc: float, L: float
+          j_max: float, a_max: float, v_sc: float, L: float, first: float | None = None
           ) -> tuple[np.ndarray, np.ndarray, int] | None:
     """A motion from ``state`` that tracks the node targets ``s_t``, ``v_t`` (nodes ``1..n``)
     and stops at the path end: kinematic states ``(s, sd, sdd, j_prev)`` at ``n + 1`` nodes,
@@ -2041,7 +2282,8 @@ def _stop(state: np.ndarray, s_t: np.ndarray, v_t: np.ndarray, stage_t: float, M
     x0 = np.asarray(state[:3], dtype=float)
     best: tuple[np.ndarray, int] | None = None
     for m in range(m0, n + 1):
-        found = _guess_jerks(x0, s_t, v_t, stage_t, M, j_max, a_max, v_sc, m, L)
+        found = _guess_jerks(x0, s_t, v_t, stage_t, M, j_max, a_max, v_sc, m, L,
+                             first=first)
         if found is None:
             continue
         if best is None:

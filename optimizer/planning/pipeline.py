@@ -1124,15 +1124,27 @@ def _ocp_pass(curve: Path, bound: ContourBound, limits: MachineLimits, model: An
     outcome, and ``out`` with the checked samples counted."""
     from optimizer.planning.ocp import OcpStatus, plan_ocp
 
-    res = plan_ocp(curve, limits, model, bound.target_mm, warm,
-                   options=ocp_options, deadline=deadline)
+    try:
+        res = plan_ocp(curve, limits, model, bound.target_mm, warm,
+                       options=ocp_options, deadline=deadline)
+        if (res.status is OcpStatus.FAILED and ocp_options.rescue_no_reversal
+                and not ocp_options.no_reversal and not _past(deadline)):
+            res = _summed(res, plan_ocp(
+                curve, limits, model, bound.target_mm, warm, deadline=deadline,
+                options=dataclasses.replace(ocp_options, no_reversal=True)))
+    except RuntimeError as exc:  # CasADi refuses a problem (e.g. bounds it finds ill-posed)
+        logger.warning("the NLP raised: %s", exc)
+        first = str(exc).strip().splitlines()[-1] if str(exc).strip() else type(exc).__name__
+        return PlannerReport(PlannerCode.NLP_FAILED, f"the NLP raised: {first[:200]}",
+                             out.profile.duration_s, solver=solver), None, "failed", out
     ran = PlannerReport(PlannerCode.NLP, None, out.profile.duration_s, solver=res.solver,
                         iterations=res.iterations, converged=res.converged,
                         max_dual_infeasibility=res.max_dual_infeasibility,
                         max_constraint_violation=res.max_constraint_violation,
                         cpu_s=res.cpu_s, build_cpu_s=res.build_cpu_s,
                         windows=len(res.windows),
-                        solver_cpu_s=res.extra.get("solver_cpu_s"))
+                        solver_cpu_s=res.extra.get("solver_cpu_s"),
+                        windows_followed=res.extra.get("followed_windows"))
     if res.status is not OcpStatus.OK or res.profile is None:
         return dataclasses.replace(
             ran, code=PlannerCode.NLP_FAILED, reason=f"the NLP {res.status}: {res.message}"
@@ -1151,6 +1163,29 @@ def _ocp_pass(curve: Path, bound: ContourBound, limits: MachineLimits, model: An
             ran, code=PlannerCode.NOT_FASTER, reason="the NLP did not beat its warm start"
         ), res.profile, "not faster", out
     return ran, res.profile, "shorter", out
+
+
+def _summed(first: Any, again: Any) -> Any:
+    """The OCP's result planned again (``again``, with the no-reversal row) after ``first``
+    failed: ``again``'s status and profile, both runs' iterations, CPU times and solver
+    CPU by part summed, the largest infeasibilities, both messages."""
+    split = dict(first.extra.get("solver_cpu_s") or {})
+    for part, v in (again.extra.get("solver_cpu_s") or {}).items():
+        split[part] = split.get(part, 0.0) + v
+
+    def most(a: float | None, b: float | None) -> float | None:
+        return a if b is None else b if a is None else max(a, b)
+
+    return dataclasses.replace(
+        again, iterations=first.iterations + again.iterations,
+        cpu_s=first.cpu_s + again.cpu_s, build_cpu_s=first.build_cpu_s + again.build_cpu_s,
+        max_dual_infeasibility=most(first.max_dual_infeasibility,
+                                    again.max_dual_infeasibility),
+        max_constraint_violation=most(first.max_constraint_violation,
+                                      again.max_constraint_violation),
+        message=(f"{again.message}; " if again.message else "")
+        + f"planned again with the no-reversal row after: {first.message}",
+        extra={**again.extra, "solver_cpu_s": split})
 
 
 def _heuristic_span(

@@ -134,14 +134,16 @@ class PlannerReport:
     solves and of building the solver, windows solved, and the OCP profile's cycle
     time; ``heuristic_cycle_time_s`` is the warm start's; ``solver_cpu_s`` the solver's
     CPU time, s, ``total`` and by part (``nlp_hess_l``, ``nlp_jac_g``, ``nlp_g``, ...),
-    summed over the solves.
+    summed over the solves; ``windows_followed`` the windows whose solve failed and
+    whose stretch follows the warm start's motion instead
+    (:attr:`~optimizer.planning.ocp.OcpOptions.follows`; ``converged`` is then False).
 
     When the OCP ran more than once (``OcpOptions.passes``; each pass warm-started from
     the last pass that held and was shorter), ``passes`` lists every pass
     (:class:`PassReport`); ``iterations``, ``cpu_s``, ``build_cpu_s``, ``windows`` and
     ``solver_cpu_s`` are then summed over the passes, while ``converged``, the
-    infeasibility figures and ``nlp_cycle_time_s`` are those of the pass whose profile
-    is the answer (the first pass's when none is).
+    infeasibility figures, ``windows_followed`` and ``nlp_cycle_time_s`` are those of the
+    pass whose profile is the answer (the first pass's when none is).
     """
 
     code: PlannerCode
@@ -158,6 +160,7 @@ class PlannerReport:
     nlp_cycle_time_s: float | None = None
     solver_cpu_s: dict[str, float] | None = None
     passes: tuple[PassReport, ...] | None = None
+    windows_followed: int | None = None
 
     @property
     def planner(self) -> str:
@@ -172,6 +175,8 @@ class PlannerReport:
                        max_dual_infeasibility=self.max_dual_infeasibility,
                        max_constraint_violation=self.max_constraint_violation,
                        cpu_s=self.cpu_s, build_cpu_s=self.build_cpu_s, windows=self.windows)
+            if self.windows_followed is not None:
+                out["windows_followed"] = self.windows_followed
             if self.solver_cpu_s is not None:
                 out["solver_cpu_s"] = dict(self.solver_cpu_s)
         if self.nlp_cycle_time_s is not None:

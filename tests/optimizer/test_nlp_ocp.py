@@ -425,3 +425,52 @@ def test_every_guess_of_the_last_window_keeps_the_dynamics_and_arrives_at_rest(n
             z = x0[ws.z_slice(k)]
             assert abs(z[1]) <= ocp.PIN and abs(z[2]) <= ocp.PIN
     assert res.iterations > 0
+
+
+def test_a_failed_window_follows_the_warm_start_and_the_run_goes_on(narx):
+    """Windows stopped at 3 IPOPT iterations fail; with ``follows`` their stretches follow
+    the warm start and the run ends at rest at the end, within every limit and the contour
+    bound (checked here, independently); without, the first failure ends the run."""
+    from optimizer.planning.ocp import OcpOptions, OcpStatus, plan_ocp
+
+    curve = line_nurbs((100.0, 100.0), (121.0, 121.0))
+    heur = optimize_segment(curve, 0.05, LIMITS, narx, planner="heuristic")
+    target = 0.05 - heur.margin_mm
+    res = plan_ocp(curve, LIMITS, narx, target, heur.profile.timed,
+                   options=OcpOptions(max_iter=3))
+    assert res.status is OcpStatus.OK and res.extra["followed_windows"] >= 1
+    assert not res.converged and "followed the warm start" in res.message
+    assert any(w.return_status.endswith("the warm start") for w in res.windows)
+    prof = res.profile
+    assert prof.s_mm[0] == 0.0 and prof.s_mm[-1] == pytest.approx(curve.length, abs=1e-9)
+    assert np.all(np.diff(prof.s_mm) >= -1e-12)
+    check = check_profile(curve, prof, LIMITS, narx)
+    assert check.worst <= 1.0 + 1e-9
+    assert check.max_contour_error_mm <= target * (1 + 1e-9)
+    none = plan_ocp(curve, LIMITS, narx, target, heur.profile.timed,
+                    options=OcpOptions(max_iter=3, follows=0))
+    assert none.status is OcpStatus.FAILED and none.profile is None
+    with pytest.raises(ValueError, match="follows"):
+        OcpOptions(follows=-1)
+
+
+def test_a_failed_run_is_planned_again_with_the_no_reversal_row(narx):
+    """A piece whose OCP run fails (3 iterations per solve, no follows) is planned once more
+    with the no-reversal row; the report sums both runs and says so. Without the rescue,
+    one run."""
+    import dataclasses
+
+    from optimizer.planning.ocp import OcpOptions
+
+    curve = line_nurbs((100.0, 100.0), (121.0, 121.0))
+    opt = OcpOptions(max_iter=3, follows=0)
+    res = optimize_segment(curve, 0.05, LIMITS, narx, planner="nlp", ocp_options=opt)
+    rep = res.stages["planner"]
+    assert rep["planner"] == "heuristic" and rep["reason"].startswith("the NLP failed")
+    assert "planned again with the no-reversal row after: window at s = " in rep["reason"]
+    once = optimize_segment(curve, 0.05, LIMITS, narx, planner="nlp",
+                            ocp_options=dataclasses.replace(opt, rescue_no_reversal=False))
+    one = once.stages["planner"]
+    assert "no-reversal" not in one["reason"]
+    assert rep["iterations"] > one["iterations"] and rep["cpu_s"] > one["cpu_s"]
+    assert res.cycle_time_s == once.cycle_time_s  # the heuristic's profile stands
