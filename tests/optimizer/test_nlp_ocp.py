@@ -474,3 +474,22 @@ def test_a_failed_run_is_planned_again_with_the_no_reversal_row(narx):
     assert "no-reversal" not in one["reason"]
     assert rep["iterations"] > one["iterations"] and rep["cpu_s"] > one["cpu_s"]
     assert res.cycle_time_s == once.cycle_time_s  # the heuristic's profile stands
+
+
+def test_a_node_guess_behind_the_committed_state_gives_no_empty_trust_region():
+    """Node guesses further behind ``s0`` (or past ``L``) than their region is wide gave
+    ``lo > hi`` (IPOPT and DAQP then refuse the problem as ill-posed); regions that were
+    not empty stay as they were."""
+    from optimizer.planning.ocp import _trust
+
+    s0, L, T = 10.0, 12.0, 250e-6
+    c = np.array([10.0, 9.0, 9.5, 10.2, 11.0, 14.0])
+    v = np.full(c.size, 100.0)
+    lo, hi, _ = _trust(c, v, s0, T, L, 0)
+    assert np.all(lo <= hi) and np.all(lo >= s0) and np.all(hi <= L)
+    ok = np.array([10.0, 10.1, 10.3, 10.6, 11.0, 11.5])
+    lo2, hi2, _ = _trust(ok, v, s0, T, L, 0)
+    step = np.r_[np.diff(ok), np.diff(ok)[-1:]]
+    delta = (0.1 + 0.5 * np.abs(step) + 0.1 * (ok - s0)) * (np.arange(ok.size) > 0)
+    np.testing.assert_array_equal(lo2, np.maximum(ok - delta, s0))
+    np.testing.assert_array_equal(hi2, np.minimum(ok + delta, L))
