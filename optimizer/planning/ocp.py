@@ -1756,7 +1756,10 @@ def _follow(pl: _Run, win: _Window) -> bool | None:
     before (the commits in between undone), committed over ``C`` stages more for each
     commit gone back over: the run moves at least ``C`` stages past the state it failed
     from. Else, from the same states, the transition of :func:`_join_motion` onto the
-    warm start's own samples and those to its end (the run ends there). Each motion is
+    warm start's own samples and those to its end (the run ends there). Each is tried
+    with the path-jerk scales of ``FOLLOW_JERKS`` (the tracking programme bounds the path
+    jerk, not the axes': on a curve the axes' jerk has terms in the feed and acceleration
+    too), some with the first stage going on with the committed jerk. A motion is
     accepted as a window's solution is: the committed samples and one stage more within
     every axis limit on the true curve and the NARX model's contour error within
     ``target_mm``.
