@@ -1756,7 +1756,9 @@ def _follow(pl: _Run, win: _Window) -> bool | None:
     before (the commits in between undone), committed over ``C`` stages more for each
     commit gone back over: the run moves at least ``C`` stages past the state it failed
     from. Else, from the same states, the transition of :func:`_join_motion` onto the
-    warm start's own samples and those to its end (the run ends there). Each is tried
+    warm start's own samples and those over as many stages (to the path end where the
+    warm start ends within them; else the next window is solved from where they end).
+    Each is tried
     with the path-jerk scales of ``FOLLOW_JERKS`` (the tracking programme bounds the path
     jerk, not the axes': on a curve the axes' jerk has terms in the feed and acceleration
     too), some with the first stage going on with the committed jerk. A motion is
@@ -1775,7 +1777,7 @@ def _follow(pl: _Run, win: _Window) -> bool | None:
     for kind, back, jerk, keep in tries:
         _restore(pl, marks[-back] if back else here, s_run, windows)
         motion = (_follow_motion(pl, (back + 1) * C, jerk, keep) if kind == "follow"
-                  else _join_motion(pl, jerk, keep))
+                  else _join_motion(pl, jerk, keep, (back + 1) * C))
         if motion is None:
             logger.debug("%s from %.3f mm: no motion", kind, float(pl.state[0]))
             continue
@@ -1809,13 +1811,13 @@ def _follow(pl: _Run, win: _Window) -> bool | None:
     return None
 
 
-def _join_motion(pl: _Run, jerk: float, keep: bool
+def _join_motion(pl: _Run, jerk: float, keep: bool, n: int
                  ) -> tuple[np.ndarray, int, np.ndarray, bool] | None:
-    """The transition from the committed state onto the warm start's samples, then those
-    to its end: the samples (global s, the last at ``L``), the transition's stages, its
-    node states and True (it ends at rest at ``L``); None when no transition of up to
-    ``N`` stages is found. ``jerk`` scales the reference path jerk of the transition;
-    with ``keep`` its first stage goes on with the committed jerk.
+    """The transition from the committed state onto the warm start's samples, then those:
+    the samples to check, the stages to commit (``max(n, m)``), the node states (the start
+    and the committed end) and whether they run to the end at rest; None when no
+    transition of up to ``N`` stages is found. ``jerk`` scales the reference path jerk
+    of the transition; with ``keep`` its first stage goes on with the committed jerk.
 
     The transition of ``m`` stages (the least ``m >= 3`` whose motion keeps the path
     limits, else the first feasible) is :func:`_guess_jerks`' motion pinned to three
@@ -1823,6 +1825,10 @@ def _join_motion(pl: _Run, jerk: float, keep: bool
     are the warm start's own. ``i_m`` is first where the warm start has come as far as
     the committed feed would carry it in ``m`` stages (the run keeps the time it gained),
     then ``m`` stages after the warm start passes the committed state (time-aligned).
+    The warm start's samples follow up to the end of the committed stages (and one stage
+    more, checked), or to the path end where it ends within those; the state after them
+    is the cubic through the last four committed samples, so the next window's backward
+    differences into them (the stage function's history) are the samples' own.
     """
     feed, h, M, L, state = pl.feed, pl.stage_t, pl.ws.M, pl.L, pl.state
     s_w, v_w = feed.s_all, feed.v_all
@@ -1830,8 +1836,16 @@ def _join_motion(pl: _Run, jerk: float, keep: bool
     i0 = max(int(np.searchsorted(s_w, x0[0], side="right")) - 1, 0)
 
     def joined(js: np.ndarray, i_m: int) -> tuple[np.ndarray, int, np.ndarray, bool]:
+        m = js.size
         zs = _rollout(state, js, h)
-        return np.r_[_stage_samples(zs, js, h, M), s_w[i_m + 1:]], js.size, zs, True
+        trans = _stage_samples(zs, js, h, M)
+        n_keep = max(n, m)
+        i_e = i_m + (n_keep - m) * M
+        if i_e + M + 1 >= s_w.size:
+            return np.r_[trans, s_w[i_m + 1:]], m, zs, True
+        s_look = np.r_[trans, s_w[i_m + 1:i_e + M + 1]]
+        kept = np.r_[np.asarray(pl.s_run[-HISTORY:]), s_look[:n_keep * M]]
+        return s_look, n_keep, np.vstack([state, _cubic_state(kept[-4:], pl.T)]), False
 
     feasible: tuple[np.ndarray, int] | None = None
     for m in range(3, pl.ws.N + 1):
@@ -1848,6 +1862,14 @@ def _join_motion(pl: _Run, jerk: float, keep: bool
             if found is not None and feasible is None:
                 feasible = (found[0][:m], i_m)
     return None if feasible is None else joined(*feasible)
+
+
+def _cubic_state(s4: np.ndarray, T: float) -> np.ndarray:
+    """``(s, sd, sdd, j)`` at the last of four samples ``s4`` (period ``T``) of the cubic
+    through them."""
+    t = np.arange(-3, 1) * T
+    return np.linalg.solve(np.column_stack([np.ones(4), t, t**2 / 2, t**3 / 6]),
+                           np.asarray(s4, dtype=float))
 
 
 def _follow_motion(pl: _Run, n: int, jerk: float, keep: bool
