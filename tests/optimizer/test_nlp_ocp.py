@@ -493,3 +493,21 @@ def test_a_node_guess_behind_the_committed_state_gives_no_empty_trust_region():
     delta = (0.1 + 0.5 * np.abs(step) + 0.1 * (ok - s0)) * (np.arange(ok.size) > 0)
     np.testing.assert_array_equal(lo2, np.maximum(ok - delta, s0))
     np.testing.assert_array_equal(hi2, np.minimum(ok + delta, L))
+
+
+def test_the_state_after_joined_samples_extends_back_onto_them():
+    """The next window after a join starts from the cubic through the last four samples:
+    the stage function's history (``s0 - v t + a t^2/2 - j t^3/6`` at 1..3 samples back)
+    is then those samples, and on a cubic the state is its own."""
+    from optimizer.planning.ocp import HISTORY, _cubic_state
+
+    T = 250e-6
+    t = np.arange(-3, 1) * T
+    s0, v, a, j = 12.5, 310.0, -4200.0, 3.1e5
+    s = s0 + v * t + a * t**2 / 2 + j * t**3 / 6
+    np.testing.assert_allclose(_cubic_state(s, T), [s0, v, a, j], rtol=1e-6)
+    rough = s + np.array([2e-7, -1e-7, 3e-7, 0.0])  # samples of no single cubic
+    z = _cubic_state(rough, T)
+    back = np.arange(HISTORY, 0, -1) * T
+    hist = z[0] - z[1] * back + z[2] * back**2 / 2 - z[3] * back**3 / 6
+    np.testing.assert_allclose(np.r_[hist, z[0]], rough, rtol=0, atol=1e-12)
