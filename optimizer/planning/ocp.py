@@ -229,11 +229,11 @@ class OcpOptions:
     follows : int
         Windows per run that may follow the warm start when their solve fails
         (:func:`_follow`): the motion from the committed state that tracks the warm
-        start in time (stopping at the end where the warm start does) is committed
-        over the failed window's stages when it passes the check on the true curve,
-        else from the state before the last one or two commits (over as many more
-        stages); the next window is solved from where it ends. 0: a failed window
-        ends the run without a profile.
+        start in time (stopping at the end where the warm start does), else a transition
+        onto the warm start's own samples, is committed over the failed window's stages
+        when it passes the check on the true curve, else from the state before the last
+        one or two commits (over as many more stages); the next window is solved from
+        where it ends. 0: a failed window ends the run without a profile.
     passes : int
         Runs of the whole receding-horizon plan over a piece (the pipeline's
         :func:`~optimizer.planning.pipeline.optimize_segment`, not :func:`plan_ocp`
@@ -1714,10 +1714,15 @@ def _commit(pl: _Run, win: _Window) -> bool:
     return win.end_mode or win.whole
 
 
+def _snapshot(pl: _Run) -> _Mark:
+    """The run's committed motion as it is now."""
+    return _Mark(len(pl.s_run), pl.state.copy(), list(pl.narx_state), pl.prev, pl.lam,
+                 len(pl.windows))
+
+
 def _mark(pl: _Run) -> None:
     """Keep the run's committed motion before a commit (the last ``FOLLOW_BACK``)."""
-    pl.marks.append(_Mark(len(pl.s_run), pl.state.copy(), list(pl.narx_state), pl.prev,
-                          pl.lam, len(pl.windows)))
+    pl.marks.append(_snapshot(pl))
     del pl.marks[:-FOLLOW_BACK]
 
 
@@ -1758,10 +1763,10 @@ def _follow(pl: _Run, win: _Window) -> bool | None:
     from. Else, from the same states, the transition of :func:`_join_motion` onto the
     warm start's own samples and those over as many stages (to the path end where the
     warm start ends within them; else the next window is solved from where they end).
-    Each is tried
-    with the path-jerk scales of ``FOLLOW_JERKS`` (the tracking programme bounds the path
-    jerk, not the axes': on a curve the axes' jerk has terms in the feed and acceleration
-    too), some with the first stage going on with the committed jerk. A motion is
+    Each is tried with the path-jerk scales of ``FOLLOW_JERKS`` (the tracking programme
+    bounds the path jerk, not the axes': on a curve the axes' jerk has terms in the feed
+    and acceleration too), some with the first stage going on with the committed jerk.
+    A motion is
     accepted as a window's solution is: the committed samples and one stage more within
     every axis limit on the true curve and the NARX model's contour error within
     ``target_mm``.
@@ -1769,8 +1774,7 @@ def _follow(pl: _Run, win: _Window) -> bool | None:
     C, M = pl.opt.commit_stages, pl.ws.M
     cpu = time.process_time()
     marks = list(pl.marks)
-    here = _Mark(len(pl.s_run), pl.state.copy(), list(pl.narx_state), pl.prev, pl.lam,
-                 len(pl.windows))
+    here = _snapshot(pl)
     s_run, windows = list(pl.s_run), list(pl.windows)
     tries = [(kind, back, jerk, keep) for kind in ("follow", "join")
              for back in range(len(marks) + 1) for jerk, keep in FOLLOW_JERKS]
