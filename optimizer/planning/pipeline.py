@@ -1085,10 +1085,7 @@ def _ocp_span(curve: Path, bound: ContourBound, limits: MachineLimits, model: An
     base = runs[0] if kept is None else kept[0]
     report = base
     if len(runs) > 1:
-        split: dict[str, float] = {}
-        for r in runs:
-            for part, v in (r.solver_cpu_s or {}).items():
-                split[part] = split.get(part, 0.0) + v
+        split = _sum_parts(r.solver_cpu_s for r in runs)
         report = dataclasses.replace(
             base, iterations=sum(r.iterations or 0 for r in runs),
             cpu_s=sum(r.cpu_s or 0.0 for r in runs),
@@ -1165,13 +1162,20 @@ def _ocp_pass(curve: Path, bound: ContourBound, limits: MachineLimits, model: An
     return ran, res.profile, "shorter", out
 
 
+def _sum_parts(splits: Any) -> dict[str, float]:
+    """CPU times by part (dicts, or None) summed part by part."""
+    total: dict[str, float] = {}
+    for split in splits:
+        for part, v in (split or {}).items():
+            total[part] = total.get(part, 0.0) + v
+    return total
+
+
 def _summed(first: Any, again: Any) -> Any:
     """The OCP's result planned again (``again``, with the no-reversal row) after ``first``
     failed: ``again``'s status and profile, both runs' iterations, CPU times and solver
     CPU by part summed, the largest infeasibilities, both messages."""
-    split = dict(first.extra.get("solver_cpu_s") or {})
-    for part, v in (again.extra.get("solver_cpu_s") or {}).items():
-        split[part] = split.get(part, 0.0) + v
+    split = _sum_parts(r.extra.get("solver_cpu_s") for r in (first, again))
 
     def most(a: float | None, b: float | None) -> float | None:
         return a if b is None else b if a is None else max(a, b)
