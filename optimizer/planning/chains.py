@@ -718,7 +718,8 @@ MINIMAX_WIDER = 1.25
 
 def plan_joined(joined: JoinedProgram, index: int, tolerance_mm: float,
                 plan: Callable[..., SegmentResult], *, chosen: bool = False,
-                time_limit_s: float | None = None) -> SegmentResult:
+                time_limit_s: float | None = None,
+                final: Callable[..., SegmentResult] | None = None) -> SegmentResult:
     """Plan run ``index`` of ``joined`` within ``tolerance_mm`` minus its path deviation.
 
     ``plan(curve, tolerance, time_limit_s)`` is the planner of one segment
@@ -736,6 +737,13 @@ def plan_joined(joined: JoinedProgram, index: int, tolerance_mm: float,
     it, and another fit is tried only while what is left is at least what the first
     fit and plan took (an alternative is about as costly); one that is not is recorded
     in ``stages`` as skipped. A first plan stopped by the limit is not planned again.
+
+    ``final(curve, tolerance, time_limit_s, compared)``, when given, plans the chosen
+    fit once more: the fits are compared by ``plan`` (the heuristic, seconds each) and
+    only the one kept is planned by ``final`` (the NLP, minutes), whose result is the
+    run's (``compared``: ``plan``'s result on that fit, what ``final`` answers with when
+    no time is left); with a single fit (``chosen``, or a run of one block) ``final``
+    plans it directly (``compared`` None).
     """
     t0 = time.perf_counter()
     deadline = None if time_limit_s is None else t0 + max(0.0, float(time_limit_s))
@@ -745,10 +753,14 @@ def plan_joined(joined: JoinedProgram, index: int, tolerance_mm: float,
 
     fit = joined.fits[index]
     curve = joined.program.segments[index].curve
-    best = plan(curve, tolerance_mm - fit.deviation_mm, left())
+    single = chosen or fit.exact
+    if single and final is not None:
+        best = final(curve, tolerance_mm - fit.deviation_mm, left(), None)
+    else:
+        best = plan(curve, tolerance_mm - fit.deviation_mm, left())
     best = dataclasses.replace(best, tolerance_mm=float(tolerance_mm),
                                path=planned_path(curve, fit))
-    if chosen or fit.exact:
+    if single:
         return dataclasses.replace(best, solve_time_s=fit.fit_time_s + time.perf_counter() - t0)
     first_cost = fit.fit_time_s + time.perf_counter() - t0
     run = list(joined.source.segments[fit.first_segment:fit.stop_segment])
@@ -766,6 +778,7 @@ def plan_joined(joined: JoinedProgram, index: int, tolerance_mm: float,
     tried: list[dict[str, object]] = [
         {"path_tolerance_mm": fit.delta_mm, "minimax": fit.minimax,
          "cycle_time_s": best.cycle_time_s, "status": best.status.value}]
+    best_curve, best_dev = curve, fit.deviation_mm
     for delta, minimax in others:
         remaining = left()
         if best.status is ResultStatus.TIME_LIMIT or (remaining is not None
@@ -787,6 +800,10 @@ def plan_joined(joined: JoinedProgram, index: int, tolerance_mm: float,
                                        n_control_points=curve2.n_control_points)
             best = dataclasses.replace(other, tolerance_mm=float(tolerance_mm),
                                        path=planned_path(curve2, fit2))
+            best_curve, best_dev = curve2, dev2
+    if final is not None:
+        best = dataclasses.replace(final(best_curve, tolerance_mm - best_dev, left(), best),
+                                   tolerance_mm=float(tolerance_mm), path=best.path)
     stages = dataclasses.replace(best.stages, paths_tried=tuple(
         PathTried(**t) for t in tried))  # type: ignore[arg-type]
     # the run's whole work: its fits and every plan tried

@@ -77,6 +77,7 @@ IROS 2023.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import enum
 import hashlib
 import logging
@@ -135,6 +136,9 @@ FOLLOW_BACK = 2
 #: Path-jerk scales (of the reference axis jerk) :func:`_follow` tries, in order, and
 #: whether the first stage goes on with the committed jerk.
 FOLLOW_JERKS = ((1.0, False), (0.5, False), (0.5, True), (0.25, False), (0.25, True))
+#: Scaled violation of the no-reversal row at a window's end above which the window is
+#: solved again with the row (``OcpOptions.guard_reversal``).
+REVERSAL_TOL = 1e-3
 #: Width of the (scaled) bounds that hold the last window's arrival node at rest.
 PIN = 1e-9
 #: Status of a stop of the last window that no motion within the jerk bound makes (the
@@ -222,6 +226,14 @@ class OcpOptions:
         feed can stop within the jerk limit. Off by default: it lets windows near the path
         end keep a stop but changes the path through the windows elsewhere (measured in
         docs/BENCHMARKS.md).
+    guard_reversal : bool
+        An accepted ordinary window that ends near the path end (where the warm start
+        has ``END_FRACTION`` of a horizon left) in a state that breaks the no-reversal
+        row (it must run back whatever follows, e.g. 1.7 mm before the end at 126 mm/s
+        braking at 23 m/s^2: no stop at the end follows) is solved once more with the row
+        (the no-reversal solver, built once), from its own solution; that solution
+        replaces it when it passes the same check, else the first one stands. Every
+        other window is solved as before.
     rescue_no_reversal : bool
         Where a run without the no-reversal row fails, the pipeline
         (:func:`~optimizer.planning.pipeline.optimize_segment`) plans the piece once more
@@ -271,6 +283,7 @@ class OcpOptions:
     retries: int = 3
     recentres: int = 4
     no_reversal: bool = False
+    guard_reversal: bool = True
     rescue_no_reversal: bool = True
     follows: int = 6
     passes: int = 1
@@ -1128,6 +1141,7 @@ class _Run:
     curve: Any
     opt: OcpOptions
     ws: WindowSolver
+    model: Any
     build: float
     cpu0: float
     target_mm: float
@@ -1158,6 +1172,7 @@ class _Run:
     split: dict[str, float] = field(default_factory=dict)  # solver CPU time by part
     marks: list[_Mark] = field(default_factory=list)  # before each of the last commits
     followed: list[float] = field(default_factory=list)  # s0 of each failed window followed
+    guards: list[tuple[float, bool]] = field(default_factory=list)  # (s0, kept) per guard
 
     def fail(self, status: OcpStatus, message: str,
              last: dict[str, Any] | None = None) -> OcpResult:
@@ -1285,7 +1300,7 @@ def plan_ocp(
     lims = np.array([limits.x.v_max_mm_s, limits.y.v_max_mm_s, limits.x.a_max_mm_s2,
                      limits.y.a_max_mm_s2, limits.x.jerk_max_mm_s3, limits.y.jerk_max_mm_s3,
                      limits.feed_max_mm_s or math.inf])
-    pl = _Run(curve=curve, opt=opt, ws=ws, build=build, cpu0=cpu0, target_mm=target_mm,
+    pl = _Run(curve=curve, opt=opt, ws=ws, model=model, build=build, cpu0=cpu0, target_mm=target_mm,
               T=T, L=float(curve.length), feed=feed, narx=_Narx(model),
               knots=knot_arc_lengths(curve), lims=lims, inv_lim=1.0 / lims,
               a_ref=float(max(lims[2:4])), j_ref=float(max(lims[4:6])), stage_t=ws.M * T,
@@ -1316,10 +1331,15 @@ def plan_ocp(
     if pl.followed:
         notes.append(f"{len(pl.followed)} failed window(s) followed the warm start (at s = "
                      + ", ".join(f"{x:.3f}" for x in pl.followed) + " mm)")
+    kept = [s0 for s0, ok in pl.guards if ok]
+    if kept:
+        notes.append(f"{len(kept)} window(s) solved again with the no-reversal row (at s = "
+                     + ", ".join(f"{x:.3f}" for x in kept) + " mm)")
     return OcpResult(OcpStatus.OK, profile, ws.key.solver, pl.iters,
-                     time.process_time() - cpu0, build, tuple(pl.windows), pl.max_du,
+                     time.process_time() - cpu0, pl.build, tuple(pl.windows), pl.max_du,
                      pl.max_pr, pl.converged and not pl.followed, "; ".join(notes),
                      {"shifted_windows": n_shifted, "followed_windows": len(pl.followed),
+                      "reversal_guards": len(pl.guards), "reversal_guards_kept": len(kept),
                       "solver_cpu_s": pl.split})
 
 
@@ -1380,6 +1400,85 @@ def _open_window(pl: _Run) -> _Window:
 
 
 def _solve_window(pl: _Run, win: _Window) -> OcpResult | None:
+    """Solve one window (:func:`_solve_checked`); an accepted ordinary window that ends
+    where the last window starts (the warm start has ``END_FRACTION`` of a horizon left)
+    in a state that must run back is solved again with the no-reversal row
+    (:func:`_guard`): the stop at the end cannot be planned from there. Elsewhere such
+    an end is left to the next window (at a slow point of the warm start the terminal
+    set itself asks for it, and the next window's set lies beyond). Returns the run's
+    failure, or None once ``win`` holds the motion to commit."""
+    failed = _solve_checked(pl, win)
+    if (failed is None and pl.opt.guard_reversal and not pl.ws.key.no_reversal
+            and not win.end_mode and win.recentres < 99 and win.s_nodes is not None
+            and pl.feed.time_left(float(win.s_nodes[-1])) <= END_FRACTION * pl.ws.N
+            * pl.stage_t and _reverses(pl.ws, win)):
+        _guard(pl, win)
+    return failed
+
+
+def _reverses(ws: WindowSolver, win: _Window) -> bool:
+    """Whether the solution's end state breaks the no-reversal row
+    ``sd_N >= min(sdd_N, 0)^2 / (2 J)`` by more than ``REVERSAL_TOL`` (scaled)."""
+    assert win.w is not None
+    z = win.w[ws.z_slice(ws.N)]
+    sd, sdd = z[1] * win.scale[1], z[2] * win.scale[2]
+    return (sd - min(sdd, 0.0) ** 2 / (2.0 * win.scale[3])) / win.scale[1] < -REVERSAL_TOL
+
+
+def _lam_for(ws: WindowSolver, lam: tuple[Any, Any] | None) -> tuple[Any, Any] | None:
+    """Multipliers of the other solver's window NLP in ``ws``'s row layout (the two
+    differ by the no-reversal row, third from the end: dropped, or inserted at 0)."""
+    if lam is None:
+        return None
+    lam_g = np.asarray(lam[1], dtype=float).ravel()
+    n = ws.lbg.size
+    if lam_g.size == n + 1:
+        lam_g = np.delete(lam_g, lam_g.size - 3)
+    elif lam_g.size == n - 1:
+        lam_g = np.insert(lam_g, lam_g.size - 2, 0.0)
+    return lam[0], lam_g
+
+
+def _guard(pl: _Run, win: _Window) -> None:
+    """Solve the accepted ``win`` again with the no-reversal row, from its solution.
+
+    The re-solve runs the same chain (trust regions, recentres, check) on the
+    no-reversal solver, without the cold restart and the previous plan's commit; its
+    solution replaces ``win``'s when it passes, else ``win`` and the run stay as they
+    were. The run goes on with its own solver either way.
+    """
+    main = pl.ws
+    saved = (pl.lam, pl.shifted, pl.n_shifted, pl.end_fallbacks, pl.max_du, pl.max_pr)
+    guard_ws, build = window_solver(pl.model, dataclasses.replace(pl.opt, no_reversal=True))
+    pl.build += build
+    assert win.w is not None and win.s_nodes is not None
+    v = np.array([win.w[main.z_slice(k).start + 1] for k in range(main.N + 1)]) * win.scale[1]
+    trial = dataclasses.replace(
+        win, w0=win.w, c=win.s_nodes, v=v, tries=0, recentres=0, narrow=False, fixed=None,
+        last_good=None, cold=True, promoted=None, n_reach=None, sol=None, st={}, ok=False,
+        tighten=win.tighten.copy())
+    pl.ws, pl.lam = guard_ws, _lam_for(guard_ws, pl.lam)
+    try:
+        failed = _solve_checked(pl, trial)
+    finally:
+        pl.ws = main
+    kept = failed is None and trial.recentres < 99
+    if logger.isEnabledFor(logging.DEBUG):
+        z = win.w[main.z_slice(main.N)][:4] * win.zsc[:4]
+        logger.debug("window at %.3f mm: ends at s %.3f of %.3f mm, feed %.1f mm/s, "
+                     "acceleration %.0f mm/s^2, running back; solved again with the "
+                     "no-reversal row: %s", win.s0, z[0] + win.s_lo, pl.L, z[1], z[2],
+                     "kept" if kept else "first solution stands")
+    if kept:
+        pl.lam = _lam_for(main, pl.lam)
+        for f in dataclasses.fields(_Window):
+            setattr(win, f.name, getattr(trial, f.name))
+    else:
+        pl.lam, pl.shifted, pl.n_shifted, pl.end_fallbacks, pl.max_du, pl.max_pr = saved
+    pl.guards.append((win.s0, kept))
+
+
+def _solve_checked(pl: _Run, win: _Window) -> OcpResult | None:
     """Solve one window until its solution passes the check on the true curve.
 
     One pass: solve in the trust regions (:func:`_solve_once`); on failure the recovery

@@ -1019,6 +1019,26 @@ def _optimize_span(
                      ocp_options)
 
 
+def _with_planner_reason(result: SegmentResult, code: PlannerCode, reason: str
+                         ) -> SegmentResult:
+    """``result`` (the heuristic's) with every piece's planner report saying ``code`` and
+    ``reason`` instead (and the segment's aggregate of them)."""
+    st = result.stages
+
+    def piece(p: PieceReport | None) -> PieceReport | None:
+        if p is None:
+            return None
+        heur = None if p.planner is None else p.planner.heuristic_cycle_time_s
+        return dataclasses.replace(p, planner=PlannerReport(code, reason, heur))
+
+    pieces = None if st.pieces is None else tuple(piece(p) for p in st.pieces)
+    st = dataclasses.replace(st, piece=piece(st.piece), pieces=pieces)  # type: ignore[arg-type]
+    if pieces is not None:
+        st = dataclasses.replace(st, planner=JoinedPlannerReport.of(
+            [None if p is None else p.planner for p in pieces]))
+    return dataclasses.replace(result, stages=st)
+
+
 def _with_planner(out: _SpanOutcome, report: PlannerReport, **changes: Any) -> _SpanOutcome:
     """``out`` with ``report`` as its piece's planner report (and ``changes``)."""
     return dataclasses.replace(out, report=dataclasses.replace(out.report, planner=report),
@@ -1710,7 +1730,8 @@ def optimize_program(
 
         def plan(curve: Path, tol: float, budget: float | None = budget,
                  seg_limits: MachineLimits = seg_limits, i: int = i,
-                 line: int | None = seg.source_line) -> SegmentResult:
+                 line: int | None = seg.source_line, planner: str = planner
+                 ) -> SegmentResult:
             return optimize_segment(curve, tol, seg_limits, model, margin_mm=margin_mm,
                                     time_limit_s=budget, index=i, source_line=line,
                                     planner=planner, solver=solver, settings=settings,
@@ -1721,8 +1742,24 @@ def optimize_program(
         else:
             from optimizer.planning.chains import plan_joined
 
-            result = plan_joined(joined, i, tolerance_mm, plan,
-                                 chosen=path_tolerance_mm is not None, time_limit_s=budget)
+            def compare(curve: Path, tol: float, budget: float | None,
+                        plan: Callable[..., SegmentResult] = plan) -> SegmentResult:
+                return plan(curve, tol, budget, planner="heuristic")
+
+            def final(curve: Path, tol: float, budget: float | None,
+                      compared: SegmentResult | None,
+                      plan: Callable[..., SegmentResult] = plan) -> SegmentResult:
+                if compared is not None and budget is not None and budget <= 0.0:
+                    return _with_planner_reason(
+                        compared, PlannerCode.NLP_FAILED,
+                        "the NLP time_limit: the run's time went to comparing its fits")
+                return plan(curve, tol, budget)
+
+            # the fits of a run are compared by the heuristic; the NLP plans the one kept
+            nlp = planner == "nlp"
+            result = plan_joined(joined, i, tolerance_mm, compare if nlp else plan,
+                                 chosen=path_tolerance_mm is not None, time_limit_s=budget,
+                                 final=final if nlp else None)
         results.append(result)
         if progress is not None:
             progress(1.0 - length_left / max(float(lengths.sum()), 1e-12))

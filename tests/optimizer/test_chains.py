@@ -278,3 +278,58 @@ def test_the_fits_and_the_alternative_plans_count_against_the_time_limit():
     tried = limited.segments[0].stages.get("paths_tried", [])
     assert any(t["status"] == "skipped: time limit" for t in tried) or limited.status.value \
         == "time_limit", tried
+
+
+def test_with_the_nlp_the_fits_are_compared_by_the_heuristic_and_one_is_planned(monkeypatch):
+    """A 3 mm line and a tangent quarter arc of radius 2 mm at 0.05 mm, joined, planner
+    "nlp": every fit is planned by the heuristic, the OCP runs for the fit whose heuristic
+    plan is shortest only (one run, or two with the no-reversal rescue), and the answer is
+    no longer than that plan."""
+    from optimizer.planning import ocp
+    from optimizer.planning.pipeline import load_default_model, optimize_program
+
+    runs: list[float] = []
+    real = ocp.plan_ocp
+
+    def counted(curve, *args, **kwargs):
+        runs.append(float(curve.length))
+        return real(curve, *args, **kwargs)
+
+    monkeypatch.setattr(ocp, "plan_ocp", counted)
+    program = read_gcode("G21 G90 G17\nG0 X0 Y0\nG1 Z-1 F300\nF3000\nG1 X3 Y0\n"
+                         "G3 X5 Y2 I0 J2\nM2\n", "line_arc.ngc")
+    res = optimize_program(program, 0.05, model=load_default_model(), join=True,
+                           planner="nlp").segments[0]
+    tried = res.stages["paths_tried"]
+    ok = [t for t in tried if t["status"] == "ok"]
+    assert len(tried) >= 2 and ok
+    kept = min(ok, key=lambda t: t["cycle_time_s"])
+    assert res.path is not None and res.path.path_tolerance_mm == kept["path_tolerance_mm"]
+    assert 1 <= len(runs) <= 2 and len(set(runs)) == 1
+    assert runs[0] == pytest.approx(res.path.curve.length, rel=1e-12)
+    assert res.status.value == "ok" and res.cycle_time_s <= kept["cycle_time_s"] + 1e-12
+    assert res.stages["planner"]["planner"] in ("nlp", "heuristic")
+
+
+def test_a_result_keeps_its_profile_and_says_why_the_nlp_did_not_plan_it():
+    """What a run answers when its time went to comparing its fits: the heuristic's plan,
+    every piece's planner report (and their aggregate) saying why."""
+    from optimizer.planning.pipeline import _with_planner_reason, load_default_model
+    from optimizer.planning.reports import PlannerCode
+
+    program = read_gcode("G21 G90 G17\nG0 X0 Y0\nG1 Z-1 F300\nG1 X10 Y0 F3000\n"
+                         "G1 X10 Y10\nM2\n", "corner.ngc")
+    from optimizer.planning.pipeline import optimize_program
+
+    res = optimize_program(program, 0.05, model=load_default_model(), join=True,
+                           planner="heuristic").segments[0]
+    why = "the NLP time_limit: the run's time went to comparing its fits"
+    out = _with_planner_reason(res, PlannerCode.NLP_FAILED, why)
+    assert out.profile is res.profile and out.cycle_time_s == res.cycle_time_s
+    pieces = out.stages.get("pieces")
+    reports = [p["planner"] for p in pieces] if pieces else [out.stages["planner"]]
+    assert reports and all(r["planner"] == "heuristic" and r["reason"] == why
+                           for r in reports)
+    if pieces:
+        assert out.stages["planner"]["reason"] == why
+    assert res.stages["planner"].get("reason") != why  # the original is unchanged

@@ -511,3 +511,62 @@ def test_the_state_after_joined_samples_extends_back_onto_them():
     back = np.arange(HISTORY, 0, -1) * T
     hist = z[0] - z[1] * back + z[2] * back**2 / 2 - z[3] * back**3 / 6
     np.testing.assert_allclose(np.r_[hist, z[0]], rough, rtol=0, atol=1e-12)
+
+
+def test_the_reversal_test_is_the_no_reversal_row_at_the_windows_end():
+    """``_reverses``: ``sd_N >= min(sdd_N, 0)^2 / (2 J)`` broken by more than the tolerance
+    (scaled by the feed scale); ``_lam_for`` moves multipliers between the two row layouts
+    (the no-reversal row third from the end)."""
+    from types import SimpleNamespace
+
+    from optimizer.planning.ocp import REVERSAL_TOL, _lam_for, _reverses
+
+    ws = SimpleNamespace(N=2, z_slice=lambda k: slice(3 * k, 3 * k + 3),
+                         lbg=np.zeros(5))
+    scale = np.array([10.0, 100.0, 1000.0, 1e5])  # s, feed, acceleration, jerk J
+
+    def win(sd: float, sdd: float) -> SimpleNamespace:
+        w = np.zeros(9)
+        w[6:9] = [0.0, sd / scale[1], sdd / scale[2]]
+        return SimpleNamespace(w=w, scale=scale)
+
+    # from sdd = -1000 the feed falls by 1000^2 / (2e5) = 5 mm/s before the braking ends
+    assert _reverses(ws, win(0.0, -1000.0))
+    assert not _reverses(ws, win(5.0, -1000.0))
+    assert not _reverses(ws, win(5.0 - 0.5 * REVERSAL_TOL * scale[1], -1000.0))
+    assert _reverses(ws, win(5.0 - 2.0 * REVERSAL_TOL * scale[1], -1000.0))
+    assert not _reverses(ws, win(0.0, 500.0))  # accelerating: nothing to brake
+    lam_x = np.arange(3.0)
+    longer = _lam_for(SimpleNamespace(lbg=np.zeros(6)), (lam_x, np.arange(1.0, 6.0)))
+    np.testing.assert_array_equal(longer[1], [1.0, 2.0, 3.0, 0.0, 4.0, 5.0])
+    back = _lam_for(ws, longer)
+    np.testing.assert_array_equal(back[1], np.arange(1.0, 6.0))
+    assert back[0] is lam_x and _lam_for(ws, None) is None
+
+
+def test_a_window_that_ends_running_back_is_solved_again_with_the_no_reversal_row(
+        narx, monkeypatch):
+    """With the reversal tolerance at -inf every ordinary window counts as running back;
+    those that end near the path end (on this short line: all) are solved again on the
+    no-reversal solver from their own solution: the run goes on
+    with its own solver between them (the multipliers moved between the layouts), ends at
+    rest at the end, and its profile keeps every limit and the contour bound (checked here,
+    independently)."""
+    from optimizer.planning import ocp
+
+    curve = line_nurbs((100.0, 100.0), (121.0, 121.0))
+    heur = optimize_segment(curve, 0.05, LIMITS, narx, planner="heuristic")
+    target = 0.05 - heur.margin_mm
+    monkeypatch.setattr(ocp, "REVERSAL_TOL", -np.inf)
+    res = ocp.plan_ocp(curve, LIMITS, narx, target, heur.profile.timed)
+    assert res.status is ocp.OcpStatus.OK
+    ordinary = sum(1 for w in res.windows if w.end_bisection == 0)
+    assert 1 <= res.extra["reversal_guards"] <= ordinary
+    assert res.extra["reversal_guards_kept"] >= 1
+    assert "solved again with the no-reversal row" in res.message
+    prof = res.profile
+    assert prof.s_mm[-1] == pytest.approx(curve.length, abs=1e-9)
+    assert np.all(np.diff(prof.s_mm) >= -1e-12)
+    check = check_profile(curve, prof, LIMITS, narx)
+    assert check.worst <= 1.0 + 1e-9
+    assert check.max_contour_error_mm <= target * (1 + 1e-9)
