@@ -227,13 +227,13 @@ class OcpOptions:
         end keep a stop but changes the path through the windows elsewhere (measured in
         docs/BENCHMARKS.md).
     guard_reversal : bool
-        An accepted ordinary window that ends near the path end (where the warm start
-        has ``END_FRACTION`` of a horizon left) in a state that breaks the no-reversal
-        row (it must run back whatever follows, e.g. 1.7 mm before the end at 126 mm/s
-        braking at 23 m/s^2: no stop at the end follows) is solved once more with the row
-        (the no-reversal solver, built once), from its own solution; that solution
-        replaces it when it passes the same check, else the first one stands. Every
-        other window is solved as before.
+        An accepted ordinary window that ends where the last window starts (the warm
+        start has ``END_FRACTION`` of a horizon left there) in a state that breaks the
+        no-reversal row (it must run back whatever follows, e.g. 1.7 mm before the end
+        at 126 mm/s braking at 23 m/s^2) is solved once more with the row (the
+        no-reversal solver, built once), from its own solution; that solution replaces
+        it when it passes the same check, else the first one stands. Every other window
+        is solved as before.
     rescue_no_reversal : bool
         Where a run without the no-reversal row fails, the pipeline
         (:func:`~optimizer.planning.pipeline.optimize_segment`) plans the piece once more
@@ -1401,12 +1401,14 @@ def _open_window(pl: _Run) -> _Window:
 
 def _solve_window(pl: _Run, win: _Window) -> OcpResult | None:
     """Solve one window (:func:`_solve_checked`); an accepted ordinary window that ends
-    where the last window starts (the warm start has ``END_FRACTION`` of a horizon left)
-    in a state that must run back is solved again with the no-reversal row
-    (:func:`_guard`): the stop at the end cannot be planned from there. Elsewhere such
-    an end is left to the next window (at a slow point of the warm start the terminal
-    set itself asks for it, and the next window's set lies beyond). Returns the run's
-    failure, or None once ``win`` holds the motion to commit."""
+    where the last window starts (the warm start has ``END_FRACTION`` of a horizon left
+    there) in a state that must run back is solved again with the no-reversal row
+    (:func:`_guard`): the last window has to stop from what the windows before it
+    commit, and a plan whose tail at the end cannot stop is a poor one to commit from.
+    Earlier on the path such an end is left to the next window (at a slow point of the
+    warm start the terminal set itself asks for it, and the next window's set lies
+    beyond). Returns the run's failure, or None once ``win`` holds the motion to
+    commit."""
     failed = _solve_checked(pl, win)
     if (failed is None and pl.opt.guard_reversal and not pl.ws.key.no_reversal
             and not win.end_mode and win.recentres < 99 and win.s_nodes is not None
