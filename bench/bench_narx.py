@@ -179,6 +179,7 @@ def main() -> None:
     ap.add_argument("--sysidentpy", action="store_true", help="also run SysIdentPy NARXNN")
     ap.add_argument("--sysidentpy-epochs", type=int, default=20)
     ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument("--json", type=Path, help="also write the figures to this JSON file")
     ap.add_argument("--parallel-epochs", type=int, default=DEFAULT_SETTINGS["parallel_epochs"],
                     help="closed-loop LM epochs per axis (early stopping may end sooner)")
     args = ap.parse_args()
@@ -277,7 +278,8 @@ def main() -> None:
                   f"{r['free_run_mse_mm2']:.3e}, {r.get('train_s', float('nan')):.1f}, "
                   f"{r['free_run_s']:.4f} |")
             results[ax]["sysidentpy"] = s
-    Path("/tmp/bench_narx.json").write_text(json.dumps(results, indent=1, default=str))
+    if args.json is not None:
+        args.json.write_text(json.dumps(results, indent=1, default=str))
 
 
 def write_calibration(directory: Path, coverage: float) -> None:

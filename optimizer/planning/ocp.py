@@ -1423,8 +1423,9 @@ def _reverses(ws: WindowSolver, win: _Window) -> bool:
     ``sd_N >= min(sdd_N, 0)^2 / (2 J)`` by more than ``REVERSAL_TOL`` (scaled)."""
     assert win.w is not None
     z = win.w[ws.z_slice(ws.N)]
-    sd, sdd = z[1] * win.scale[1], z[2] * win.scale[2]
-    return (sd - min(sdd, 0.0) ** 2 / (2.0 * win.scale[3])) / win.scale[1] < -REVERSAL_TOL
+    sd, sdd = float(z[1] * win.scale[1]), float(z[2] * win.scale[2])
+    row = (sd - min(sdd, 0.0) ** 2 / (2.0 * float(win.scale[3]))) / float(win.scale[1])
+    return row < -REVERSAL_TOL
 
 
 def _lam_for(ws: WindowSolver, lam: tuple[Any, Any] | None) -> tuple[Any, Any] | None:
