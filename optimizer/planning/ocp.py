@@ -1300,8 +1300,8 @@ def plan_ocp(
     lims = np.array([limits.x.v_max_mm_s, limits.y.v_max_mm_s, limits.x.a_max_mm_s2,
                      limits.y.a_max_mm_s2, limits.x.jerk_max_mm_s3, limits.y.jerk_max_mm_s3,
                      limits.feed_max_mm_s or math.inf])
-    pl = _Run(curve=curve, opt=opt, ws=ws, model=model, build=build, cpu0=cpu0, target_mm=target_mm,
-              T=T, L=float(curve.length), feed=feed, narx=_Narx(model),
+    pl = _Run(curve=curve, opt=opt, ws=ws, model=model, build=build, cpu0=cpu0,
+              target_mm=target_mm, T=T, L=float(curve.length), feed=feed, narx=_Narx(model),
               knots=knot_arc_lengths(curve), lims=lims, inv_lim=1.0 / lims,
               a_ref=float(max(lims[2:4])), j_ref=float(max(lims[4:6])), stage_t=ws.M * T,
               sd_scale=max(float(feed.f.max()), 1.0), s_run=[0.0] * (HISTORY + 1),

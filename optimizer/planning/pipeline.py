@@ -1161,7 +1161,8 @@ def _ocp_pass(curve: Path, bound: ContourBound, limits: MachineLimits, model: An
                         cpu_s=res.cpu_s, build_cpu_s=res.build_cpu_s,
                         windows=len(res.windows),
                         solver_cpu_s=res.extra.get("solver_cpu_s"),
-                        windows_followed=res.extra.get("followed_windows"))
+                        windows_followed=res.extra.get("followed_windows"),
+                        windows_guarded=res.extra.get("reversal_guards_kept"))
     if res.status is not OcpStatus.OK or res.profile is None:
         return dataclasses.replace(
             ran, code=PlannerCode.NLP_FAILED, reason=f"the NLP {res.status}: {res.message}"

@@ -136,14 +136,17 @@ class PlannerReport:
     CPU time, s, ``total`` and by part (``nlp_hess_l``, ``nlp_jac_g``, ``nlp_g``, ...),
     summed over the solves; ``windows_followed`` the windows whose solve failed and
     whose stretch follows the warm start's motion instead
-    (:attr:`~optimizer.planning.ocp.OcpOptions.follows`; ``converged`` is then False).
+    (:attr:`~optimizer.planning.ocp.OcpOptions.follows`; ``converged`` is then False);
+    ``windows_guarded`` the windows near the path end whose solution was replaced by one
+    with the no-reversal row (:attr:`~optimizer.planning.ocp.OcpOptions.guard_reversal`).
 
     When the OCP ran more than once (``OcpOptions.passes``; each pass warm-started from
     the last pass that held and was shorter), ``passes`` lists every pass
     (:class:`PassReport`); ``iterations``, ``cpu_s``, ``build_cpu_s``, ``windows`` and
     ``solver_cpu_s`` are then summed over the passes, while ``converged``, the
-    infeasibility figures, ``windows_followed`` and ``nlp_cycle_time_s`` are those of the
-    pass whose profile is the answer (the first pass's when none is).
+    infeasibility figures, ``windows_followed``, ``windows_guarded`` and
+    ``nlp_cycle_time_s`` are those of the pass whose profile is the answer (the first
+    pass's when none is).
     """
 
     code: PlannerCode
@@ -161,6 +164,7 @@ class PlannerReport:
     solver_cpu_s: dict[str, float] | None = None
     passes: tuple[PassReport, ...] | None = None
     windows_followed: int | None = None
+    windows_guarded: int | None = None
 
     @property
     def planner(self) -> str:
@@ -177,6 +181,8 @@ class PlannerReport:
                        cpu_s=self.cpu_s, build_cpu_s=self.build_cpu_s, windows=self.windows)
             if self.windows_followed is not None:
                 out["windows_followed"] = self.windows_followed
+            if self.windows_guarded is not None:
+                out["windows_guarded"] = self.windows_guarded
             if self.solver_cpu_s is not None:
                 out["solver_cpu_s"] = dict(self.solver_cpu_s)
         if self.nlp_cycle_time_s is not None:

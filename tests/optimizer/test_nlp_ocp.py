@@ -73,6 +73,7 @@ def test_planner_nlp_reports_what_planned_the_segment(line_result):
     split = rep["solver_cpu_s"]  # the solver's CPU time by part, within the OCP's
     assert 0 < split["total"] <= rep["cpu_s"]
     assert 0 < split["nlp_hess_l"] < split["total"]
+    assert 0 <= rep["windows_guarded"] <= rep["windows"]
     if rep["planner"] == "heuristic":
         assert rep["reason"]
     else:
