@@ -738,12 +738,14 @@ def plan_joined(joined: JoinedProgram, index: int, tolerance_mm: float,
     fit and plan took (an alternative is about as costly); one that is not is recorded
     in ``stages`` as skipped. A first plan stopped by the limit is not planned again.
 
-    ``final(curve, tolerance, time_limit_s, compared)``, when given, plans the chosen
-    fit once more: the fits are compared by ``plan`` (the heuristic, seconds each) and
-    only the one kept is planned by ``final`` (the NLP, minutes), whose result is the
-    run's (``compared``: ``plan``'s result on that fit, what ``final`` answers with when
-    no time is left); with a single fit (``chosen``, or a run of one block) ``final``
-    plans it directly (``compared`` None).
+    ``final(curve, tolerance, time_limit_s, compared)``, when given, plans the fits once
+    more: they are compared by ``plan`` (the heuristic, seconds each), and ``final`` (the
+    NLP, minutes) plans them in the order of those cycle times until its answer on one
+    is shorter than ``plan``'s there (the NLP planned it; where it fails, the heuristic's
+    profile stands and the next fit is tried while time is left); the shortest answer is
+    the run's (``compared``: ``plan``'s result on that fit, what ``final`` answers with
+    when no time is left). With a single fit (``chosen``, or a run of one block)
+    ``final`` plans it directly (``compared`` None).
     """
     t0 = time.perf_counter()
     deadline = None if time_limit_s is None else t0 + max(0.0, float(time_limit_s))
@@ -778,7 +780,7 @@ def plan_joined(joined: JoinedProgram, index: int, tolerance_mm: float,
     tried: list[dict[str, object]] = [
         {"path_tolerance_mm": fit.delta_mm, "minimax": fit.minimax,
          "cycle_time_s": best.cycle_time_s, "status": best.status.value}]
-    best_curve, best_dev = curve, fit.deviation_mm
+    compared = [(best, curve, fit.deviation_mm, 0)]  # (plan's result, curve, deviation, row)
     for delta, minimax in others:
         remaining = left()
         if best.status is ResultStatus.TIME_LIMIT or (remaining is not None
@@ -793,17 +795,32 @@ def plan_joined(joined: JoinedProgram, index: int, tolerance_mm: float,
         other = plan(curve2, tolerance_mm - dev2, left())
         tried.append({"path_tolerance_mm": delta, "minimax": minimax,
                       "cycle_time_s": other.cycle_time_s, "status": other.status.value})
+        fit2 = dataclasses.replace(fit, deviation_mm=dev2, delta_mm=delta,
+                                   corners_mm=corners2, minimax=minimax,
+                                   n_control_points=curve2.n_control_points)
+        compared.append((dataclasses.replace(other, tolerance_mm=float(tolerance_mm),
+                                             path=planned_path(curve2, fit2)),
+                         curve2, dev2, len(tried) - 1))
         if other.status is ResultStatus.OK and (best.status is not ResultStatus.OK
                                                 or other.cycle_time_s < best.cycle_time_s):
-            fit2 = dataclasses.replace(fit, deviation_mm=dev2, delta_mm=delta,
-                                       corners_mm=corners2, minimax=minimax,
-                                       n_control_points=curve2.n_control_points)
-            best = dataclasses.replace(other, tolerance_mm=float(tolerance_mm),
-                                       path=planned_path(curve2, fit2))
-            best_curve, best_dev = curve2, dev2
+            best = compared[-1][0]
     if final is not None:
-        best = dataclasses.replace(final(best_curve, tolerance_mm - best_dev, left(), best),
-                                   tolerance_mm=float(tolerance_mm), path=best.path)
+        ok = sorted((c for c in compared if c[0].status is ResultStatus.OK),
+                    key=lambda c: c[0].cycle_time_s)
+        answer = None
+        for res, crv, dev, row in ok or [next(c for c in compared if c[0] is best)]:
+            if answer is not None and deadline is not None and left() == 0.0:
+                break
+            out = dataclasses.replace(final(crv, tolerance_mm - dev, left(), res),
+                                      tolerance_mm=float(tolerance_mm), path=res.path)
+            tried[row]["nlp_cycle_time_s"] = out.cycle_time_s
+            if answer is None or (out.status is ResultStatus.OK
+                                  and out.cycle_time_s < answer.cycle_time_s):
+                answer = out
+            if out.cycle_time_s < res.cycle_time_s:
+                break  # the NLP planned this fit
+        assert answer is not None
+        best = answer
     stages = dataclasses.replace(best.stages, paths_tried=tuple(
         PathTried(**t) for t in tried))  # type: ignore[arg-type]
     # the run's whole work: its fits and every plan tried

@@ -257,16 +257,22 @@ class CreepReport:
 class PathTried:
     """One fit of a joined cutting run that was tried: its path tolerance, mm, whether
     the fit was minimax, the plan's cycle time, s (``None``: not planned, ``status``
-    says why), and status."""
+    says why), and status; with the NLP planner, ``nlp_cycle_time_s`` the NLP's answer
+    on that fit where it planned it (the fits are compared by the heuristic's plans)."""
 
     path_tolerance_mm: float
     minimax: bool
     cycle_time_s: float | None
     status: str
+    nlp_cycle_time_s: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
-        return {"path_tolerance_mm": self.path_tolerance_mm, "minimax": self.minimax,
-                "cycle_time_s": self.cycle_time_s, "status": self.status}
+        out: dict[str, Any] = {"path_tolerance_mm": self.path_tolerance_mm,
+                               "minimax": self.minimax, "cycle_time_s": self.cycle_time_s,
+                               "status": self.status}
+        if self.nlp_cycle_time_s is not None:
+            out["nlp_cycle_time_s"] = self.nlp_cycle_time_s
+        return out
 
 
 class _JsonView:

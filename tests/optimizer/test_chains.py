@@ -282,9 +282,9 @@ def test_the_fits_and_the_alternative_plans_count_against_the_time_limit():
 
 def test_with_the_nlp_the_fits_are_compared_by_the_heuristic_and_one_is_planned(monkeypatch):
     """A 3 mm line and a tangent quarter arc of radius 2 mm at 0.05 mm, joined, planner
-    "nlp": every fit is planned by the heuristic, the OCP runs for the fit whose heuristic
-    plan is shortest only (one run, or two with the no-reversal rescue), and the answer is
-    no longer than that plan."""
+    "nlp": every fit is planned by the heuristic; the OCP plans the fits in the order of
+    those cycle times, from the shortest, until its answer on one is shorter (where it
+    fails, the next fit), and the answer is the shortest of its answers."""
     from optimizer.planning import ocp
     from optimizer.planning.pipeline import load_default_model, optimize_program
 
@@ -301,14 +301,18 @@ def test_with_the_nlp_the_fits_are_compared_by_the_heuristic_and_one_is_planned(
     res = optimize_program(program, 0.05, model=load_default_model(), join=True,
                            planner="nlp").segments[0]
     tried = res.stages["paths_tried"]
-    ok = [t for t in tried if t["status"] == "ok"]
+    ok = sorted((t for t in tried if t["status"] == "ok"), key=lambda t: t["cycle_time_s"])
     assert len(tried) >= 2 and ok
-    kept = min(ok, key=lambda t: t["cycle_time_s"])
+    by_nlp = [t for t in ok if "nlp_cycle_time_s" in t]
+    assert by_nlp and by_nlp == ok[:len(by_nlp)]  # from the heuristic's shortest on
+    for t in by_nlp[:-1]:  # planned again only where the NLP did not shorten the fit
+        assert t["nlp_cycle_time_s"] == t["cycle_time_s"]
+    assert len(set(runs)) == len(by_nlp) and len(runs) <= 2 * len(by_nlp)  # (the rescue)
+    assert res.cycle_time_s == min(t["nlp_cycle_time_s"] for t in by_nlp)
+    assert res.cycle_time_s <= ok[0]["cycle_time_s"] + 1e-12
+    kept = next(t for t in by_nlp if t["nlp_cycle_time_s"] == res.cycle_time_s)
     assert res.path is not None and res.path.path_tolerance_mm == kept["path_tolerance_mm"]
-    assert 1 <= len(runs) <= 2 and len(set(runs)) == 1
-    assert runs[0] == pytest.approx(res.path.curve.length, rel=1e-12)
-    assert res.status.value == "ok" and res.cycle_time_s <= kept["cycle_time_s"] + 1e-12
-    assert res.stages["planner"]["planner"] in ("nlp", "heuristic")
+    assert res.status.value == "ok" and res.stages["planner"]["planner"] in ("nlp", "heuristic")
 
 
 def test_a_result_keeps_its_profile_and_says_why_the_nlp_did_not_plan_it():
