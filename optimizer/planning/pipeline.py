@@ -1743,28 +1743,35 @@ def optimize_program(
         else:
             from optimizer.planning.chains import plan_joined
 
-            def compare(curve: Path, tol: float, budget: float | None,
-                        plan: Callable[..., SegmentResult] = plan) -> SegmentResult:
-                return plan(curve, tol, budget, planner="heuristic")
-
-            def final(curve: Path, tol: float, budget: float | None,
-                      compared: SegmentResult | None,
-                      plan: Callable[..., SegmentResult] = plan) -> SegmentResult:
-                if compared is not None and budget is not None and budget <= 0.0:
-                    return _with_planner_reason(
-                        compared, PlannerCode.NLP_FAILED,
-                        "the NLP time_limit: the run's time went to comparing its fits")
-                return plan(curve, tol, budget)
-
-            # the fits of a run are compared by the heuristic; the NLP plans the one kept
-            nlp = planner == "nlp"
-            result = plan_joined(joined, i, tolerance_mm, compare if nlp else plan,
+            compare, final = _fit_planners(plan) if planner == "nlp" else (plan, None)
+            result = plan_joined(joined, i, tolerance_mm, compare,
                                  chosen=path_tolerance_mm is not None, time_limit_s=budget,
-                                 final=final if nlp else None)
+                                 final=final)
         results.append(result)
         if progress is not None:
             progress(1.0 - length_left / max(float(lengths.sum()), 1e-12))
     return ProgramResult(tuple(results), float(tolerance_mm), getattr(program, "source", None))
+
+
+def _fit_planners(plan: Callable[..., SegmentResult]
+                  ) -> tuple[Callable[..., SegmentResult], Callable[..., SegmentResult]]:
+    """The planners of a joined run's fits with the NLP (``plan``: the segment's planner,
+    ``planner`` a keyword): the fits are compared by the heuristic, and the NLP plans
+    them after (:func:`optimizer.planning.chains.plan_joined`'s ``final``), answering
+    with the heuristic's plan and the reason when no time is left."""
+
+    def compare(curve: Path, tol: float, budget: float | None) -> SegmentResult:
+        return plan(curve, tol, budget, planner="heuristic")
+
+    def final(curve: Path, tol: float, budget: float | None,
+              compared: SegmentResult | None) -> SegmentResult:
+        if compared is not None and budget is not None and budget <= 0.0:
+            return _with_planner_reason(
+                compared, PlannerCode.NLP_FAILED,
+                "the NLP time_limit: the run's time went to comparing its fits")
+        return plan(curve, tol, budget)
+
+    return compare, final
 
 
 def predict_program(

@@ -250,15 +250,18 @@ def test_the_jit_compiled_ocp_plans_the_same_profile(line_result, narx, tmp_path
     cycle time, and the same samples within 50 um. Its derivatives round differently, so
     the iterates differ; where no bound is active the window's optimum is flat in the
     nodes (the objective is the terminal progress), and the two runs end at different
-    points of it (7..17 um apart on this 30 mm line). It compiles into a fresh cache
-    folder (about 100 CPU s; the user's cache is not touched)."""
+    points of it (7..17 um apart on this 30 mm line). Both without the reversal guard (its
+    re-solve is a second problem, compiled too with ``jit``). It compiles into a fresh
+    cache folder (about 100 CPU s; the user's cache is not touched)."""
     from optimizer.planning.ocp import OcpOptions
 
     monkeypatch.setenv("CONTOURFEED_OCP_CACHE", str(tmp_path))
 
-    curve, res = line_result
+    curve, _ = line_result
+    res = optimize_segment(curve, 0.05, LIMITS, narx, planner="nlp",
+                           ocp_options=OcpOptions(guard_reversal=False))
     jit = optimize_segment(curve, 0.05, LIMITS, narx, planner="nlp",
-                           ocp_options=OcpOptions(jit=True))
+                           ocp_options=OcpOptions(jit=True, guard_reversal=False))
     assert jit.stages["planner"]["planner"] == res.stages["planner"]["planner"]
     assert jit.cycle_time_s == pytest.approx(res.cycle_time_s, abs=1e-12)
     np.testing.assert_allclose(jit.profile.s_mm, res.profile.s_mm, atol=0.05)
