@@ -1428,6 +1428,11 @@ def _reverses(ws: WindowSolver, win: _Window) -> bool:
     return row < -REVERSAL_TOL
 
 
+def _node_feeds(ws: WindowSolver, w: np.ndarray, feed_scale: float) -> np.ndarray:
+    """The feed ``s_dot`` at the nodes ``0..N`` of the window solution ``w``, mm/s."""
+    return np.array([w[ws.z_slice(k).start + 1] for k in range(ws.N + 1)]) * feed_scale
+
+
 def _lam_for(ws: WindowSolver, lam: tuple[Any, Any] | None) -> tuple[Any, Any] | None:
     """Multipliers of the other solver's window NLP in ``ws``'s row layout (the two
     differ by the no-reversal row, third from the end: dropped, or inserted at 0)."""
@@ -1455,7 +1460,7 @@ def _guard(pl: _Run, win: _Window) -> None:
     guard_ws, build = window_solver(pl.model, dataclasses.replace(pl.opt, no_reversal=True))
     pl.build += build
     assert win.w is not None and win.s_nodes is not None
-    v = np.array([win.w[main.z_slice(k).start + 1] for k in range(main.N + 1)]) * win.scale[1]
+    v = _node_feeds(main, win.w, win.scale[1])
     trial = dataclasses.replace(
         win, w0=win.w, c=win.s_nodes, v=v, tries=0, recentres=0, narrow=False, fixed=None,
         last_good=None, cold=True, promoted=None, n_reach=None, sol=None, st={}, ok=False,
@@ -1704,7 +1709,7 @@ def _recentre(pl: _Run, win: _Window) -> bool:
         else:
             win.narrow = True
         win.c = s_nodes
-        win.v = np.array([w[ws.z_slice(k).start + 1] for k in range(N + 1)]) * scale[1]
+        win.v = _node_feeds(ws, w, scale[1])
         win.w0 = w
         return True
     return False
@@ -1766,7 +1771,7 @@ def _promote(pl: _Run, win: _Window) -> bool:
     solution (its stages from the arrival on are those the bisection holds at rest);
     False when the accepted solution is committed as it is.
     """
-    ws, N = pl.ws, pl.ws.N
+    ws = pl.ws
     s_nodes, w = win.s_nodes, win.w
     assert s_nodes is not None and w is not None
     reach = np.flatnonzero(s_nodes >= pl.L - END_REACH_MM)
@@ -1778,7 +1783,7 @@ def _promote(pl: _Run, win: _Window) -> bool:
     win.aterm = np.zeros_like(win.aterm)
     win.recentres, win.narrow, win.fixed, win.last_good = 0, False, None, None
     win.c = s_nodes
-    win.v = np.array([w[ws.z_slice(k).start + 1] for k in range(N + 1)]) * win.scale[1]
+    win.v = _node_feeds(ws, w, win.scale[1])
     win.w0 = w
     return True
 
