@@ -136,6 +136,10 @@ FOLLOW_BACK = 2
 #: Path-jerk scales (of the reference axis jerk) :func:`_follow` tries, in order, and
 #: whether the first stage goes on with the committed jerk.
 FOLLOW_JERKS = ((1.0, False), (0.5, False), (0.5, True), (0.25, False), (0.25, True))
+#: Re-linearisations of the axis rows of :func:`_guess_jerks` (``axes``), and the margin
+#: of those rows below each axis limit (a fraction of it).
+AXIS_PASSES = 8
+AXIS_MARGIN = 2e-3
 #: Scaled violation of the no-reversal row at a window's end above which the window is
 #: solved again with the row (``OcpOptions.guard_reversal``).
 REVERSAL_TOL = 1e-3
@@ -1872,7 +1876,9 @@ def _follow(pl: _Run, win: _Window) -> bool | None:
     warm start ends within them; else the next window is solved from where they end).
     Each is tried with the path-jerk scales of ``FOLLOW_JERKS`` (the tracking programme
     bounds the path jerk, not the axes': on a curve the axes' jerk has terms in the feed
-    and acceleration too), some with the first stage going on with the committed jerk.
+    and acceleration too), some with the first stage going on with the committed jerk;
+    where none passes, each once more with the axes' limits of the check as rows of the
+    tracking programme (:class:`_AxisRows`).
     A motion is
     accepted as a window's solution is: the committed samples and one stage more within
     every axis limit on the true curve and the NARX model's contour error within
@@ -1883,21 +1889,25 @@ def _follow(pl: _Run, win: _Window) -> bool | None:
     marks = list(pl.marks)
     here = _snapshot(pl)
     s_run, windows = list(pl.s_run), list(pl.windows)
-    tries = [(kind, back, jerk, keep) for kind in ("follow", "join")
+    tries = [(kind, back, jerk, keep, False) for kind in ("follow", "join")
              for back in range(len(marks) + 1) for jerk, keep in FOLLOW_JERKS]
-    for kind, back, jerk, keep in tries:
+    tries += [(kind, back, 1.0, keep, True) for kind in ("follow", "join")
+              for back in range(len(marks) + 1) for keep in (False, True)]
+    for kind, back, jerk, keep, axes in tries:
         _restore(pl, marks[-back] if back else here, s_run, windows)
-        motion = (_follow_motion(pl, (back + 1) * C, jerk, keep) if kind == "follow"
-                  else _join_motion(pl, jerk, keep, (back + 1) * C))
+        motion = (_follow_motion(pl, (back + 1) * C, jerk, keep, axes) if kind == "follow"
+                  else _join_motion(pl, jerk, keep, (back + 1) * C, axes))
         if motion is None:
-            logger.debug("%s from %.3f mm: no motion", kind, float(pl.state[0]))
+            logger.debug("%s%s from %.3f mm: no motion", kind, " (axes)" if axes else "",
+                         float(pl.state[0]))
             continue
         s_look, n_keep, zs, done = motion
         worst, eps, r, _, nxt = _assess(pl, s_look)
         if worst.max() > 1.0 + 1e-9 or (eps.size
                                         and eps.max() > pl.target_mm * (1 + 1e-9)):
-            logger.debug("%s from %.3f mm (feed %.1f mm/s): limit ratio %.4f (column %d "
+            logger.debug("%s%s from %.3f mm (feed %.1f mm/s): limit ratio %.4f (column %d "
                          "at sample %d of %d), contour %.4g mm", kind,
+                         " (axes)" if axes else "",
                          float(pl.state[0]), float(pl.state[1]), float(worst.max()),
                          int(np.argmax(worst)), int(np.argmax(r.max(axis=1))),
                          r.shape[0], float(eps.max()) if eps.size else 0.0)
@@ -1922,13 +1932,14 @@ def _follow(pl: _Run, win: _Window) -> bool | None:
     return None
 
 
-def _join_motion(pl: _Run, jerk: float, keep: bool, n: int
+def _join_motion(pl: _Run, jerk: float, keep: bool, n: int, axes: bool = False
                  ) -> tuple[np.ndarray, int, np.ndarray, bool] | None:
     """The transition from the committed state onto the warm start's samples, then those:
     the samples to check, the stages to commit (``max(n, m)``), the node states (the start
     and the committed end) and whether they run to the end at rest; None when no
     transition of up to ``N`` stages is found. ``jerk`` scales the reference path jerk
-    of the transition; with ``keep`` its first stage goes on with the committed jerk.
+    of the transition; with ``keep`` its first stage goes on with the committed jerk;
+    with ``axes`` it keeps the axes' limits of the check (:class:`_AxisRows`).
 
     The transition of ``m`` stages (the least ``m >= 3`` whose motion keeps the path
     limits, else the first feasible) is :func:`_guess_jerks`' motion pinned to three
@@ -1945,6 +1956,7 @@ def _join_motion(pl: _Run, jerk: float, keep: bool, n: int
     s_w, v_w = feed.s_all, feed.v_all
     x0 = np.asarray(state[:3], dtype=float)
     i0 = max(int(np.searchsorted(s_w, x0[0], side="right")) - 1, 0)
+    rows = _axis_rows(pl) if axes else None
 
     def joined(js: np.ndarray, i_m: int) -> tuple[np.ndarray, int, np.ndarray, bool]:
         m = js.size
@@ -1967,7 +1979,8 @@ def _join_motion(pl: _Run, jerk: float, keep: bool, n: int
             idx = i_m - m * M + np.arange(1, m + 1) * M
             found = _guess_jerks(x0, s_w[idx], v_w[idx], h, M, pl.j_ref * jerk, pl.a_ref,
                                  pl.sd_scale, m, L, pin=s_w[i_m - 2:i_m + 1],
-                                 first=float(state[3]) if keep else None)
+                                 first=float(state[3]) if keep else None,
+                                 axes=rows)
             if found is not None and found[1]:
                 return joined(found[0][:m], i_m)
             if found is not None and feasible is None:
@@ -1983,7 +1996,13 @@ def _cubic_state(s4: np.ndarray, T: float) -> np.ndarray:
                            np.asarray(s4, dtype=float))
 
 
-def _follow_motion(pl: _Run, n: int, jerk: float, keep: bool
+def _axis_rows(pl: _Run) -> _AxisRows:
+    """The axis rows of the check after the committed samples."""
+    return _AxisRows(pl.curve, np.asarray(pl.s_run[-HISTORY:], dtype=float), pl.T,
+                     pl.inv_lim)
+
+
+def _follow_motion(pl: _Run, n: int, jerk: float, keep: bool, axes: bool = False
                    ) -> tuple[np.ndarray, int, np.ndarray, bool] | None:
     """The warm start's motion from the committed state: the samples to check (``n``
     stages and one more, or up to its stop at the end), the stages to commit, the node
@@ -1996,14 +2015,16 @@ def _follow_motion(pl: _Run, n: int, jerk: float, keep: bool
     the tracking programme of :func:`_guess_jerks` with no arrival. Both keep the path
     jerk within ``jerk`` times the reference (0.9 of it, and the path acceleration
     within 0.9 of the reference) and progress non-decreasing and at most ``L`` at every
-    sample; with ``keep`` the first stage goes on with the committed jerk.
+    sample; with ``keep`` the first stage goes on with the committed jerk; with ``axes``
+    the motion keeps the axes' limits of the check too (:class:`_AxisRows`).
     """
     h, M, L, state = pl.stage_t, pl.ws.M, pl.L, pl.state
+    rows = _axis_rows(pl) if axes else None
     j_max = pl.j_ref * jerk
     first = float(state[3]) if keep else None
     s_t, v_t, _, _ = _targets(float(state[0]), pl.feed, max(n + 1, pl.ws.N), h, L)
     if s_t[-1] >= L - END_REACH_MM:
-        stop = _stop(state, s_t, v_t, h, M, j_max, pl.a_ref, pl.sd_scale, L, first)
+        stop = _stop(state, s_t, v_t, h, M, j_max, pl.a_ref, pl.sd_scale, L, first, rows)
         if stop is not None:
             zs, js, m = stop
             s = _stage_samples(zs[:m + 1], js[:m], h, M)
@@ -2011,7 +2032,7 @@ def _follow_motion(pl: _Run, n: int, jerk: float, keep: bool
             return s, m, zs, True
     s_t, v_t = s_t[:n + 1], v_t[:n + 1]
     found = _guess_jerks(np.asarray(state[:3], dtype=float), s_t, v_t, h, M, j_max,
-                         pl.a_ref, pl.sd_scale, None, L, first=first)
+                         pl.a_ref, pl.sd_scale, None, L, first=first, axes=rows)
     if found is None:
         return None
     zs = _rollout(state, found[0], h)
@@ -2219,11 +2240,61 @@ GUESS_JERK = 2.0
 GUESS_LIMIT = 0.9
 
 
+@dataclass(frozen=True)
+class _AxisRows:
+    """The axes' limits of the window check on the true curve, as rows of the tracking
+    programme of :func:`_guess_jerks` (``axes``).
+
+    The check (:func:`_true_ratios`) takes the backward differences of the axis
+    positions ``x(s_i)`` at the samples, ``HISTORY`` committed ones (``s_hist``) before
+    them. Linearised at reference samples ``s_ref``, ``x(s_i) ~ x(s_ref,i) + t(s_ref,i)
+    (s_i - s_ref,i)`` (``t`` the unit tangent), each difference is affine in the samples
+    and so in the programme's jerks: ``|D^k x / T^k| inv_lim <= 1 - AXIS_MARGIN`` for
+    ``k = 1, 2, 3`` (velocity, acceleration and jerk of both axes) at every sample. On a
+    curve these carry the terms the path limits miss: the axis jerk is
+    ``x_sss sd^3 + 3 x_ss sd sdd + x_s j``, not ``x_s j``.
+    """
+
+    curve: Any
+    s_hist: np.ndarray
+    T: float
+    inv_lim: np.ndarray
+
+    def ratios(self, s: np.ndarray) -> float:
+        """The check's largest ratio to an axis limit over the samples ``s``."""
+        r = _true_ratios(self.curve, np.r_[self.s_hist, s], self.T, self.inv_lim)
+        return float(r.max()) if r.size else 0.0
+
+    def rows(self, s_ref: np.ndarray, S: np.ndarray, s_free: np.ndarray
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Rows ``A u`` and bounds ``lo <= A u <= hi`` at the samples ``s = S u + s_free``,
+        linearised at ``s_ref``."""
+        n_h, n = self.s_hist.size, s_ref.size
+        s_all = np.clip(np.r_[self.s_hist, s_ref], 0.0, float(self.curve.length))
+        uu = self.curve.arc_length.u_of_s(s_all)
+        pos = np.asarray(self.curve(uu), dtype=float)[:, :2]
+        tan = np.nan_to_num(np.asarray(self.curve.geometry(uu).tangent, dtype=float)[:, :2])
+        x0 = pos.copy()
+        x0[n_h:] += tan[n_h:] * (s_free - s_all[n_h:])[:, None]
+        dx = np.zeros((s_all.size, 2, S.shape[1]))
+        dx[n_h:] = tan[n_h:, :, None] * S[:, None, :]
+        A, lo, hi = [], [], []
+        for k in (1, 2, 3):
+            scale = self.inv_lim[2 * (k - 1):2 * k] / self.T**k  # x and y
+            v0 = np.diff(x0, n=k, axis=0)[-n:] * scale
+            dv = np.diff(dx, n=k, axis=0)[-n:] * scale[None, :, None]
+            for a in range(2):
+                A.append(dv[:, a, :])
+                lo.append(-(1.0 - AXIS_MARGIN) - v0[:, a])
+                hi.append((1.0 - AXIS_MARGIN) - v0[:, a])
+        return np.vstack(A), np.concatenate(lo), np.concatenate(hi)
+
+
 def _guess_jerks(x0: np.ndarray, s_t: np.ndarray, v_t: np.ndarray, h: float, M: int,
                  j_max: float, a_max: float, v_sc: float, m: int | None, s_end: float,
                  nodes: tuple[np.ndarray, np.ndarray] | None = None,
-                 pin: np.ndarray | None = None, first: float | None = None
-                 ) -> tuple[np.ndarray, bool] | None:
+                 pin: np.ndarray | None = None, first: float | None = None,
+                 axes: _AxisRows | None = None) -> tuple[np.ndarray, bool] | None:
     """Stage jerks (shape ``(n,)``) of the motion from ``x0 = (s, sd, sdd)`` that tracks the
     node targets ``s_t``, ``v_t`` (nodes ``1..n``), with ``m`` arriving at rest at ``s_end``
     at node ``m`` (the jerks 0 from stage ``m`` on), and whether it keeps the path limits
@@ -2253,6 +2324,12 @@ def _guess_jerks(x0: np.ndarray, s_t: np.ndarray, v_t: np.ndarray, h: float, M: 
     so where that programme is infeasible, so is that NLP (to that 1e-4). Solved by DAQP
     (dense dual active set, in the CasADi wheel); ``m >= 3`` (the integrator is
     controllable in 3 stages).
+
+    With ``axes`` the axis limits of the check hold too: where the motion found breaks
+    one on the true curve, the programme is solved again with the rows of
+    :class:`_AxisRows` linearised at its samples (the window NLP's jerk bound, no path
+    acceleration row), up to ``AXIS_PASSES`` times, each at the last solution's samples;
+    the flag then says whether the check's axis ratios are within 1.
     """
     n = s_t.size
     q = n if m is None else m
@@ -2294,8 +2371,7 @@ def _guess_jerks(x0: np.ndarray, s_t: np.ndarray, v_t: np.ndarray, h: float, M: 
                   {"error_on_fail": False, "daqp": {"primal_tol": 1e-12}})
     # the NLP's jerk bound less 1e-4 of it: the correction onto the arrival below stays
     # inside, so the NLP's bounds never clip the guess
-    for u_max, a_lim in ((GUESS_LIMIT, GUESS_LIMIT * a_max),
-                         (GUESS_JERK * (1.0 - 1e-4), np.inf)):
+    def bounds(u_max: float, a_lim: float) -> tuple[np.ndarray, ...]:
         lba = np.r_[d[:n_eq], np.full(q * M, -np.inf), prev_free - s_free, -a_lim - a_free,
                     node_lo]
         uba = np.r_[d[:n_eq], s_end - s_free, np.full(q * M, np.inf), a_lim - a_free,
@@ -2303,17 +2379,53 @@ def _guess_jerks(x0: np.ndarray, s_t: np.ndarray, v_t: np.ndarray, h: float, M: 
         lbx, ubx = np.full(q, -u_max), np.full(q, u_max)
         if first is not None:
             lbx[0] = ubx[0] = first / j_max
+        return lba, uba, lbx, ubx
+
+    tiers = ((GUESS_LIMIT, GUESS_LIMIT * a_max), (GUESS_JERK * (1.0 - 1e-4), np.inf))
+    for u_max, a_lim in tiers:
+        lba, uba, lbx, ubx = bounds(u_max, a_lim)
         sol = qp(h=2.0 * Hu.T @ Hu, g=-2.0 * Hu.T @ r, a=A, lba=lba, uba=uba,
                  lbx=lbx, ubx=ubx)
         if qp.stats().get("success", False):
             u = np.asarray(sol["x"]).ravel()
+            ok = u_max == GUESS_LIMIT
+            if axes is not None:
+                u, ok = _axis_passes(axes, u, 2.0 * Hu.T @ Hu, -2.0 * Hu.T @ r, A,
+                                     bounds(*tiers[1]), S, s_free)
+                if u is None:
+                    return None
             if m is not None:
                 # the arrival to rounding: the least-norm correction onto G_m j_max u = d
                 u += np.linalg.lstsq(E, d - E @ u, rcond=None)[0]
             js = np.zeros(n)
             js[:q] = u * j_max
-            return js, u_max == GUESS_LIMIT
+            return js, ok
     return None
+
+
+def _axis_passes(axes: _AxisRows, u: np.ndarray, Hq: np.ndarray, g: np.ndarray,
+                 A: np.ndarray, wide: tuple[np.ndarray, ...], S: np.ndarray,
+                 s_free: np.ndarray) -> tuple[np.ndarray | None, bool]:
+    """The solves of :func:`_guess_jerks`' programme (Hessian ``Hq``, gradient ``g``, rows
+    ``A``, bounds ``wide``: its second tier) with the axis rows re-linearised at each
+    solution's samples ``S u + s_free``, from ``u``: the last solution (None when a solve
+    fails) and whether the check's axis ratios hold at it."""
+    lba, uba, lbx, ubx = wide
+    for _ in range(AXIS_PASSES):
+        s_smp = S @ u + s_free
+        if axes.ratios(s_smp) <= 1.0:
+            return u, True
+        A_ax, lo_ax, hi_ax = axes.rows(s_smp, S, s_free)
+        A2 = np.vstack([A, A_ax])
+        qp = ca.conic("axes", "daqp", {"h": ca.Sparsity.dense(u.size, u.size),
+                                       "a": ca.Sparsity.dense(*A2.shape)},
+                      {"error_on_fail": False, "daqp": {"primal_tol": 1e-12}})
+        sol = qp(h=Hq, g=g, a=A2, lba=np.r_[lba, lo_ax], uba=np.r_[uba, hi_ax],
+                 lbx=lbx, ubx=ubx)
+        if not qp.stats().get("success", False):
+            return None, False
+        u = np.asarray(sol["x"]).ravel()
+    return u, axes.ratios(S @ u + s_free) <= 1.0
 
 
 def _rollout(state: np.ndarray, js: np.ndarray, h: float) -> np.ndarray:
@@ -2400,8 +2512,8 @@ def _progress_ok(zs: np.ndarray, js: np.ndarray, h: float, M: int, L: float) -> 
 
 
 def _stop(state: np.ndarray, s_t: np.ndarray, v_t: np.ndarray, stage_t: float, M: int,
-          j_max: float, a_max: float, v_sc: float, L: float, first: float | None = None
-          ) -> tuple[np.ndarray, np.ndarray, int] | None:
+          j_max: float, a_max: float, v_sc: float, L: float, first: float | None = None,
+          axes: _AxisRows | None = None) -> tuple[np.ndarray, np.ndarray, int] | None:
     """A motion from ``state`` that tracks the node targets ``s_t``, ``v_t`` (nodes ``1..n``)
     and stops at the path end: kinematic states ``(s, sd, sdd, j_prev)`` at ``n + 1`` nodes,
     ``n`` stage jerks and the arrival node ``m``; None when no stop fits the ``n`` stages.
@@ -2410,7 +2522,8 @@ def _stop(state: np.ndarray, s_t: np.ndarray, v_t: np.ndarray, stage_t: float, M
     at node ``m``: the first node from ``m0`` on where that programme keeps the path
     limits (else the first where it is feasible at all), ``m0 >= 3`` the first node whose
     target is within ``END_REACH_MM`` of ``L`` (else ``n``). The motion is the
-    integrator's own (nothing clipped), at rest from node ``m`` on.
+    integrator's own (nothing clipped), at rest from node ``m`` on. ``axes``: the
+    programme keeps the axes' limits of the check too (:class:`_AxisRows`).
     """
     n = s_t.size
     near = np.flatnonzero(s_t >= L - END_REACH_MM) + 1
@@ -2419,7 +2532,7 @@ def _stop(state: np.ndarray, s_t: np.ndarray, v_t: np.ndarray, stage_t: float, M
     best: tuple[np.ndarray, int] | None = None
     for m in range(m0, n + 1):
         found = _guess_jerks(x0, s_t, v_t, stage_t, M, j_max, a_max, v_sc, m, L,
-                             first=first)
+                             first=first, axes=axes)
         if found is None:
             continue
         if best is None:

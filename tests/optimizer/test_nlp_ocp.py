@@ -574,3 +574,47 @@ def test_a_window_that_ends_running_back_is_solved_again_with_the_no_reversal_ro
     check = check_profile(curve, prof, LIMITS, narx)
     assert check.worst <= 1.0 + 1e-9
     assert check.max_contour_error_mm <= target * (1 + 1e-9)
+
+
+def test_the_tracking_programme_with_axis_rows_keeps_the_axes_jerk_on_a_curve():
+    """Round a 5 mm circle at a steady feed the path jerk is 0 but the axes' is
+    ``v^3 / R^2``: from a feed where that is 0.8x their limit towards targets where it is
+    1.5x, the path-limited programme tracks the targets and breaks it; with the axis rows
+    (linearised differences of the true curve, re-linearised) the motion keeps every axis
+    limit of the check, stays behind and never runs back. The rows are the check's own
+    values at the samples they are linearised at."""
+    from optimizer.geometry.examples import circle
+    from optimizer.planning.ocp import (
+        AXIS_MARGIN,
+        _AxisRows,
+        _guess_jerks,
+        _rollout,
+        _stage_samples,
+        _true_ratios,
+    )
+
+    curve = circle(5.0)
+    T, M = 250e-6, 8
+    h = M * T
+    lims = np.array([2500.0, 2500.0, 2.5e4, 2.5e4, 5e5, 5e5])
+    v0, v = ((f * lims[4] * 5.0**2) ** (1 / 3) for f in (0.8, 1.5))
+    s0, n = 2.0, 20
+    state = np.array([s0, v0, 0.0, 0.0])
+    s_t, v_t = s0 + v * h * np.arange(1, n + 1), np.full(n, v)
+    axes = _AxisRows(curve, s0 - v0 * T * np.arange(2, -1, -1), T, 1.0 / lims)
+    args = (state[:3], s_t, v_t, h, M, lims[4], lims[2], v, None, float(curve.length))
+
+    def samples(js):
+        return _stage_samples(_rollout(state, js, h), js, h, M)
+
+    plain, _ = _guess_jerks(*args)
+    assert axes.ratios(samples(plain)) > 1.4
+    held, ok = _guess_jerks(*args, axes=axes)
+    s = samples(held)
+    assert ok and axes.ratios(s) <= 1.0
+    assert np.all(np.diff(np.r_[s0, s]) >= 0.0) and s[-1] < samples(plain)[-1]
+    S = np.eye(s.size)  # the samples themselves as the unknowns
+    A, lo, hi = axes.rows(s, S, np.zeros(s.size))
+    r = _true_ratios(curve, np.r_[axes.s_hist, s], T, axes.inv_lim)
+    np.testing.assert_allclose(np.abs((1.0 - AXIS_MARGIN) - hi + A @ s), r.T.ravel(),
+                               rtol=1e-6, atol=1e-9)
