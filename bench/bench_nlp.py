@@ -201,6 +201,7 @@ def main() -> None:
           "| ms per iteration | build CPU s | passes | followed | reason |")
     print("|---" * 18 + "|")
     ratios = []
+    solve_cpu: dict[tuple[str, float], float] = {}
     for name, prog in cases:
         for tol in args.tolerances:
             heur = optimize_program(prog, tol, limits, model, planner="heuristic")
@@ -217,6 +218,7 @@ def main() -> None:
                            for seg, res in zip(prog.segments, nlp.segments, strict=True))
             r = nlp.cycle_time_s / heur.cycle_time_s
             ratios.append(r)
+            solve_cpu[(name, tol)] = cpu
             print(f"| {name} | {tol:g} | {heur.cycle_time_s:.4f} | {nlp.cycle_time_s:.4f} | "
                   f"{r:.4f} | {who} | {cpu:.2f} ({cpu_all:.2f}) | "
                   f"{cpu / nlp.cycle_time_s:.2f} | {iters} | {conv} | {twin:.5f} | "
@@ -226,6 +228,14 @@ def main() -> None:
     if ratios:
         print(f"geometric mean nlp/heuristic: {math.exp(np.mean(np.log(ratios))):.4f} "
               f"over {len(ratios)} rows; longest {max(ratios):.4f}")
+    if args.butterfly and len(args.butterfly) > 1:
+        first = args.butterfly[0]
+        for tol in args.tolerances:
+            for turns in args.butterfly[1:]:
+                ratio = (solve_cpu[(f"butterfly x{turns}", tol)]
+                         / solve_cpu[(f"butterfly x{first}", tol)])
+                print(f"{tol:g} mm: NLP CPU x{turns} / x{first} = {ratio:.3f} "
+                      f"(path {turns / first:g}x as long)")
 
 
 def _arcs(tols: list[float], limits: MachineLimits, model: object, solver: str) -> None:
