@@ -148,6 +148,9 @@ def main() -> None:
     ap.add_argument("--no-rescue", action="store_true",
                     help="no second run with the no-reversal row after a failed one "
                          "(OcpOptions.rescue_no_reversal=False)")
+    ap.add_argument("--narrow", default=None, choices=("always", "check"),
+                    help="the narrow re-solve of a window: always, or when its check fails "
+                         "(OcpOptions.narrow_on_check; default: the option's)")
     ap.add_argument("--no-twin", action="store_true")
     ap.add_argument("--arcs", action="store_true",
                     help="the slot and the rounded rectangle, joined (no other paths)")
@@ -175,7 +178,8 @@ def main() -> None:
     ocp_options = None
     if (args.hessian != "exact" or args.jit or args.passes != 1
             or args.pass_speed is not None or args.max_iter is not None
-            or args.no_reversal or args.follows is not None or args.no_rescue):
+            or args.no_reversal or args.follows is not None or args.no_rescue
+            or args.narrow is not None):
         from optimizer.planning.ocp import OcpOptions
 
         speed = {} if args.pass_speed is None else {"pass_speed": args.pass_speed}
@@ -185,6 +189,8 @@ def main() -> None:
             speed["follows"] = args.follows
         if args.no_rescue:
             speed["rescue_no_reversal"] = False
+        if args.narrow is not None:
+            speed["narrow_on_check"] = args.narrow == "check"
         ocp_options = OcpOptions(solver=args.solver, hessian=args.hessian,
                                  lbfgs_history=args.lbfgs_history, jit=args.jit,
                                  passes=args.passes, no_reversal=args.no_reversal,
@@ -194,7 +200,7 @@ def main() -> None:
     print(f"solver {args.solver}, Hessian {hess}, jit {args.jit}, passes {args.passes}, "
           f"max_iter {args.max_iter or 'default'}, no reversal {args.no_reversal}, "
           f"follows {'default' if args.follows is None else args.follows}, "
-          f"rescue {not args.no_rescue}; "
+          f"rescue {not args.no_rescue}, narrow {args.narrow or 'default'}; "
           "CPU times (time.process_time, with the compiler's), shared machine")
     print("| path | tol mm | heuristic s | nlp s | nlp/heuristic | planned | nlp CPU s | RTF "
           "| iterations | converged | twin mm | solver CPU s | of it Hessian / Jacobian / g "
