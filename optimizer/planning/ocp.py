@@ -2399,13 +2399,14 @@ def _guess_jerks(x0: np.ndarray, s_t: np.ndarray, v_t: np.ndarray, h: float, M: 
         sol = qp(h=2.0 * Hu.T @ Hu, g=-2.0 * Hu.T @ r, a=A, lba=lba, uba=uba,
                  lbx=lbx, ubx=ubx)
         if qp.stats().get("success", False):
-            u = np.asarray(sol["x"]).ravel()
+            u: np.ndarray | None = np.asarray(sol["x"]).ravel()
             ok = u_max == GUESS_LIMIT
             if axes is not None:
+                assert u is not None
                 u, ok = _axis_passes(axes, u, 2.0 * Hu.T @ Hu, -2.0 * Hu.T @ r, A,
                                      bounds(*tiers[1]), S, s_free)
-                if u is None:
-                    return None
+            if u is None:
+                return None
             if m is not None:
                 # the arrival to rounding: the least-norm correction onto G_m j_max u = d
                 u += np.linalg.lstsq(E, d - E @ u, rcond=None)[0]
