@@ -148,9 +148,6 @@ def main() -> None:
     ap.add_argument("--no-rescue", action="store_true",
                     help="no second run with the no-reversal row after a failed one "
                          "(OcpOptions.rescue_no_reversal=False)")
-    ap.add_argument("--narrow", default=None, choices=("always", "check"),
-                    help="the narrow re-solve of a window: always, or when its check fails "
-                         "(OcpOptions.narrow_on_check; default: the option's)")
     ap.add_argument("--commit-stages", type=int, default=None,
                     help="stages a window commits (OcpOptions.commit_stages)")
     ap.add_argument("--no-twin", action="store_true")
@@ -181,7 +178,7 @@ def main() -> None:
     if (args.hessian != "exact" or args.jit or args.passes != 1
             or args.pass_speed is not None or args.max_iter is not None
             or args.no_reversal or args.follows is not None or args.no_rescue
-            or args.narrow is not None or args.commit_stages is not None):
+            or args.commit_stages is not None):
         from optimizer.planning.ocp import OcpOptions
 
         speed = {} if args.pass_speed is None else {"pass_speed": args.pass_speed}
@@ -193,8 +190,6 @@ def main() -> None:
             speed["rescue_no_reversal"] = False
         if args.commit_stages is not None:
             speed["commit_stages"] = args.commit_stages
-        if args.narrow is not None:
-            speed["narrow_on_check"] = args.narrow == "check"
         ocp_options = OcpOptions(solver=args.solver, hessian=args.hessian,
                                  lbfgs_history=args.lbfgs_history, jit=args.jit,
                                  passes=args.passes, no_reversal=args.no_reversal,
@@ -204,7 +199,7 @@ def main() -> None:
     print(f"solver {args.solver}, Hessian {hess}, jit {args.jit}, passes {args.passes}, "
           f"max_iter {args.max_iter or 'default'}, no reversal {args.no_reversal}, "
           f"follows {'default' if args.follows is None else args.follows}, "
-          f"rescue {not args.no_rescue}, narrow {args.narrow or 'default'}, "
+          f"rescue {not args.no_rescue}, "
           f"commit stages {args.commit_stages or 'default'}; "
           "CPU times (time.process_time, with the compiler's), shared machine")
     print("| path | tol mm | heuristic s | nlp s | nlp/heuristic | planned | nlp CPU s | RTF "

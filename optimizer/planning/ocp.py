@@ -238,10 +238,6 @@ class OcpOptions:
         no-reversal solver, built once), from its own solution; that solution replaces
         it when it passes the same check, else the first one stands. Every other window
         is solved as before.
-    narrow_on_check : bool
-        An ordinary window whose trust regions no longer bind is solved once more in
-        narrow regions around its solution (accurate pieces) only when that solution
-        fails the check on the true curve; off: always.
     rescue_no_reversal : bool
         Where a run without the no-reversal row fails, the pipeline
         (:func:`~optimizer.planning.pipeline.optimize_segment`) plans the piece once more
@@ -292,7 +288,6 @@ class OcpOptions:
     recentres: int = 4
     no_reversal: bool = False
     guard_reversal: bool = True
-    narrow_on_check: bool = False
     rescue_no_reversal: bool = True
     follows: int = 6
     passes: int = 1
@@ -1237,7 +1232,6 @@ class _Window:
     tries: int = 0
     recentres: int = 0
     narrow: bool = False
-    deferred: bool = False  # the narrow re-solve waits for the check (narrow_on_check)
     bis: int = 0
     n_end: int | None = None
     w_shift: np.ndarray | None = None
@@ -1472,9 +1466,9 @@ def _guard(pl: _Run, win: _Window) -> None:
     assert win.w is not None and win.s_nodes is not None
     v = _node_feeds(main, win.w, win.scale[1])
     trial = dataclasses.replace(
-        win, w0=win.w, c=win.s_nodes, v=v, tries=0, recentres=0, narrow=False, deferred=False,
-        fixed=None, last_good=None, cold=True, promoted=None, n_reach=None, sol=None, st={},
-        ok=False, tighten=win.tighten.copy())
+        win, w0=win.w, c=win.s_nodes, v=v, tries=0, recentres=0, narrow=False, fixed=None,
+        last_good=None, cold=True, promoted=None, n_reach=None, sol=None, st={}, ok=False,
+        tighten=win.tighten.copy())
     pl.ws, pl.lam = guard_ws, _lam_for(guard_ws, pl.lam)
     try:
         failed = _solve_checked(pl, trial)
@@ -1524,8 +1518,6 @@ def _solve_checked(pl: _Run, win: _Window) -> OcpResult | None:
             if _promote(pl, win):
                 continue
             return None
-        if win.deferred and not win.narrow and _recentre(pl, win):
-            continue  # the narrow re-solve the check asks for
         if logger.isEnabledFor(logging.DEBUG):
             kk, cc = np.unravel_index(int(np.argmax(r)), r.shape)
             logger.debug("window at %.3f mm: sample %d (s %.4f mm) column %d ratio %.5f; "
@@ -1669,7 +1661,6 @@ def _recover(pl: _Run, win: _Window) -> bool:
         pl.end_fallbacks += 1
         win.vterm, win.aterm = _terminal(pl.feed, win.s_lo, win.span, ws.N_TERM, pl.L)
         win.recentres, win.narrow, win.fixed, win.last_good, win.w0 = 0, False, None, None, None
-        win.deferred = False
         win.tighten = np.ones(7)
         win.bound_factor = 1.0
         return True
@@ -1680,7 +1671,7 @@ def _recover(pl: _Run, win: _Window) -> bool:
         win.kin, win.jerks = _track(pl.state, pl.feed, N, pl.stage_t, pl.j_ref, pl.L,
                                     consistent=True)
         win.c, win.v = win.kin[:, 0].copy(), win.kin[:, 1].copy()
-        win.recentres, win.narrow, win.fixed, win.deferred = 0, False, None, False
+        win.recentres, win.narrow, win.fixed = 0, False, None
         pl.lam, win.warm_prev, win.w0 = None, None, None
         win.tighten = np.ones(7)
         win.bound_factor = 1.0
@@ -1719,9 +1710,6 @@ def _recentre(pl: _Run, win: _Window) -> bool:
                                                   or not win.end_mode):
         if active and win.recentres < pl.opt.recentres:
             win.recentres += 1
-        elif pl.opt.narrow_on_check and not win.deferred:
-            win.deferred = True
-            return False
         else:
             win.narrow = True
         win.c = s_nodes
