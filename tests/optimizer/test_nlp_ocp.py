@@ -618,3 +618,25 @@ def test_the_tracking_programme_with_axis_rows_keeps_the_axes_jerk_on_a_curve():
     r = _true_ratios(curve, np.r_[axes.s_hist, s], T, axes.inv_lim)
     np.testing.assert_allclose(np.abs((1.0 - AXIS_MARGIN) - hi + A @ s), r.T.ravel(),
                                rtol=1e-6, atol=1e-9)
+
+
+def test_a_failed_window_follows_with_the_axis_rows_alone(narx, monkeypatch):
+    """With no path-limited follow to try (``FOLLOW_JERKS`` empty) the windows stopped at 3
+    IPOPT iterations follow through the tracking programme with the axis rows, and the run
+    ends at rest at the end within every limit and the contour bound (checked here)."""
+    from optimizer.planning import ocp
+    from optimizer.planning.ocp import OcpOptions, OcpStatus, plan_ocp
+
+    monkeypatch.setattr(ocp, "FOLLOW_JERKS", ())
+    curve = line_nurbs((100.0, 100.0), (121.0, 121.0))
+    heur = optimize_segment(curve, 0.05, LIMITS, narx, planner="heuristic")
+    target = 0.05 - heur.margin_mm
+    res = plan_ocp(curve, LIMITS, narx, target, heur.profile.timed,
+                   options=OcpOptions(max_iter=3))
+    assert res.status is OcpStatus.OK and res.extra["followed_windows"] >= 1
+    prof = res.profile
+    assert prof.s_mm[-1] == pytest.approx(curve.length, abs=1e-9)
+    assert np.all(np.diff(prof.s_mm) >= -1e-12)
+    check = check_profile(curve, prof, LIMITS, narx)
+    assert check.worst <= 1.0 + 1e-9
+    assert check.max_contour_error_mm <= target * (1 + 1e-9)
