@@ -1878,7 +1878,10 @@ def _follow(pl: _Run, win: _Window) -> bool | None:
     bounds the path jerk, not the axes': on a curve the axes' jerk has terms in the feed
     and acceleration too), some with the first stage going on with the committed jerk;
     where none passes, each once more with the axes' limits of the check as rows of the
-    tracking programme (:class:`_AxisRows`).
+    tracking programme (:class:`_AxisRows`). A window that fails where an earlier failed
+    window started (the follow led up to the same stretch, e.g. where the warm start
+    creeps) is followed over ``2^k C`` stages per commit gone back over, ``k`` the
+    failures there before it.
     A motion is
     accepted as a window's solution is: the committed samples and one stage more within
     every axis limit on the true curve and the NARX model's contour error within
@@ -1889,14 +1892,17 @@ def _follow(pl: _Run, win: _Window) -> bool | None:
     marks = list(pl.marks)
     here = _snapshot(pl)
     s_run, windows = list(pl.s_run), list(pl.windows)
+    # a window failing where an earlier failed one started (the follow led up to the same
+    # stretch again) is followed over twice the stages for each such failure before it
+    span = C * 2 ** sum(abs(s - win.s0) <= 1e-9 for s in pl.followed)
     tries = [(kind, back, jerk, keep, False) for kind in ("follow", "join")
              for back in range(len(marks) + 1) for jerk, keep in FOLLOW_JERKS]
     tries += [(kind, back, 1.0, keep, True) for kind in ("follow", "join")
               for back in range(len(marks) + 1) for keep in (False, True)]
     for kind, back, jerk, keep, axes in tries:
         _restore(pl, marks[-back] if back else here, s_run, windows)
-        motion = (_follow_motion(pl, (back + 1) * C, jerk, keep, axes) if kind == "follow"
-                  else _join_motion(pl, jerk, keep, (back + 1) * C, axes))
+        motion = (_follow_motion(pl, (back + 1) * span, jerk, keep, axes)
+                  if kind == "follow" else _join_motion(pl, jerk, keep, (back + 1) * span, axes))
         if motion is None:
             logger.debug("%s%s from %.3f mm: no motion", kind, " (axes)" if axes else "",
                          float(pl.state[0]))
