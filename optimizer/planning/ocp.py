@@ -136,6 +136,8 @@ FOLLOW_BACK = 2
 #: Path-jerk scales (of the reference axis jerk) :func:`_follow` tries, in order, and
 #: whether the first stage goes on with the committed jerk.
 FOLLOW_JERKS = ((1.0, False), (0.5, False), (0.5, True), (0.25, False), (0.25, True))
+#: Compiled window solvers kept on disk (:class:`_JitCache`), the most recently used.
+JIT_CACHE_KEEP = 8
 #: Re-linearisations of the axis rows of :func:`_guess_jerks` (``axes``), and the margin
 #: of those rows below each axis limit (a fraction of it).
 AXIS_PASSES = 8
@@ -686,7 +688,9 @@ class _JitCache:
     stale solver, and an edit that leaves the problem as it was keeps the cache. A file
     that does not load is built again.
     Loading and building hold a lock on the directory (processes that need the same
-    solver wait for one compile and load its result).
+    solver wait for one compile and load its result). A load marks its file used (its
+    modification time); a save keeps the ``JIT_CACHE_KEEP`` most recently used solvers
+    and deletes the rest, so formulations and models that are gone do not fill the disk.
     """
 
     def __init__(self, key: _Key, nlp: dict[str, Any], solver_options: dict[str, Any]
@@ -734,11 +738,14 @@ class _JitCache:
         if not self.path.is_file():
             return None
         try:
-            return ca.Function.load(str(self.path))
+            solver = ca.Function.load(str(self.path))
         except RuntimeError as exc:
             logger.warning("OCP solver cache %s does not load (%s): building it",
                            self.path, exc)
             return None
+        with contextlib.suppress(OSError):  # a read-only cache still loads
+            self.path.touch()
+        return solver
 
     def save(self, solver: Any) -> None:
         """Write ``solver`` (atomically: a temporary file renamed)."""
@@ -749,6 +756,25 @@ class _JitCache:
         except (OSError, RuntimeError) as exc:
             logger.warning("OCP solver cache %s not written: %s", self.path, exc)
             tmp.unlink(missing_ok=True)
+        self.prune(self.path.parent)
+
+    @staticmethod
+    def prune(directory: Path, keep: int | None = None) -> list[Path]:
+        """Delete all but the ``keep`` (``JIT_CACHE_KEEP``) most recently used solvers in
+        ``directory``; returns the deleted files."""
+        keep = JIT_CACHE_KEEP if keep is None else keep
+
+        def used(f: Path) -> float:
+            try:
+                return f.stat().st_mtime
+            except OSError:
+                return -math.inf
+
+        files = sorted(directory.glob("window-*.casadi"), key=used, reverse=True)
+        for f in files[keep:]:
+            with contextlib.suppress(OSError):
+                f.unlink()
+        return files[keep:]
 
 
 def _local_poly(coef: Any, s: Any, starts: Any, lens: Any, Q: int) -> tuple[Any, Any, Any]:

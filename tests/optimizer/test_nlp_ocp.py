@@ -243,6 +243,40 @@ def test_the_jit_option_keys_the_solver_and_its_disk_cache(tmp_path, monkeypatch
         assert cache.load() is None  # a broken file is built again, not trusted
 
 
+def test_the_jit_cache_keeps_the_most_recently_used_solvers(tmp_path, monkeypatch):
+    """A save prunes the cache to ``JIT_CACHE_KEEP`` solvers, the most recently used (a
+    load marks its file used); other files stay. A real (tiny) solver is saved and loaded."""
+    import os
+
+    import casadi as ca
+
+    from optimizer.planning import ocp
+    from optimizer.planning.ocp import OcpOptions, _JitCache, _key
+
+    monkeypatch.setenv("CONTOURFEED_OCP_CACHE", str(tmp_path))
+    monkeypatch.setattr(ocp, "JIT_CACHE_KEEP", 3)
+    old = [tmp_path / f"window-ipopt-{i:020d}.casadi" for i in range(5)]
+    for i, f in enumerate(old):
+        f.write_bytes(b"x")
+        os.utime(f, (1e9 + i, 1e9 + i))
+    other = tmp_path / "notes.txt"
+    other.write_text("kept")
+    x, p = ca.MX.sym("x"), ca.MX.sym("p")
+    nlp = {"x": x, "p": p, "f": (x - p) ** 2, "g": x}
+    cache = _JitCache(_key(OcpOptions(jit=True), "m"), nlp, {})
+    solver = ca.nlpsol("s", "ipopt", nlp, {"ipopt": {"print_level": 0}, "print_time": False})
+    with cache.locked():
+        cache.save(solver)
+    assert sorted(tmp_path.glob("window-*.casadi")) == sorted([cache.path, old[4], old[3]])
+    assert other.read_text() == "kept"
+    os.utime(cache.path, (1e9, 1e9))  # the oldest now, until it is loaded
+    with cache.locked():
+        assert cache.load() is not None
+    assert cache.path.stat().st_mtime > old[4].stat().st_mtime
+    assert _JitCache.prune(tmp_path, keep=1) == [old[4], old[3]]
+    assert sorted(tmp_path.glob("window-*.casadi")) == [cache.path]
+
+
 @pytest.mark.slow
 @pytest.mark.skipif(shutil.which("gcc") is None, reason="jit needs gcc")
 def test_the_jit_compiled_ocp_plans_the_same_profile(line_result, narx, tmp_path, monkeypatch):
