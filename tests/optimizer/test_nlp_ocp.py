@@ -465,28 +465,43 @@ def test_every_guess_of_the_last_window_keeps_the_dynamics_and_arrives_at_rest(n
     assert res.iterations > 0
 
 
-def test_a_failed_window_follows_the_warm_start_and_the_run_goes_on(narx):
-    """Windows stopped at 3 IPOPT iterations fail; with ``follows`` their stretches follow
-    the warm start and the run ends at rest at the end, within every limit and the contour
-    bound (checked here, independently); without, the first failure ends the run."""
-    from optimizer.planning.ocp import OcpOptions, OcpStatus, plan_ocp
+def _failing_windows(narx):
+    """A 30 mm line planned with windows stopped at 3 IPOPT iterations (they fail): the
+    curve, the contour target, the result and the planner for other options."""
+    from optimizer.planning.ocp import OcpOptions, plan_ocp
 
     curve = line_nurbs((100.0, 100.0), (121.0, 121.0))
     heur = optimize_segment(curve, 0.05, LIMITS, narx, planner="heuristic")
     target = 0.05 - heur.margin_mm
-    res = plan_ocp(curve, LIMITS, narx, target, heur.profile.timed,
-                   options=OcpOptions(max_iter=3))
-    assert res.status is OcpStatus.OK and res.extra["followed_windows"] >= 1
-    assert not res.converged and "followed the warm start" in res.message
-    assert any(w.return_status.endswith("the warm start") for w in res.windows)
-    prof = res.profile
+
+    def plan(options):
+        return plan_ocp(curve, LIMITS, narx, target, heur.profile.timed, options=options)
+
+    return curve, target, plan(OcpOptions(max_iter=3)), plan
+
+
+def _assert_rest_to_rest_within(curve, prof, target, narx):
+    """Rest to rest over the whole curve, never running back, within every axis limit on
+    the true curve and the contour target (the pipeline's independent check)."""
     assert prof.s_mm[0] == 0.0 and prof.s_mm[-1] == pytest.approx(curve.length, abs=1e-9)
     assert np.all(np.diff(prof.s_mm) >= -1e-12)
     check = check_profile(curve, prof, LIMITS, narx)
     assert check.worst <= 1.0 + 1e-9
     assert check.max_contour_error_mm <= target * (1 + 1e-9)
-    none = plan_ocp(curve, LIMITS, narx, target, heur.profile.timed,
-                    options=OcpOptions(max_iter=3, follows=0))
+
+
+def test_a_failed_window_follows_the_warm_start_and_the_run_goes_on(narx):
+    """Windows stopped at 3 IPOPT iterations fail; with ``follows`` their stretches follow
+    the warm start and the run ends at rest at the end, within every limit and the contour
+    bound (checked here, independently); without, the first failure ends the run."""
+    from optimizer.planning.ocp import OcpOptions, OcpStatus
+
+    curve, target, res, plan = _failing_windows(narx)
+    assert res.status is OcpStatus.OK and res.extra["followed_windows"] >= 1
+    assert not res.converged and "followed the warm start" in res.message
+    assert any(w.return_status.endswith("the warm start") for w in res.windows)
+    _assert_rest_to_rest_within(curve, res.profile, target, narx)
+    none = plan(OcpOptions(max_iter=3, follows=0))
     assert none.status is OcpStatus.FAILED and none.profile is None
     with pytest.raises(ValueError, match="follows"):
         OcpOptions(follows=-1)
@@ -659,18 +674,9 @@ def test_a_failed_window_follows_with_the_axis_rows_alone(narx, monkeypatch):
     IPOPT iterations follow through the tracking programme with the axis rows, and the run
     ends at rest at the end within every limit and the contour bound (checked here)."""
     from optimizer.planning import ocp
-    from optimizer.planning.ocp import OcpOptions, OcpStatus, plan_ocp
+    from optimizer.planning.ocp import OcpStatus
 
     monkeypatch.setattr(ocp, "FOLLOW_JERKS", ())
-    curve = line_nurbs((100.0, 100.0), (121.0, 121.0))
-    heur = optimize_segment(curve, 0.05, LIMITS, narx, planner="heuristic")
-    target = 0.05 - heur.margin_mm
-    res = plan_ocp(curve, LIMITS, narx, target, heur.profile.timed,
-                   options=OcpOptions(max_iter=3))
+    curve, target, res, _ = _failing_windows(narx)
     assert res.status is OcpStatus.OK and res.extra["followed_windows"] >= 1
-    prof = res.profile
-    assert prof.s_mm[-1] == pytest.approx(curve.length, abs=1e-9)
-    assert np.all(np.diff(prof.s_mm) >= -1e-12)
-    check = check_profile(curve, prof, LIMITS, narx)
-    assert check.worst <= 1.0 + 1e-9
-    assert check.max_contour_error_mm <= target * (1 + 1e-9)
+    _assert_rest_to_rest_within(curve, res.profile, target, narx)
