@@ -2419,14 +2419,14 @@ def _guess_jerks(x0: np.ndarray, s_t: np.ndarray, v_t: np.ndarray, h: float, M: 
         sol = qp(h=2.0 * Hu.T @ Hu, g=-2.0 * Hu.T @ r, a=A, lba=lba, uba=uba,
                  lbx=lbx, ubx=ubx)
         if qp.stats().get("success", False):
-            u: np.ndarray | None = np.asarray(sol["x"]).ravel()
+            u = np.asarray(sol["x"]).ravel()
             ok = u_max == GUESS_LIMIT
             if axes is not None:
-                assert u is not None
-                u, ok = _axis_passes(axes, u, 2.0 * Hu.T @ Hu, -2.0 * Hu.T @ r, A,
-                                     bounds(*tiers[1]), S, s_free)
-            if u is None:
-                return None
+                held, ok = _axis_passes(axes, u, 2.0 * Hu.T @ Hu, -2.0 * Hu.T @ r, A,
+                                        bounds(*tiers[1]), S, s_free)
+                if held is None:
+                    return None
+                u = held
             if m is not None:
                 # the arrival to rounding: the least-norm correction onto G_m j_max u = d
                 u += np.linalg.lstsq(E, d - E @ u, rcond=None)[0]
@@ -2444,15 +2444,16 @@ def _axis_passes(axes: _AxisRows, u: np.ndarray, Hq: np.ndarray, g: np.ndarray,
     solution's samples ``S u + s_free``, from ``u``: the last solution (None when a solve
     fails) and whether the check's axis ratios hold at it."""
     lba, uba, lbx, ubx = wide
+    qp = ca.conic("axes", "daqp", {"h": ca.Sparsity.dense(u.size, u.size),
+                                   "a": ca.Sparsity.dense(A.shape[0] + 6 * S.shape[0],
+                                                          u.size)},
+                  {"error_on_fail": False, "daqp": {"primal_tol": 1e-12}})
     for _ in range(AXIS_PASSES):
         s_smp = S @ u + s_free
         if axes.ratios(s_smp) <= 1.0:
             return u, True
         A_ax, lo_ax, hi_ax = axes.rows(s_smp, S, s_free)
         A2 = np.vstack([A, A_ax])
-        qp = ca.conic("axes", "daqp", {"h": ca.Sparsity.dense(u.size, u.size),
-                                       "a": ca.Sparsity.dense(*A2.shape)},
-                      {"error_on_fail": False, "daqp": {"primal_tol": 1e-12}})
         sol = qp(h=Hq, g=g, a=A2, lba=np.r_[lba, lo_ax], uba=np.r_[uba, hi_ax],
                  lbx=lbx, ubx=ubx)
         if not qp.stats().get("success", False):
